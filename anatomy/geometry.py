@@ -1,0 +1,135 @@
+"""Frozen geometry types of the knee model (SI units: metres, radians).
+
+Every point names its frame in its field name: ``*_femur`` points are fixed in the femur
+frame, ``*_tibia`` points in the tibia frame.  The two frames coincide at the data set's
+reference flexion (only where the data assemble there; see :mod:`anatomy.io`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+
+
+def _frozen(vector) -> np.ndarray:
+    arr = np.array(vector, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class Ligament:
+    """An isometric ligament fibre: a rigid link with a spherical pair at each end."""
+
+    name: str
+    femur: np.ndarray  # attachment on the femur, femur frame [m]
+    tibia: np.ndarray  # attachment on the tibia, tibia frame [m]
+    length: float  # fibre length [m]
+
+    kind = "ligament"
+
+    def __post_init__(self):
+        object.__setattr__(self, "femur", _frozen(self.femur))
+        object.__setattr__(self, "tibia", _frozen(self.tibia))
+
+
+@dataclass(frozen=True)
+class SphereOnPlane:
+    """A femoral condyle sphere resting on a flat tibial plateau.
+
+    Closure: distance of the sphere centre from the plane equals the radius.
+    The plane normal points from the plateau towards the femur (proximal).
+    """
+
+    name: str
+    sphere_centre_femur: np.ndarray
+    plane_point_tibia: np.ndarray
+    plane_normal_tibia: np.ndarray  # unit
+    radius: float
+
+    kind = "sphere_on_plane"
+
+    def __post_init__(self):
+        object.__setattr__(self, "sphere_centre_femur", _frozen(self.sphere_centre_femur))
+        object.__setattr__(self, "plane_point_tibia", _frozen(self.plane_point_tibia))
+        object.__setattr__(self, "plane_normal_tibia", _frozen(self.plane_normal_tibia))
+
+
+@dataclass(frozen=True)
+class SphereOnSphere:
+    """A femoral sphere inside a concave spherical tibial condyle (the original method's form).
+
+    Closure: the two centres stay ``tibial_radius - radius`` apart; kinematically (and
+    statically) the contact is a rigid link between the centres.
+    """
+
+    name: str
+    sphere_centre_femur: np.ndarray
+    radius: float  # femoral sphere radius
+    tibial_centre_tibia: np.ndarray
+    tibial_radius: float  # concave tibial sphere radius (> radius)
+
+    kind = "sphere_on_sphere"
+
+    def __post_init__(self):
+        object.__setattr__(self, "sphere_centre_femur", _frozen(self.sphere_centre_femur))
+        object.__setattr__(self, "tibial_centre_tibia", _frozen(self.tibial_centre_tibia))
+
+    @property
+    def centre_distance(self) -> float:
+        return self.tibial_radius - self.radius
+
+
+Contact = Union[SphereOnPlane, SphereOnSphere]
+Element = Union[Ligament, SphereOnPlane, SphereOnSphere]
+
+
+@dataclass(frozen=True)
+class KneeGeometry:
+    """The five constraints of the one-degree-of-freedom knee mechanism.
+
+    ``side`` is the side written in the data file; a left knee has been mirrored in Z at
+    load time (``mirrored`` is then True) so that every computation runs on a right knee
+    frame: X anterior, Y proximal, Z lateral.
+    """
+
+    name: str
+    side: str
+    reference_flexion: float  # [rad]
+    ligaments: tuple[Ligament, ...]
+    contacts: tuple[Contact, ...]
+    source: str = ""
+    mirrored: bool = False
+    landmarks: dict = field(default_factory=dict)  # optional named points [m]
+
+    @property
+    def elements(self) -> tuple[Element, ...]:
+        """Ligaments then contacts, in file order: the order of every force vector."""
+        return tuple(self.ligaments) + tuple(self.contacts)
+
+    @property
+    def element_names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.elements)
+
+    def element(self, name: str) -> Element:
+        for e in self.elements:
+            if e.name == name:
+                return e
+        raise KeyError(name)
+
+    @property
+    def characteristic_length(self) -> float:
+        """A length scale of the knee [m] (mean ligament length), for scaling."""
+        return float(np.mean([lig.length for lig in self.ligaments])) if self.ligaments else 0.05
+
+    def replace_element(self, element: Element) -> "KneeGeometry":
+        """A copy with the element of the same name replaced."""
+        names = self.element_names
+        if element.name not in names:
+            raise KeyError(element.name)
+        ligs = tuple(element if e.name == element.name else e for e in self.ligaments)
+        cons = tuple(element if e.name == element.name else e for e in self.contacts)
+        return KneeGeometry(self.name, self.side, self.reference_flexion, ligs, cons,
+                            self.source, self.mirrored, self.landmarks)

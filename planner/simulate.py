@@ -1,0 +1,98 @@
+"""The drawer test across flexion: kinematics, then Davies statics at every pose."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from anatomy import KneeGeometry, Ligament
+
+from .kinematics import KneeMotion, Pose
+from .mechanism import LOAD_FORCE, DrawerLoad, knee_network
+from .statics import solve_davies
+
+#: a force this far on the wrong side of zero is flagged as non-physical [N]
+SIGN_TOL = 1e-6
+
+
+@dataclass
+class Simulation:
+    knee: str
+    flexion: np.ndarray  # [rad]
+    poses: list[Pose]
+    element_names: tuple[str, ...]
+    element_kinds: tuple[str, ...]  # "ligament" | "contact"
+    forces: np.ndarray  # (n, 5) signed [N]: ligaments + in tension, contacts + in compression
+    moment: np.ndarray  # (n,) Mz on the tibia about the femoral Z axis [N m]
+    load: DrawerLoad
+    davies: dict
+    equilibrium_residual: np.ndarray  # (n,) max net wrench on any body
+    reachable: tuple[float, float]
+    flags: list[list[str]] = field(default_factory=list)
+
+    @property
+    def flexion_deg(self) -> np.ndarray:
+        return np.degrees(self.flexion)
+
+    def force(self, name: str) -> np.ndarray:
+        return self.forces[:, self.element_names.index(name)]
+
+    def to_dict(self) -> dict:
+        return {
+            "knee": self.knee,
+            "load": {"Fx_N": self.load.force, "point_tibia_mm": [v * 1e3 for v in self.load.point_tibia]},
+            "reachable_flexion_deg": [math.degrees(v) for v in self.reachable],
+            "flexion_deg": self.flexion_deg.tolist(),
+            "forces_N": {n: self.forces[:, i].tolist() for i, n in enumerate(self.element_names)},
+            "force_magnitudes_N": {n: np.abs(self.forces[:, i]).tolist()
+                                   for i, n in enumerate(self.element_names)},
+            "sign_convention": "ligaments positive in tension, contacts positive in compression",
+            "Mz_Nm": self.moment.tolist(),
+            "pose": [{"flexion_deg": math.degrees(p.flexion), "R": p.R.tolist(),
+                      "p_mm": (p.p * 1e3).tolist(),
+                      "beta_deg": math.degrees(p.beta), "gamma_deg": math.degrees(p.gamma),
+                      "closure_residual_mm": p.closure_residual * 1e3} for p in self.poses],
+            "flags": self.flags,
+            "davies": self.davies,
+            "equilibrium_residual": float(np.max(self.equilibrium_residual)),
+        }
+
+
+def physical_flags(names, kinds, forces) -> list[str]:
+    flags = []
+    for n, k, f in zip(names, kinds, forces):
+        if f < -SIGN_TOL:
+            state = "compression" if k == "ligament" else "tension"
+            flags.append(f"{n} in {state} ({f:.1f} N): not physical for a {k}")
+    return flags
+
+
+def simulate(knee: KneeGeometry, flexion, load: DrawerLoad = DrawerLoad(),
+             motion: KneeMotion | None = None) -> Simulation:
+    """Forces in every element under the drawer load at each flexion angle [rad]."""
+    motion = motion or KneeMotion(knee)
+    thetas = np.atleast_1d(np.asarray(flexion, dtype=float))
+    poses = motion.poses(thetas)
+    kinds = tuple("ligament" if isinstance(e, Ligament) else "contact" for e in knee.elements)
+    forces, moments, residuals, flags = [], [], [], []
+    info = None
+    tree = None
+    for pose in poses:
+        net = knee_network(knee, pose, load)
+        if tree is None:
+            tree = net.network.graph.spanning_tree()
+        col = net.network.column(LOAD_FORCE)
+        sol = solve_davies(net.network, {col: load.force}, tree=tree)
+        f = net.element_forces(sol.psi)
+        forces.append(f)
+        moments.append(sol.psi[net.network.column("Mz")])
+        residuals.append(float(np.max(np.abs(net.network.body_residuals(sol.psi)))))
+        flags.append(physical_flags(knee.element_names, kinds, f))
+        if info is None:
+            info = {"rows": sol.rows, "cols": sol.cols, "rank": sol.rank,
+                    "primary": list(sol.primary_labels), "bodies": len(net.network.bodies),
+                    "couplings": len(net.network.couplings)}
+    return Simulation(knee.name, thetas, poses, knee.element_names, kinds, np.array(forces),
+                      np.array(moments), load, info, np.array(residuals), motion.reachable_range, flags)

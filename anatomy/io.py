@@ -187,12 +187,13 @@ def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
             _check_keys(table, PLANE_KEYS, loc)
             c = mvec(table, "sphere_centre_femur", loc)
             q = mvec(table, "plane_point_tibia", loc)
-            n = mvec(table, "plane_normal_tibia", loc)
+            n = _vector(table, "plane_normal_tibia", loc, 1.0)  # a direction: no unit
+            n = _mirror(n) if mirror else n
             norm = float(np.linalg.norm(n))
             if norm <= 1e-12:
                 raise KneeDataError(f"{loc}: field 'plane_normal_tibia' is the zero vector")
-            if abs(norm / scale - 1.0) > NORMAL_TOLERANCE:
-                warnings.warn(f"{loc}: plane_normal_tibia has norm {norm / scale:.9g}, not 1; normalised",
+            if abs(norm - 1.0) > NORMAL_TOLERANCE:
+                warnings.warn(f"{loc}: plane_normal_tibia has norm {norm:.9g}, not 1; normalised",
                               stacklevel=2)
             n = n / norm
             radius = _scalar(table, "radius", loc, scale)

@@ -108,14 +108,18 @@ class KneeNetwork:
     # per element: ("link", coupling name of its tibial spherical pair, unit u) or ("contact", name)
     extraction: tuple
 
+    def _pair_force(self, coupling: str, psi: np.ndarray) -> np.ndarray:
+        """Force vector (common frame) that a spherical pair transmits to its head body."""
+        c = next(c for c in self.network.couplings if c.name == coupling)
+        return c.wrenches[3:, :] @ psi[self.network.columns(coupling)]
+
     def element_forces(self, psi: np.ndarray) -> np.ndarray:
         forces = []
         for kind, coupling, u in self.extraction:
-            cols = self.network.columns(coupling)
             if kind == "link":
-                forces.append(float(psi[cols] @ u))
+                forces.append(float(self._pair_force(coupling, psi) @ u))
             else:
-                forces.append(float(psi[cols][0]))
+                forces.append(float(psi[self.network.columns(coupling)][0]))
         return np.array(forces)
 
     def link_transverse(self, psi: np.ndarray) -> float:
@@ -123,7 +127,7 @@ class KneeNetwork:
         worst = 0.0
         for kind, coupling, u in self.extraction:
             if kind == "link":
-                f = psi[self.network.columns(coupling)]
+                f = self._pair_force(coupling, psi)
                 worst = max(worst, float(np.linalg.norm(f - (f @ u) * u)))
         return worst
 

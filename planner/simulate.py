@@ -34,10 +34,15 @@ class Simulation:
 
     @property
     def flexion_deg(self) -> np.ndarray:
-        return np.degrees(self.flexion)
+        """Flexion in degrees, rounded to 1e-9 deg so that 30 reads back as 30 after radians."""
+        return np.round(np.degrees(self.flexion), 9)
 
     def force(self, name: str) -> np.ndarray:
         return self.forces[:, self.element_names.index(name)]
+
+    def nonphysical(self, i: int) -> list[str]:
+        """Names of the elements in a state the rigid model cannot carry, at pose i."""
+        return [n for n, f in zip(self.element_names, self.forces[i]) if f < -SIGN_TOL]
 
     def to_dict(self) -> dict:
         return {

@@ -1,0 +1,182 @@
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from scipy.spatial.transform import Rotation
+
+import anatomy
+from conftest import sphere_on_sphere_knee
+from planner.kinematics import KneeMotion, Pose, newton_fixed_flexion, rotation
+from planner.mechanism import DrawerLoad, Frame, knee_network, tibia_equilibrium
+from planner.simulate import simulate
+from planner.statics import LAMBDA, numerical_rank, solve_davies
+
+ANGLES = np.radians([0.0, 30.0, 60.0, 90.0])
+
+
+def davies(knee, pose, load=DrawerLoad(), frame=Frame()):
+    net = knee_network(knee, pose, load, frame)
+    sol = solve_davies(net.network, {net.network.column("Fx"): load.force})
+    return net, sol
+
+
+@pytest.mark.parametrize("kind, shape, bodies", [("plane", (24, 22, 21), 5), ("spheres", (36, 32, 31), 7)])
+def test_network_dimensions(feikes, kind, shape, bodies):
+    knee = feikes if kind == "plane" else sphere_on_sphere_knee(feikes, 0.1)
+    pose = KneeMotion(knee).pose(math.radians(40))
+    net, sol = davies(knee, pose)
+    assert (sol.rows, sol.cols, sol.rank) == shape
+    assert len(net.network.bodies) == bodies
+    assert sol.primary_labels == ("Fx",)
+    assert sol.null_space.shape == (shape[1], 1)
+
+
+@pytest.mark.parametrize("kind", ["plane", "spheres"])
+def test_mobility_duality(feikes, kind):
+    """lambda k - rank(A_N) equals the gross mobility from the motion side (the links' idle spins),
+    and Gruebler's count M - delta = F - lambda l holds."""
+    knee = feikes if kind == "plane" else sphere_on_sphere_knee(feikes, 0.1)
+    pose = KneeMotion(knee).pose(math.radians(50))
+    net, sol = davies(knee, pose)
+    network = net.network
+    m = network.mobility()
+    n_links = len(network.bodies) - 2
+    assert m == n_links
+    assert sol.rows - sol.rank == m
+    delta = sol.cols - sol.rank
+    f = sum(LAMBDA - c for c in network.action_counts)
+    assert m - delta == f - LAMBDA * network.graph.n_circuits
+
+
+def test_without_the_moment_the_knee_moves(feikes):
+    """Dropping Mz: the drawer force alone cannot be held (no primary variable is left, so Fx
+    must vanish); dropping Fx too frees flexion: one more mobility than the idle spins."""
+    pose = KneeMotion(feikes).pose(math.radians(30))
+    net = knee_network(feikes, pose)
+    from planner.statics import CouplingNetwork
+
+    reduced = CouplingNetwork(net.network.bodies, tuple(c for c in net.network.couplings if c.name != "Mz"))
+    assert reduced.mobility() == 3  # the force coupling, like Mz, blocks flexion
+    a_n = reduced.unit_action_matrix()
+    assert numerical_rank(a_n)[0] == a_n.shape[1]  # no primary variable left: Fx must be zero
+    free = CouplingNetwork(net.network.bodies, tuple(c for c in net.network.couplings if c.name not in ("Mz", "Fx")))
+    assert free.mobility() == 3 + 1
+
+
+@pytest.mark.parametrize("name", ["feikes", "sancisi"])
+def test_davies_equals_direct_tibia_equilibrium(name, request):
+    knee = request.getfixturevalue(name)
+    motion = KneeMotion(knee)
+    for pose in motion.poses(ANGLES):
+        net, sol = davies(knee, pose)
+        f_direct, mz_direct = tibia_equilibrium(knee, pose)
+        np.testing.assert_allclose(net.element_forces(sol.psi), f_direct, atol=1e-9)
+        assert sol.psi[net.network.column("Mz")] == pytest.approx(mz_direct, abs=1e-11)
+        assert np.max(np.abs(net.network.body_residuals(sol.psi))) < 1e-10
+        assert net.link_transverse(sol.psi) < 1e-9  # links are two-force members
+        assert sol.residual < 1e-10
+
+
+def test_force_balance_by_hand(feikes):
+    """Sum of forces on the tibia: elements + Fx; moment about the load point: elements + Mz."""
+    pose = KneeMotion(feikes).pose(math.radians(45))
+    sim = simulate(feikes, [pose.flexion])
+    from planner.mechanism import element_lines
+
+    total = 110.0 * (pose.R @ [1.0, 0, 0])
+    moment = np.array([0, 0, sim.moment[0]])
+    for (u, x), f in zip(element_lines(feikes, pose), sim.forces[0]):
+        total = total + f * u
+        moment = moment + np.cross(x - pose.p, f * u)
+    np.testing.assert_allclose(total, 0.0, atol=1e-10)
+    np.testing.assert_allclose(moment, 0.0, atol=1e-11)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6))
+def test_frame_invariance(v):
+    knee = __import__("conftest").load_quiet("feikes2003")
+    pose = KneeMotion(knee).pose(math.radians(35))
+    q = Rotation.from_rotvec(np.array(v[:3]) * 2.0).as_matrix()
+    t = np.array(v[3:]) * 0.5
+    net0, sol0 = davies(knee, pose)
+    net1, sol1 = davies(knee, pose, frame=Frame(q, t))
+    np.testing.assert_allclose(net1.element_forces(sol1.psi), net0.element_forces(sol0.psi), atol=1e-8)
+    assert sol1.psi[net1.network.column("Mz")] == pytest.approx(sol0.psi[net0.network.column("Mz")], abs=1e-10)
+
+
+def test_geometry_re_expressed_in_another_frame(feikes):
+    """Move every point of the knee and the pose into a frame rotated about Z and shifted: the
+    data define the same physical knee, so the forces must not change."""
+    pose = KneeMotion(feikes).pose(math.radians(60))
+    q = rotation(0.3, 0.0, 0.0)  # a rotation about Z keeps the flexion axis
+    t = np.array([0.01, -0.02, 0.005])
+
+    def mv(x):
+        return t + q @ x
+
+    ligs = tuple(replace(l, femur=mv(l.femur), tibia=mv(l.tibia)) for l in feikes.ligaments)
+    cons = tuple(replace(c, sphere_centre_femur=mv(c.sphere_centre_femur), plane_point_tibia=mv(c.plane_point_tibia),
+                         plane_normal_tibia=q @ c.plane_normal_tibia) for c in feikes.contacts)
+    moved = anatomy.KneeGeometry("moved", "right", 0.0, ligs, cons)
+    r2 = q @ pose.R @ q.T
+    p2 = t + q @ pose.p - r2 @ t
+    pose2 = Pose(pose.flexion, 0, 0, p2, r2, 0.0)
+    load2 = DrawerLoad(point_tibia=tuple(t), direction_tibia=tuple(q @ [1.0, 0, 0]))
+    f0, m0 = tibia_equilibrium(feikes, pose)
+    net, sol = davies(moved, pose2, load2)
+    np.testing.assert_allclose(net.element_forces(sol.psi), f0, atol=1e-9)
+    assert sol.psi[net.network.column("Mz")] == pytest.approx(m0, abs=1e-11)
+
+
+def test_sphere_on_sphere_converges_to_plane(feikes):
+    """The seed's contact link to a far tibial centre tends to the exact plane contact, error ~ 1/R."""
+    base = simulate(feikes, ANGLES)
+    errors = []
+    for radius in (1.0, 10.0, 100.0):
+        sim = simulate(sphere_on_sphere_knee(feikes, radius), ANGLES)
+        assert sim.davies["rows"] == 36 and sim.davies["rank"] == 31
+        errors.append(np.max(np.abs(sim.forces - base.forces)))
+    assert errors[-1] < 0.05
+    assert errors[0] / errors[1] == pytest.approx(10.0, rel=0.1)
+    assert errors[1] / errors[2] == pytest.approx(10.0, rel=0.1)
+
+
+def test_load_scales_linearly_and_point_matters(feikes):
+    a = simulate(feikes, ANGLES)
+    b = simulate(feikes, ANGLES, DrawerLoad(force=55.0))
+    np.testing.assert_allclose(b.forces, 0.5 * a.forces, atol=1e-9)
+    c = simulate(feikes, ANGLES, DrawerLoad(point_tibia=(0.0, -0.05, 0.0)))
+    assert np.max(np.abs(c.moment - a.moment)) > 1.0  # a lower point changes the moment to hold
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.floats(-3e-3, 3e-3), min_size=30, max_size=30), st.floats(0.0, 1.2))
+def test_random_assembling_geometries(noise, theta):
+    """Perturb every point by up to 3 mm (lengths = distances at the reference pose, so each
+    knee assembles there), solve a pose near the reference, and check the statics."""
+    base = __import__("conftest").load_quiet("feikes2003")
+    n = np.array(noise).reshape(10, 3)
+    ligs = tuple(replace(l, femur=l.femur + n[2 * i], tibia=l.tibia + n[2 * i + 1],
+                         length=float(np.linalg.norm(l.femur + n[2 * i] - l.tibia - n[2 * i + 1])))
+                 for i, l in enumerate(base.ligaments))
+    cons = []
+    for i, c in enumerate(base.contacts):
+        centre = c.sphere_centre_femur + n[6 + 2 * i]
+        point = c.plane_point_tibia + n[7 + 2 * i]
+        cons.append(replace(c, sphere_centre_femur=centre, plane_point_tibia=point,
+                            radius=float(c.plane_normal_tibia @ (centre - point))))
+    knee = anatomy.KneeGeometry("random", "right", 0.0, ligs, tuple(cons))
+    motion = KneeMotion(knee)
+    lo, hi = motion.reachable_range
+    assume(lo <= theta <= hi)
+    pose = motion.pose(theta)
+    assert pose.closure_residual < 1e-12
+    net, sol = davies(knee, pose)
+    assert (sol.rows, sol.cols, sol.rank) == (24, 22, 21)
+    f_direct, _ = tibia_equilibrium(knee, pose)
+    scale = max(1.0, np.max(np.abs(f_direct)))
+    np.testing.assert_allclose(net.element_forces(sol.psi), f_direct, atol=1e-8 * scale)
+    assert np.max(np.abs(net.network.body_residuals(sol.psi))) < 1e-9 * scale

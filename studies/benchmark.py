@@ -1,0 +1,133 @@
+"""Speed figures, each next to a naive baseline run in the same process.
+
+    python -m studies.benchmark [--json] [--quick]
+
+A script, not a timed test: it prints what it measured and asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+import warnings
+
+import numpy as np
+
+
+def best_time(fn, repeat=3, min_time=0.2):
+    """Best wall time of one call of fn over a few rounds (each round long enough to time)."""
+    best = math.inf
+    for _ in range(repeat):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            fn()
+            n += 1
+            dt = time.perf_counter() - t0
+            if dt >= min_time or n >= 1000:
+                break
+        best = min(best, dt / n)
+    return best
+
+
+def rref_solve(a_n, primary_col, value):
+    """Literal Davies: reduced row-echelon form of A_N (partial pivoting, row by row), then
+    read the secondary variables off the echelon rows.  The naive baseline."""
+    a = a_n.copy()
+    rows, cols = a.shape
+    order = [j for j in range(cols) if j != primary_col] + [primary_col]
+    a = a[:, order]
+    r = 0
+    pivots = []
+    for c in range(cols - 1):
+        p = r + int(np.argmax(np.abs(a[r:, c])))
+        if abs(a[p, c]) < 1e-12:
+            continue
+        a[[r, p]] = a[[p, r]]
+        a[r] /= a[r, c]
+        for i in range(rows):
+            if i != r:
+                a[i] -= a[i, c] * a[r]
+        pivots.append(c)
+        r += 1
+    psi = np.zeros(cols)
+    psi[-1] = value
+    for i, c in enumerate(pivots):
+        psi[c] = -a[i, -1] * value
+    out = np.zeros(cols)
+    out[order] = psi
+    return out
+
+
+def naive_poses(knee, thetas):
+    """Baseline kinematics: fsolve with finite-difference Jacobian from the reference pose at
+    every angle independently (no continuation, no branch tracking)."""
+    from scipy.optimize import fsolve
+
+    from planner.kinematics import closure
+
+    out = []
+    for th in thetas:
+        out.append(fsolve(lambda z: closure(knee, th, z, False)[0], np.zeros(5), xtol=1e-13))
+    return np.array(out)
+
+
+def bench_model(figures):
+    from anatomy import load_knee
+    from planner.kinematics import KneeMotion
+    from planner.mechanism import knee_network
+    from planner.simulate import simulate
+    from planner.statics import solve_davies
+
+    knee = load_knee("feikes2003")
+    thetas = np.radians(np.arange(0.0, 120.0 + 1e-9, 1.0))
+    t_sim = best_time(lambda: simulate(knee, thetas), repeat=3, min_time=0.0)
+    t_naive_kin = best_time(lambda: naive_poses(knee, thetas), repeat=1, min_time=0.0)
+    t_kin = best_time(lambda: KneeMotion(knee).poses(thetas), repeat=3, min_time=0.0)
+    pose = KneeMotion(knee).pose(math.radians(45))
+    net = knee_network(knee, pose)
+    a_n = net.network.unit_action_matrix()
+    col = net.network.column("Fx")
+    t_davies = best_time(lambda: solve_davies(net.network, {col: 110.0}, a_n=a_n))
+    t_rref = best_time(lambda: rref_solve(a_n, col, 110.0))
+    psi_q = solve_davies(net.network, {col: 110.0}, a_n=a_n).psi
+    psi_r = rref_solve(a_n, col, 110.0)
+    figures.update({
+        "simulate_0_120_by_1_s": t_sim,
+        "kinematics_0_120_by_1_s": t_kin,
+        "baseline_kinematics_fsolve_s": t_naive_kin,
+        "davies_solve_s": t_davies,
+        "baseline_davies_rref_s": t_rref,
+        "davies_qr_vs_rref_max_diff_N": float(np.max(np.abs(psi_q - psi_r))),
+    })
+    print(f"full simulation 0-120 deg by 1 deg (121 poses, kinematics + Davies): {t_sim * 1e3:8.1f} ms")
+    print(f"  kinematics alone (trace + Newton):   {t_kin * 1e3:8.1f} ms   "
+          f"baseline fsolve per angle: {t_naive_kin * 1e3:8.1f} ms   ratio {t_naive_kin / t_kin:5.1f}x")
+    print(f"one Davies solve (24x22, QR with pivoting, incl. rank and null space): {t_davies * 1e6:8.1f} us   "
+          f"baseline row-echelon: {t_rref * 1e6:8.1f} us   ratio {t_rref / t_davies:5.2f}x   "
+          f"(same answer to {figures['davies_qr_vs_rref_max_diff_N']:.1e} N)")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.benchmark")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON document at the end")
+    parser.add_argument("--quick", action="store_true", help="smaller batches (for a smoke run)")
+    args = parser.parse_args(argv)
+    figures: dict = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bench_model(figures)
+        try:
+            from . import benchmark_plan
+        except ImportError:  # pragma: no cover
+            benchmark_plan = None
+        if benchmark_plan is not None:
+            benchmark_plan.bench(figures, quick=args.quick)
+    if args.json:
+        print(json.dumps(figures, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,128 @@
+"""Part A: forces in every element across flexion under the 110 N drawer, and the ACL force
+against the robotic experiment (Sakane et al. 1997), for both bundled knees.
+
+    python -m studies.part_a [--config FILE] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from anatomy import load_knee
+from planner import report
+from planner.mechanism import DrawerLoad
+from planner.simulate import simulate
+
+HERE = Path(__file__).parent
+
+
+def load_experiment(name: str = "sakane1997_anterior_drawer.toml") -> dict:
+    path = Path(name) if Path(name).is_absolute() else HERE / name
+    data = tomllib.loads(path.read_text())
+    return {k: (np.array(v) if isinstance(v, list) else v) for k, v in data.items()}
+
+
+def band_error(model, low, high):
+    """Signed distance of the model from the band: 0 inside, + above, - below [N]."""
+    return np.where(model > high, model - high, np.where(model < low, model - low, 0.0))
+
+
+def run(config: dict | None = None) -> dict:
+    cfg = tomllib.loads((HERE / "config.toml").read_text())
+    cfg.update(config or {})
+    exp = load_experiment(cfg["experiment"])
+    start, stop, step = cfg["flexion_deg"]
+    grid = np.arange(start, stop + 1e-9, step)
+    load = DrawerLoad(force=float(cfg["load_N"]))
+    results = {"experiment": exp, "knees": {}}
+    files: dict[str, bytes | str] = {}
+    for name in cfg["knees"]:
+        knee = load_knee(name)
+        sim = simulate(knee, np.radians(grid), load)
+        at_exp = simulate(knee, np.radians(exp["flexion_deg"]), load)
+        acl = at_exp.force("ACL")
+        err = band_error(acl, exp["acl_band_low_N"], exp["acl_band_high_N"])
+        results["knees"][name] = {"sim": sim, "acl_at_experiment": acl, "band_error": err}
+        header, rows = report.simulation_rows(sim)
+        files[f"forces_{name}.csv"] = report.csv_text(header, rows)
+        files[f"forces_{name}.png"] = report.simulation_plot(sim)
+    files["acl_vs_experiment.csv"] = _comparison_csv(results)
+    files["acl_vs_experiment.png"] = _comparison_plot(results, grid)
+    results["table"] = comparison_table(results)
+    results["files"] = files
+    if cfg.get("out"):
+        results["written"] = report.write_outputs(cfg["out"], files)
+    return results
+
+
+def _comparison_rows(results):
+    exp = results["experiment"]
+    rows = []
+    for i, deg in enumerate(exp["flexion_deg"]):
+        row = [deg, exp["am_bundle_N"][i], exp["pl_bundle_N"][i], exp["acl_band_low_N"][i], exp["acl_band_high_N"][i]]
+        for name, r in results["knees"].items():
+            row += [r["acl_at_experiment"][i], r["band_error"][i]]
+        rows.append(row)
+    header = ["flexion_deg", "AM_N", "PL_N", "band_low_N", "band_high_N"]
+    for name in results["knees"]:
+        header += [f"{name}_ACL_N", f"{name}_error_N"]
+    return header, rows
+
+
+def _comparison_csv(results) -> str:
+    return report.csv_text(*_comparison_rows(results))
+
+
+def comparison_table(results) -> str:
+    header, rows = _comparison_rows(results)
+    lines = [f"ACL force under {results['experiment']['load_N']:g} N anterior drawer: model vs "
+             "experiment (Sakane et al. 1997; whole-ACL band derived from bundle values)",
+             "error = distance of the model from the band (0 inside, + above, - below)", "",
+             report.format_table(header, rows)]
+    for name, r in results["knees"].items():
+        e = r["band_error"]
+        lines.append(f"{name}: inside the band at {int(np.sum(e == 0))} of {len(e)} angles; "
+                     f"largest miss {e[np.argmax(np.abs(e))]:+.1f} N; RMS miss {np.sqrt(np.mean(e ** 2)):.1f} N")
+        fl = sorted({n for i in range(len(r['sim'].flexion)) for n in r["sim"].nonphysical(i)})
+        lines.append(f"{name}: elements in a non-physical state somewhere on the grid: {', '.join(fl) or 'none'}")
+    return "\n".join(lines)
+
+
+def _comparison_plot(results, grid) -> bytes:
+    plt = report.pyplot()
+    exp = results["experiment"]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.fill_between(exp["flexion_deg"], exp["acl_band_low_N"], exp["acl_band_high_N"], color="0.85",
+                    label="whole-ACL band (derived)")
+    ax.plot(exp["flexion_deg"], exp["am_bundle_N"], "s--", color="0.4", label="AM bundle (exp.)")
+    ax.plot(exp["flexion_deg"], exp["pl_bundle_N"], "^--", color="0.6", label="PL bundle (exp.)")
+    for name, r in results["knees"].items():
+        ax.plot(grid, r["sim"].force("ACL"), "-", lw=2, label=f"model ACL, {name}")
+    ax.set_xlabel("flexion [deg]")
+    ax.set_ylabel("ACL force [N]")
+    ax.set_title(f"ACL force under {exp['load_N']:g} N anterior tibial load")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return report.figure_png(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.part_a")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    cfg = {"out": args.out} if args.out else {}
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run(cfg)
+    print(res["table"])
+    if res.get("written"):
+        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    return 0

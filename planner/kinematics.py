@@ -193,8 +193,12 @@ def assemble_reference(knee: KneeGeometry) -> np.ndarray:
 class KneeMotion:
     """Passive motion of a knee: traced once, then poses on demand."""
 
-    def __init__(self, knee: KneeGeometry, search_deg=(-60.0, 180.0), max_step_deg: float = 2.0):
+    def __init__(self, knee: KneeGeometry, search_deg=(-60.0, 180.0), max_step_deg: float = 2.0,
+                 start: tuple[float, np.ndarray] | None = None):
+        """``start`` = (theta, x): a known assembled pose to trace from, instead of assembling
+        the knee at its reference flexion (e.g. a reconstructed knee at the graft's fixation angle)."""
         self.knee = knee
+        self.start = start
         self.search = (math.radians(search_deg[0]), math.radians(search_deg[1]))
         self.max_step = math.radians(max_step_deg)
         self.scale = np.array([1.0, 1.0, 1.0] + [1.0 / knee.characteristic_length] * 3)
@@ -292,12 +296,19 @@ class KneeMotion:
     @property
     def branch(self) -> MotionBranch:
         if self._branch is None:
-            x0 = assemble_reference(self.knee)
-            y0 = np.concatenate([[self.knee.reference_flexion], x0]) * self.scale
+            if self.start is None:
+                theta0, x0 = self.knee.reference_flexion, assemble_reference(self.knee)
+            else:
+                theta0 = float(self.start[0])
+                x0, err, ok = newton_fixed_flexion(self.knee, theta0, self.start[1])
+                if not ok:
+                    raise KinematicsError(f"knee '{self.knee.name}' does not assemble at the given start "
+                                          f"pose ({math.degrees(theta0):g} deg): residual {err * 1e3:.3g} mm")
+            y0 = np.concatenate([[theta0], x0]) * self.scale
             up, upper, upper_kind = self._trace(y0, +1.0)
             down, lower, lower_kind = self._trace(y0, -1.0)
             ys = np.array(down[::-1] + up[1:]) / self.scale
-            _, jac = closure(self.knee, self.knee.reference_flexion, x0)
+            _, jac = closure(self.knee, theta0, x0)
             self._branch = MotionBranch(ys[:, 0], ys[:, 1:], float(np.sign(np.linalg.det(jac[:, 1:]))),
                                         lower, upper, lower_kind, upper_kind, x0)
         return self._branch

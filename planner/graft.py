@@ -1,0 +1,223 @@
+"""The graft: an isometric fibre from a tibial insertion (tibia frame) to a femoral one
+(femur frame) that replaces the ACL.
+
+Two modes:
+
+* ``native`` (the original method, the default): the knee keeps its intact passive motion
+  and the graft takes the ACL's place in the statics.  The graft's length then changes with
+  flexion; :func:`length_change` reports it relative to the fixation angle.
+* ``reconstructed``: the graft becomes the fifth constraint, its length set at the fixation
+  angle (default 30 deg) on the intact pose; the kinematics are solved again and the statics
+  run on the new motion.
+
+This module holds the exact per-pair reference path (Davies on every pose) and the fast
+batch path of native mode.  Batch native mode rests on screw reciprocity: at each intact
+pose the twist W reciprocal to the four other elements and to Mz is fixed, so projecting
+the tibia's equilibrium on W leaves  F_graft ($_graft . W) + Fx ($_Fx . W) = 0.  With
+d = f - (p + R t) and W = (w; v0),  $_graft . W = d . (v0 + w x (p + R t)) / |d|,  and both
+that numerator and |d|^2 are quadratic polynomials in (t, f) with 17 monomials (the
+t^T [R^T w]_x t term vanishes): a batch of pairs is two matrix products per angle grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from anatomy import KneeGeometry, Ligament
+
+from .kinematics import KinematicsError, KneeMotion, Pose
+from .mechanism import LOAD_FORCE, DrawerLoad, element_wrenches, knee_network, load_wrenches
+from .statics import solve_davies
+
+GRAFT = "graft"
+REPLACED = "ACL"
+MODES = ("native", "reconstructed")
+
+
+class GraftError(ValueError):
+    pass
+
+
+def with_graft(knee: KneeGeometry, tibial_tibia, femoral_femur, length: float | None = None) -> KneeGeometry:
+    """The knee with its ACL replaced by a graft (length default: the ACL's, unused in native mode)."""
+    if REPLACED not in knee.element_names:
+        raise GraftError(f"knee '{knee.name}' has no element named '{REPLACED}' for the graft to replace")
+    acl = knee.element(REPLACED)
+    t = np.asarray(tibial_tibia, dtype=float)
+    f = np.asarray(femoral_femur, dtype=float)
+    if np.linalg.norm(f - t) < 1e-6 and length is None:
+        raise GraftError("graft insertions coincide")
+    graft = Ligament(GRAFT, f, t, acl.length if length is None else float(length))
+    ligs = tuple(graft if e.name == REPLACED else e for e in knee.ligaments)
+    return KneeGeometry(knee.name + "+graft", knee.side, knee.reference_flexion, ligs, knee.contacts,
+                        knee.source, knee.mirrored, knee.landmarks)
+
+
+def native_insertions(knee: KneeGeometry) -> tuple[np.ndarray, np.ndarray]:
+    acl = knee.element(REPLACED)
+    return acl.tibia.copy(), acl.femur.copy()
+
+
+def davies_forces(knee: KneeGeometry, poses, load: DrawerLoad) -> tuple[np.ndarray, np.ndarray]:
+    """Element forces (n, 5) and Mz (n,) by Davies' method at given poses."""
+    forces, moments = [], []
+    for pose in poses:
+        net = knee_network(knee, pose, load)
+        sol = solve_davies(net.network, {net.network.column(LOAD_FORCE): load.force})
+        forces.append(net.element_forces(sol.psi))
+        moments.append(sol.psi[net.network.column("Mz")])
+    return np.array(forces), np.array(moments)
+
+
+def graft_lengths(poses, tibial_tibia, femoral_femur) -> np.ndarray:
+    return np.array([np.linalg.norm(femoral_femur - pose.tibia2femur(tibial_tibia)) for pose in poses])
+
+
+@dataclass
+class GraftResult:
+    """Exact (per-pair) result of one graft on a flexion grid."""
+
+    mode: str
+    flexion: np.ndarray
+    poses: list[Pose]
+    element_names: tuple[str, ...]
+    forces: np.ndarray  # (n, 5), graft first where the ACL was
+    moment: np.ndarray
+    graft_length: np.ndarray  # (n,) [m]
+    fixation_length: float  # [m]
+
+    @property
+    def graft_force(self) -> np.ndarray:
+        return self.forces[:, self.element_names.index(GRAFT)]
+
+    @property
+    def length_change(self) -> np.ndarray:
+        return self.graft_length - self.fixation_length
+
+
+def solve_graft(knee: KneeGeometry, tibial_tibia, femoral_femur, flexion, mode: str = "native",
+                fixation: float = math.radians(30.0), load: DrawerLoad = DrawerLoad(),
+                intact: KneeMotion | None = None) -> GraftResult:
+    """The reference path: poses (intact or re-solved) and Davies statics for one graft."""
+    if mode not in MODES:
+        raise GraftError(f"mode must be one of {', '.join(MODES)} (got {mode!r})")
+    intact = intact or KneeMotion(knee)
+    t = np.asarray(tibial_tibia, dtype=float)
+    f = np.asarray(femoral_femur, dtype=float)
+    thetas = np.atleast_1d(np.asarray(flexion, dtype=float))
+    fix_pose = intact.pose(fixation)
+    l_fix = float(np.linalg.norm(f - fix_pose.tibia2femur(t)))
+    if mode == "native":
+        poses = intact.poses(thetas)
+        knee_g = with_graft(knee, t, f)
+    else:
+        knee_g = with_graft(knee, t, f, length=l_fix)
+        motion = KneeMotion(knee_g, start=(fixation, fix_pose.coordinates))
+        try:
+            poses = motion.poses(thetas)
+        except KinematicsError as exc:
+            raise GraftError(f"reconstructed knee: {exc}") from None
+    forces, moments = davies_forces(knee_g, poses, load)
+    return GraftResult(mode, thetas, poses, knee_g.element_names, forces, moments,
+                       graft_lengths(poses, t, f), l_fix)
+
+
+# -- batch native mode ---------------------------------------------------------------------------
+
+N_MONOMIALS = 17
+
+
+def pair_monomials(t: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(N, 17): 1, f (3), t (3), f_i t_j (9, row-major), |f|^2 + |t|^2."""
+    t = np.atleast_2d(t)
+    f = np.atleast_2d(f)
+    n = t.shape[0]
+    out = np.empty((n, N_MONOMIALS))
+    out[:, 0] = 1.0
+    out[:, 1:4] = f
+    out[:, 4:7] = t
+    out[:, 7:16] = (f[:, :, None] * t[:, None, :]).reshape(n, 9)
+    out[:, 16] = np.einsum("ij,ij->i", f, f) + np.einsum("ij,ij->i", t, t)
+    return out
+
+
+def distance_coefficients(r: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """|f - p - R t|^2 in the monomial basis."""
+    c = np.zeros(N_MONOMIALS)
+    c[0] = p @ p
+    c[1:4] = -2.0 * p
+    c[4:7] = 2.0 * r.T @ p
+    c[7:16] = -2.0 * r.reshape(9)
+    c[16] = 1.0
+    return c
+
+
+def numerator_coefficients(r: np.ndarray, p: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """(f - p - R t) . (v0 + w x (p + R t)) in the monomial basis."""
+    w, v0 = twist[:3], twist[3:]
+    a = v0 + np.cross(w, p)
+    wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    b = wx @ r
+    c = np.zeros(N_MONOMIALS)
+    c[0] = -p @ a
+    c[1:4] = a
+    c[4:7] = -b.T @ p - r.T @ a
+    c[7:16] = b.reshape(9)
+    return c
+
+
+def reciprocal_twist(knee: KneeGeometry, pose: Pose, load: DrawerLoad, skip: str = REPLACED) -> np.ndarray:
+    """Twist reciprocal to every element but ``skip`` and to Mz (the 1-d null space)."""
+    w_e = element_wrenches(knee, pose)
+    keep = [i for i, n in enumerate(knee.element_names) if n != skip]
+    _, w_m = load_wrenches(pose, load)
+    a = np.column_stack([w_e[:, keep], w_m]).T  # (5, 6)
+    _, s, vt = np.linalg.svd(a)
+    return vt[-1]
+
+
+class NativeBatch:
+    """Graft force and length of many insertion pairs on the intact poses, by reciprocity."""
+
+    def __init__(self, knee: KneeGeometry, poses, load: DrawerLoad = DrawerLoad(), fixation_pose: Pose | None = None):
+        self.flexion = np.array([p.flexion for p in poses])
+        self.load = load
+        num, dsq, scale = [], [], []
+        for pose in poses:
+            w = reciprocal_twist(knee, pose, load)
+            w_f, _ = load_wrenches(pose, load)
+            num.append(numerator_coefficients(pose.R, pose.p, w))
+            dsq.append(distance_coefficients(pose.R, pose.p))
+            scale.append(-load.force * (w_f @ w))
+        self.num = np.array(num).T  # (17, n)
+        self.dsq = np.array(dsq).T
+        self.scale = np.array(scale)
+        fix = fixation_pose if fixation_pose is not None else poses[0]
+        self.dsq_fix = distance_coefficients(fix.R, fix.p)
+
+    CHUNK = 16384  # pairs per block: keeps the temporaries in cache
+
+    def evaluate(self, t: np.ndarray, f: np.ndarray):
+        """(graft force (N, n) [N], graft length (N, n) [m], fixation length (N,) [m])."""
+        m = pair_monomials(t, f)
+        length = np.sqrt(np.maximum(m @ self.dsq, 0.0))
+        force = self.scale * length / (m @ self.num)
+        return force, length, np.sqrt(np.maximum(m @ self.dsq_fix, 0.0))
+
+    def graft_force(self, t, f) -> np.ndarray:
+        """Graft force (N, n) [N] of N pairs, in cache-sized blocks."""
+        t = np.atleast_2d(t)
+        f = np.atleast_2d(f)
+        n = self.flexion.size
+        coef = np.hstack([self.dsq, self.num])
+        out = np.empty((t.shape[0], n))
+        for i in range(0, t.shape[0], self.CHUNK):
+            x = pair_monomials(t[i:i + self.CHUNK], f[i:i + self.CHUNK]) @ coef
+            block = out[i:i + self.CHUNK]
+            np.sqrt(np.maximum(x[:, :n], 0.0), out=block)
+            block *= self.scale
+            block /= x[:, n:]
+        return out

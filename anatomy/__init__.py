@@ -1,7 +1,7 @@
 """Knee data and frozen geometry types (numpy only; never imports ``planner``)."""
 
-from .geometry import Contact, Element, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
+from .geometry import Contact, Element, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
 from .io import KneeDataError, bundled_knees, load_knee, parse_knee
 
-__all__ = ["Contact", "Element", "KneeGeometry", "Ligament", "SphereOnPlane", "SphereOnSphere",
+__all__ = ["Contact", "Element", "Footprint", "KneeGeometry", "Ligament", "SphereOnPlane", "SphereOnSphere",
            "KneeDataError", "bundled_knees", "load_knee", "parse_knee"]

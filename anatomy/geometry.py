@@ -82,6 +82,29 @@ class SphereOnSphere:
         return self.tibial_radius - self.radius
 
 
+@dataclass(frozen=True)
+class Footprint:
+    """A native insertion area: an ellipse in the plane through ``centre`` with normal ``normal``.
+
+    ``frame`` is "tibia" or "femur"; ``axis_long`` is the in-plane direction of the long semi-axis.
+    """
+
+    name: str
+    frame: str
+    centre: np.ndarray
+    axis_long: np.ndarray  # unit, in the plane
+    normal: np.ndarray  # unit
+    semi_axes: tuple[float, float]  # (long, short) [m]
+
+    def __post_init__(self):
+        for key in ("centre", "axis_long", "normal"):
+            object.__setattr__(self, key, _frozen(getattr(self, key)))
+
+    @property
+    def area(self) -> float:
+        return float(np.pi * self.semi_axes[0] * self.semi_axes[1])
+
+
 Contact = Union[SphereOnPlane, SphereOnSphere]
 Element = Union[Ligament, SphereOnPlane, SphereOnSphere]
 
@@ -102,7 +125,8 @@ class KneeGeometry:
     contacts: tuple[Contact, ...]
     source: str = ""
     mirrored: bool = False
-    landmarks: dict = field(default_factory=dict)  # optional named points [m]
+    landmarks: dict = field(default_factory=dict)  # optional named points [m], key ends in _femur/_tibia
+    footprints: dict = field(default_factory=dict)  # optional native footprints: "tibial", "femoral"
 
     @property
     def elements(self) -> tuple[Element, ...]:
@@ -132,4 +156,4 @@ class KneeGeometry:
         ligs = tuple(element if e.name == element.name else e for e in self.ligaments)
         cons = tuple(element if e.name == element.name else e for e in self.contacts)
         return KneeGeometry(self.name, self.side, self.reference_flexion, ligs, cons,
-                            self.source, self.mirrored, self.landmarks)
+                            self.source, self.mirrored, self.landmarks, self.footprints)

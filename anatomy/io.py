@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
+from .geometry import Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
 
 SCHEMA = "knee/1"
 LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -111,7 +111,9 @@ def _mirror(v):
 
 
 TOP_KEYS = {"schema", "name", "side", "length_unit", "reference_flexion_deg", "ligament",
-            "contact", "landmarks", "source"}
+            "contact", "landmarks", "footprint", "source"}
+FOOTPRINT_KEYS = {"centre", "axis_long", "normal", "semi_axes"}
+FOOTPRINT_FRAMES = {"tibial": "tibia", "femoral": "femur"}
 LIGAMENT_KEYS = {"name", "femur", "tibia", "length"}
 PLANE_KEYS = {"name", "kind", "sphere_centre_femur", "plane_point_tibia", "plane_normal_tibia",
               "radius"}
@@ -235,9 +237,38 @@ def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
     if not isinstance(raw_marks, dict):
         raise KneeDataError(f"{where}: 'landmarks' must be a table")
     for key in raw_marks:
+        if not (key.endswith("_femur") or key.endswith("_tibia")):
+            raise KneeDataError(f"{where}: landmark '{key}' must name its frame (end in _femur or _tibia)")
         landmarks[key] = mvec(raw_marks, key, f"{where}: landmarks")
         landmarks[key].setflags(write=False)
+
+    footprints = {}
+    raw_fp = data.get("footprint", {})
+    if not isinstance(raw_fp, dict):
+        raise KneeDataError(f"{where}: 'footprint' must be a table of [footprint.tibial] / [footprint.femoral]")
+    for key, table in raw_fp.items():
+        loc = f"{where}: footprint.{key}"
+        if key not in FOOTPRINT_FRAMES or not isinstance(table, dict):
+            raise KneeDataError(f"{loc}: unknown footprint (allowed: tibial, femoral)")
+        _check_keys(table, FOOTPRINT_KEYS, loc)
+        centre = mvec(table, "centre", loc)
+        axis = _vector(table, "axis_long", loc, 1.0)
+        normal = _vector(table, "normal", loc, 1.0)
+        if mirror:
+            axis, normal = _mirror(axis), _mirror(normal)
+        if np.linalg.norm(axis) < 1e-12 or np.linalg.norm(normal) < 1e-12:
+            raise KneeDataError(f"{loc}: 'axis_long' and 'normal' must be non-zero")
+        normal = normal / np.linalg.norm(normal)
+        axis = axis - (axis @ normal) * normal
+        if np.linalg.norm(axis) < 1e-9:
+            raise KneeDataError(f"{loc}: 'axis_long' is parallel to 'normal'")
+        semi = table.get("semi_axes")
+        if (not isinstance(semi, list) or len(semi) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in semi)):
+            raise KneeDataError(f"{loc}: field 'semi_axes' must be two positive numbers (long, short)")
+        footprints[key] = Footprint(key, FOOTPRINT_FRAMES[key], centre, axis / np.linalg.norm(axis), normal,
+                                    (float(semi[0]) * scale, float(semi[1]) * scale))
     source = data.get("source", "")
     if not isinstance(source, str):
         raise KneeDataError(f"{where}: field 'source' must be a string")
-    return KneeGeometry(name, side, ref, tuple(ligaments), tuple(contacts), source, mirror, landmarks)
+    return KneeGeometry(name, side, ref, tuple(ligaments), tuple(contacts), source, mirror, landmarks, footprints)

@@ -22,7 +22,7 @@ t^T [R^T w]_x t term vanishes): a batch of pairs is two matrix products per angl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,8 +52,7 @@ def with_graft(knee: KneeGeometry, tibial_tibia, femoral_femur, length: float | 
         raise GraftError("graft insertions coincide")
     graft = Ligament(GRAFT, f, t, acl.length if length is None else float(length))
     ligs = tuple(graft if e.name == REPLACED else e for e in knee.ligaments)
-    return KneeGeometry(knee.name + "+graft", knee.side, knee.reference_flexion, ligs, knee.contacts,
-                        knee.source, knee.mirrored, knee.landmarks)
+    return replace(knee, name=knee.name + "+graft", ligaments=ligs)
 
 
 def native_insertions(knee: KneeGeometry) -> tuple[np.ndarray, np.ndarray]:

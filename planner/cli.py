@@ -25,7 +25,14 @@ class UsageError(ValueError):
     """A bad command-line value."""
 
 
-USER_ERRORS = (KneeDataError, KinematicsError, StaticsError, UsageError, OSError)
+def _user_errors():
+    from .case import CaseError
+    from .graft import GraftError
+    from .optimise import PlanError
+    from .regions import RegionError
+
+    return (KneeDataError, KinematicsError, StaticsError, UsageError, OSError, CaseError, GraftError, PlanError,
+            RegionError)
 
 
 def parse_flexion(spec: str) -> np.ndarray:
@@ -139,7 +146,7 @@ def main(argv=None) -> int:
         warnings.simplefilter("always")
         try:
             status = args.func(args)
-        except USER_ERRORS as exc:
+        except _user_errors() as exc:
             _flush_warnings(caught)
             message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             print(f"aclplan: error: {message}", file=sys.stderr)

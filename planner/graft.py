@@ -199,6 +199,20 @@ class NativeBatch:
 
     CHUNK = 16384  # pairs per block: keeps the temporaries in cache
 
+    def casadi_function(self):
+        """The same closed form as a casadi.Function (tibial_insertion_tibia, femoral_insertion_femur)
+        -> (graft_force[1xn], graft_length[1xn]): cheap exact derivatives for the optimiser."""
+        import casadi as ca
+
+        t = ca.SX.sym("tibial_insertion_tibia", 3)
+        f = ca.SX.sym("femoral_insertion_femur", 3)
+        ft = ca.mtimes(f, t.T)
+        mono = ca.vertcat(1, f, t, ca.reshape(ft.T, 9, 1), ca.dot(f, f) + ca.dot(t, t)).T  # 1 x 17, row-major f_i t_j
+        length = ca.sqrt(ca.mtimes(mono, ca.DM(self.dsq)))
+        force = ca.DM(self.scale[None, :]) * length / ca.mtimes(mono, ca.DM(self.num))
+        return ca.Function("native_graft_force", [t, f], [force, length],
+                           ["tibial_insertion_tibia", "femoral_insertion_femur"], ["graft_force", "graft_length"])
+
     def evaluate(self, t: np.ndarray, f: np.ndarray):
         """(graft force (N, n) [N], graft length (N, n) [m], fixation length (N,) [m])."""
         m = pair_monomials(t, f)

@@ -236,6 +236,7 @@ class Piece:
     base: Shape
     normals: np.ndarray  # (m, 2)
     offsets: np.ndarray  # (m,)
+    exact: np.ndarray = None  # (m,) bool: the cut is "outside a side of a polygon exclusion" (an exact, sufficient constraint)
 
     def contains(self, uv, tol=1e-12):
         inside = self.base.contains(uv, tol)
@@ -357,9 +358,10 @@ class Region:
     def pieces(self) -> list[Piece]:
         if self._pieces is not None:
             return self._pieces
-        pieces = [Piece(self.base, np.zeros((0, 2)), np.zeros(0))]
+        pieces = [Piece(self.base, np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool))]
         for ex in self.exclusions:
-            poly = ex if isinstance(ex, Polygon) else ex.circumscribed(self.pieces_per_ellipse)
+            exact = isinstance(ex, Polygon)
+            poly = ex if exact else ex.circumscribed(self.pieces_per_ellipse)
             n, c = poly.halfplanes
             new = []
             for piece in pieces:
@@ -367,7 +369,8 @@ class Region:
                     # outside side i, inside sides j < i: a disjoint exact split of piece minus poly
                     normals = np.vstack([piece.normals, -n[i:i + 1], n[:i]])
                     offsets = np.concatenate([piece.offsets, -c[i:i + 1], c[:i]])
-                    cand = Piece(piece.base, normals, offsets)
+                    flags = np.concatenate([piece.exact, [exact], np.zeros(i, dtype=bool)])
+                    cand = Piece(piece.base, normals, offsets, flags)
                     if _nonempty(cand):
                         new.append(cand)
             pieces = new

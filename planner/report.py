@@ -28,8 +28,17 @@ def csv_text(header: list[str], rows: list[list]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"cannot write {type(obj).__name__} to JSON")
+
+
 def json_text(doc: dict) -> str:
-    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    """JSON with NaN/inf refused: every number written is a real number."""
+    return json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n"
 
 
 def figure_png(fig) -> bytes:

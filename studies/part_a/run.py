@@ -14,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from anatomy import load_knee
+from anatomy import Ligament, load_knee
 from planner import report
+from planner.convex import MinimumEnergyStatics
+from planner.kinematics import KneeMotion
 from planner.mechanism import DrawerLoad
 from planner.simulate import simulate
 
@@ -28,6 +30,34 @@ def load_experiment(name: str = "sakane1997_anterior_drawer.toml") -> dict:
     return {k: (np.array(v) if isinstance(v, list) else v) for k, v in data.items()}
 
 
+def bundle_elements(knee, bundles: dict):
+    """The knee's elements with the ACL split into AM and PL fibres (offsets in the footprint planes)."""
+    acl = knee.element("ACL")
+    fp_t, fp_f = knee.footprints["tibial"], knee.footprints["femoral"]
+    v_t, v_f = np.cross(fp_t.normal, fp_t.axis_long), np.cross(fp_f.normal, fp_f.axis_long)
+    off = {k: np.array(v) * 1e-3 for k, v in bundles["offsets_mm"].items()}
+
+    def fibre(name, key):
+        t = acl.tibia + off[f"{key}_tibial"][0] * fp_t.axis_long + off[f"{key}_tibial"][1] * v_t
+        f = acl.femur + off[f"{key}_femoral"][0] * fp_f.axis_long + off[f"{key}_femoral"][1] * v_f
+        return Ligament(name, f, t, float(np.linalg.norm(f - t)))
+
+    return (fibre("AM", "am"), fibre("PL", "pl")) + tuple(e for e in knee.elements if e.name != "ACL")
+
+
+def bundle_split(knee, motion, flexion_deg, bundles, load):
+    """Minimum-energy AM/PL forces at the intact poses: with sign constraints, and without."""
+    elements = bundle_elements(knee, bundles)
+    k = {e.name: bundles["stiffness"]["ligament" if isinstance(e, Ligament) else "contact"] for e in elements}
+    poses = motion.poses(np.radians(flexion_deg))
+    out = {}
+    for signs in (True, False):
+        solver = MinimumEnergyStatics(knee, elements, k, load, pose=poses[0], sign_constraints=signs)
+        out["signed" if signs else "unconstrained"] = [solver.solve(p) for p in poses]
+    out["n_primary"] = out["signed"][0].n_primary
+    return out
+
+
 def band_error(model, low, high):
     """Signed distance of the model from the band: 0 inside, + above, - below [N]."""
     return np.where(model > high, model - high, np.where(model < low, model - low, 0.0))
@@ -37,6 +67,7 @@ def run(config: dict | None = None) -> dict:
     cfg = tomllib.loads((HERE / "config.toml").read_text())
     cfg.update(config or {})
     exp = load_experiment(cfg["experiment"])
+    bundles = tomllib.loads((HERE / cfg.get("bundles", "bundles.toml")).read_text())
     start, stop, step = cfg["flexion_deg"]
     grid = np.arange(start, stop + 1e-9, step)
     load = DrawerLoad(force=float(cfg["load_N"]))
@@ -48,13 +79,15 @@ def run(config: dict | None = None) -> dict:
         at_exp = simulate(knee, np.radians(exp["flexion_deg"]), load)
         acl = at_exp.force("ACL")
         err = band_error(acl, exp["acl_band_low_N"], exp["acl_band_high_N"])
-        results["knees"][name] = {"sim": sim, "acl_at_experiment": acl, "band_error": err}
+        split = bundle_split(knee, KneeMotion(knee), exp["flexion_deg"], bundles, load)
+        results["knees"][name] = {"sim": sim, "acl_at_experiment": acl, "band_error": err, "bundles": split}
         header, rows = report.simulation_rows(sim)
         files[f"forces_{name}.csv"] = report.csv_text(header, rows)
         files[f"forces_{name}.png"] = report.simulation_plot(sim)
     files["acl_vs_experiment.csv"] = _comparison_csv(results)
     files["acl_vs_experiment.png"] = _comparison_plot(results, grid)
-    results["table"] = comparison_table(results)
+    files["bundles_vs_experiment.csv"] = report.csv_text(*_bundle_rows(results))
+    results["table"] = comparison_table(results) + "\n\n" + bundle_table(results)
     results["files"] = files
     if cfg.get("out"):
         results["written"] = report.write_outputs(cfg["out"], files)
@@ -91,6 +124,36 @@ def comparison_table(results) -> str:
                      f"largest miss {e[np.argmax(np.abs(e))]:+.1f} N; RMS miss {np.sqrt(np.mean(e ** 2)):.1f} N")
         fl = sorted({n for i in range(len(r['sim'].flexion)) for n in r["sim"].nonphysical(i)})
         lines.append(f"{name}: elements in a non-physical state somewhere on the grid: {', '.join(fl) or 'none'}")
+    return "\n".join(lines)
+
+
+def _bundle_rows(results):
+    exp = results["experiment"]
+    header = ["flexion_deg", "AM_exp_N", "PL_exp_N"]
+    for name in results["knees"]:
+        header += [f"{name}_AM_N", f"{name}_PL_N", f"{name}_status", f"{name}_AM_unconstrained_N", f"{name}_PL_unconstrained_N"]
+    rows = []
+    for i, deg in enumerate(exp["flexion_deg"]):
+        row = [deg, exp["am_bundle_N"][i], exp["pl_bundle_N"][i]]
+        for name, r in results["knees"].items():
+            sgn, unc = r["bundles"]["signed"][i], r["bundles"]["unconstrained"][i]
+            if sgn.feasible:
+                row += [sgn.forces[0], sgn.forces[1], "feasible"]
+            else:
+                row += ["-", "-", sgn.status]
+            row += [unc.forces[0], unc.forces[1]] if unc.feasible else ["-", "-"]
+        rows.append(row)
+    return header, rows
+
+
+def bundle_table(results) -> str:
+    header, rows = _bundle_rows(results)
+    n_p = {name: r["bundles"]["n_primary"] for name, r in results["knees"].items()}
+    lines = ["AM/PL split by minimum elastic energy (cvxpy + Clarabel), ACL as two assumed bundles "
+             f"(studies/part_a/bundles.toml); primary variables left by Davies' method: {n_p}",
+             "signed: ligaments in tension and contacts in compression imposed ('infeasible' = the rigid model "
+             "cannot carry the load with those signs); unconstrained: signs free", "",
+             report.format_table(header, rows)]
     return "\n".join(lines)
 
 

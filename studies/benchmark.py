@@ -118,12 +118,9 @@ def main(argv=None) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         bench_model(figures)
-        try:
-            from . import benchmark_plan
-        except ImportError:  # pragma: no cover
-            benchmark_plan = None
-        if benchmark_plan is not None:
-            benchmark_plan.bench(figures, quick=args.quick)
+        from . import benchmark_plan
+
+        benchmark_plan.bench(figures, quick=args.quick)
     if args.json:
         print(json.dumps(figures, indent=2))
     return 0

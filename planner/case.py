@@ -175,6 +175,12 @@ def parse_region(table, where, knee: KneeGeometry, which: str) -> Region:
     return region
 
 
+def _default_robust_samples(mode: str, samples) -> int:
+    """Native mode: the placement-error disc itself (the robust plan is then never worse on the
+    reported figure); reconstructed mode: 3 points per bone, as each costs a rootfinder chain."""
+    return samples if mode == "native" and isinstance(samples, int) else 3
+
+
 def load_case(path: str | Path | None = None) -> Case:
     path = demo_case_path() if path is None else Path(path)
     try:
@@ -247,7 +253,7 @@ def load_case(path: str | Path | None = None) -> Case:
     radius = _num(pe, "radius_mm", loc, 2.0, positive=True) * MM
     samples = pe.get("samples", 24)
     robust = pe.get("robust", True)
-    robust_samples = pe.get("robust_samples", 6 if mode == "native" else 3)
+    robust_samples = pe.get("robust_samples", _default_robust_samples(mode, samples))
     for key, v in (("samples", samples), ("robust_samples", robust_samples)):
         if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= 400:
             raise CaseError(f"{loc}: field '{key}' must be an integer from 1 to 400")
@@ -299,5 +305,5 @@ def load_case(path: str | Path | None = None) -> Case:
 
 def with_mode(case: Case, mode: str) -> Case:
     prob = case.problem
-    rs = prob.robust_samples if mode == prob.mode else (6 if mode == "native" else 3)
+    rs = prob.robust_samples if mode == prob.mode else _default_robust_samples(mode, prob.placement_samples)
     return replace(case, problem=replace(prob, mode=mode, robust_samples=rs))

@@ -60,7 +60,7 @@ class PlanProblem:
     placement_radius: float = 2e-3
     placement_samples: int = 24  # points per bone in the error disc
     robust: bool = True
-    robust_samples: int = 6  # points per bone in the robust objective's disc
+    robust_samples: int = 24  # points per bone in the robust objective's disc (same disc as the placement error)
     seed: int = 0
     screening_points: int = 48  # grid points per region
     max_starts: int = 64
@@ -137,25 +137,22 @@ class PlanModel:
 
     # -- CasADi expressions ----------------------------------------------------------------
     def force_expressions(self, t, f):
-        """Graft force and length (1 x n MX) of symbolic insertions (exact derivatives)."""
-        fns = self.functions
-        th = self.flexion[None, :]
+        """Graft force and length (n x K MX) of K symbolic insertion pairs (columns of t, f: 3 x K),
+        with exact derivatives; one mapped Function call for all K."""
+        k = t.shape[1]
+        n = len(self.flexion)
         if self.problem.mode == "native":
             # the intact poses are fixed: the reciprocity closed form (tested equal to the
-            # statics Function and to Davies) with exact derivatives
+            # statics Function and to Davies)
             if self._native_fn is None:
                 self._native_fn = self.batch.casadi_function()
-            out = self._native_fn(tibial_insertion_tibia=t, femoral_insertion_femur=f)
-            return out["graft_force"], out["graft_length"]
-        guess = np.array([p.coordinates for p in self.poses]).T
-        out = fns.kinetostatic(tibial_insertion_tibia=t, femoral_insertion_femur=f, geometry=self.geometry,
-                               flexion=th, fixation=self.problem.fixation, load=self.load_vec,
-                               pose_guess=guess, fixation_guess=self.fix_pose.coordinates)
-        return out["graft_force"], out["graft_length"]
-
-    def fixation_length_expression(self, t, f):
-        p = self.fix_pose
-        return ca.norm_2(f - p.p - ca.mtimes(ca.DM(p.R), t))
+            force, length = self._native_fn.map(k)(t, f)
+        else:
+            guess = np.array([p.coordinates for p in self.poses]).T
+            force, _, _, length, _ = self.functions.kinetostatic.map(k)(
+                t, f, self.geometry, self.flexion[None, :], self.problem.fixation, self.load_vec, guess,
+                self.fix_pose.coordinates)
+        return ca.reshape(force, n, k), ca.reshape(length, n, k)
 
 
 @dataclass
@@ -227,42 +224,47 @@ class _NLP:
         ref = ca.DM(model.reference[None, :])
         spec = prob.objective
         offsets = [(np.zeros(2), np.zeros(2))] if offsets is None else offsets
-        js, g = [], []
-        z = ca.MX.sym("z") if spec.kind == "minimax" else None
-        for d_t, d_f in offsets:
-            t = ca.DM(pt.origin) + (uv_t[0] + d_t[0]) * ca.DM(pt.e_u) + (uv_t[1] + d_t[1]) * ca.DM(pt.e_v)
-            f = ca.DM(pf.origin) + (uv_f[0] + d_f[0]) * ca.DM(pf.e_u) + (uv_f[1] + d_f[1]) * ca.DM(pf.e_v)
-            force, length = model.force_expressions(t, f)
-            if spec.kind == "minimax":
-                scale = float(np.max(w * np.abs(model.reference)))
-                dev = ca.DM(w[None, :]) * (force - ref) / scale
-                g += [dev.T - z, -dev.T - z]
-                j = 0
-            else:
-                j = ca.sum2(ca.DM(w[None, :]) * (force - ref) ** 2) / float(np.sum(w * model.reference ** 2))
-            if spec.isometry_weight and prob.mode == "native":
-                lfix = model.fixation_length_expression(t, f)
-                j = j + spec.isometry_weight * ca.sum2(ca.DM(w[None, :]) * ((length - lfix) / lfix) ** 2) / float(np.sum(w))
-            if spec.tension_only:
-                g.append(-force.T)
-            js.append(j)
-        obj = sum(js[1:], js[0]) / len(js)
+        d_t = np.array([o[0] for o in offsets]).T  # 2 x K
+        d_f = np.array([o[1] for o in offsets]).T
+        k = d_t.shape[1]
+        one = np.ones((1, k))
+        t = ca.mtimes(ca.DM(pt.origin[:, None]), one) + ca.mtimes(ca.DM(np.column_stack([pt.e_u, pt.e_v])),
+                                                                    ca.mtimes(uv_t, one) + ca.DM(d_t))
+        f = ca.mtimes(ca.DM(pf.origin[:, None]), one) + ca.mtimes(ca.DM(np.column_stack([pf.e_u, pf.e_v])),
+                                                                    ca.mtimes(uv_f, one) + ca.DM(d_f))
+        force, length = model.force_expressions(t, f)  # n x K
+        w_col = ca.DM(w[:, None])
+        ref = ca.mtimes(ca.DM(model.reference[:, None]), one)
+        g = []
+        z = ca.MX.sym("z", k) if spec.kind == "minimax" else None
+        if spec.kind == "minimax":
+            scale = float(np.max(w * np.abs(model.reference)))
+            dev = ca.mtimes(ca.diag(w_col), force - ref) / scale  # n x K
+            zz = ca.mtimes(np.ones((len(w), 1)), z.T)
+            g += [ca.vec(dev - zz), ca.vec(-dev - zz)]
+            obj = ca.sum1(z) / k
+        else:
+            obj = ca.sum1(ca.sum2(ca.mtimes(ca.diag(w_col), (force - ref) ** 2))) / (float(np.sum(w * model.reference ** 2)) * k)
+        if spec.isometry_weight and prob.mode == "native":
+            p_fix = model.fix_pose
+            d_fix = f - ca.mtimes(ca.DM(p_fix.p[:, None]), one) - ca.mtimes(ca.DM(p_fix.R), t)
+            lfix = ca.sqrt(ca.sum1(d_fix ** 2))  # 1 x K
+            rel = (length - ca.mtimes(np.ones((len(w), 1)), lfix)) / ca.mtimes(np.ones((len(w), 1)), lfix)
+            obj = obj + spec.isometry_weight * ca.sum1(ca.sum2(ca.mtimes(ca.diag(w_col), rel ** 2))) / (float(np.sum(w)) * k)
+        if spec.tension_only:
+            g.append(-ca.vec(force))
         g += _region_constraints(prob.tibial_region, uv_t, piece_t)
         g += _region_constraints(prob.femoral_region, uv_f, piece_f)
-        if z is not None:
-            obj = obj + z
-            x_all = ca.vertcat(x, z)
-        else:
-            x_all = x
+        x_all = x if z is None else ca.vertcat(x, z)
         g = ca.vertcat(*g)
-        self.has_z = z is not None
+        self.n_z = 0 if z is None else k
         self.n_g = g.shape[0]
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                 "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-8}
         self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": g}, opts)
 
     def solve(self, x0_mm):
-        x0 = list(x0_mm) + ([1.0] if self.has_z else [])
+        x0 = list(x0_mm) + [1.0] * self.n_z
         sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0)
         stats = self.solver.stats()
         x = np.array(sol["x"]).ravel()[:4]

@@ -18,7 +18,16 @@ def test_experiment_band_is_derived_from_bundles():
 def test_part_a_smoke(tmp_path):
     res = run({"knees": ["sancisi2017"], "flexion_deg": [0.0, 90.0, 30.0], "out": str(tmp_path)})
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["acl_vs_experiment.csv", "acl_vs_experiment.png", "forces_sancisi2017.csv", "forces_sancisi2017.png"]
+    assert names == ["acl_vs_experiment.csv", "acl_vs_experiment.png", "bundles_vs_experiment.csv",
+                     "forces_sancisi2017.csv", "forces_sancisi2017.png"]
     r = res["knees"]["sancisi2017"]
     assert r["acl_at_experiment"].shape == (5,)
     assert "sancisi2017" in res["table"]
+    split = r["bundles"]
+    assert split["n_primary"] == 2  # two ACL bundles: one more primary variable than the rigid knee
+    for sol in split["unconstrained"]:
+        assert sol.feasible and sol.residual < 1e-8
+    for sol in split["signed"]:
+        assert sol.feasible == (sol.forces is not None)
+        if sol.feasible:
+            assert np.all(sol.forces > -1e-6)

@@ -86,20 +86,24 @@ class Ellipse:
         x = np.asarray(x, dtype=float)
         a, b = self.semi_axes
         p = self.local(x)
-        phis = np.linspace(0, 2 * math.pi, 64, endpoint=False)
+        n = 64
+        # an irrational phase keeps the symmetric critical points (phi = 0, pi/2, ...) off the nodes
+        phis = 0.1234567 + np.linspace(0, 2 * math.pi, n + 1)
 
-        def g(phi):  # derivative of half the squared distance
+        def g(phi):  # derivative of half the squared distance along the boundary
             return (a * np.cos(phi) - p[0]) * (-a * np.sin(phi)) + (b * np.sin(phi) - p[1]) * (b * np.cos(phi))
 
         vals = g(phis)
         out = []
-        for i in range(len(phis)):
-            lo, hi = phis[i], phis[i] + 2 * math.pi / 64
-            glo, ghi = vals[i], g(hi)
-            if glo < 0 <= ghi or glo == 0:
-                root = lo if glo == 0 else brentq(g, lo, hi, xtol=1e-15)
-                out.append(self.boundary(root))
-        return np.array(out).reshape(-1, 2)
+        for i in range(n):
+            glo, ghi = vals[i], vals[i + 1]
+            if glo == 0.0:
+                out.append(self.boundary(phis[i]))
+            elif glo < 0.0 < ghi:  # derivative from - to +: a local minimum of the distance
+                out.append(self.boundary(brentq(g, phis[i], phis[i + 1], xtol=1e-15)))
+        if not out:  # degenerate (x at the centre of a circle): every boundary point is critical
+            out.append(self.boundary(phis[:n]))
+        return np.vstack(out).reshape(-1, 2)
 
     def crossings_with_curve(self, curve_points_fn, span, n=512):
         """Parameters in span where a parametrised curve crosses this ellipse."""
@@ -328,19 +332,21 @@ class Region:
 
     # -- sampling --------------------------------------------------------------------------
     def grid(self, n_target: int) -> np.ndarray:
-        """A regular square grid of about n_target points inside the region (deterministic)."""
+        """A regular square grid of about n_target points inside the region (deterministic).
+
+        Empty when the region is (numerically) empty: at most 1000 grid lines per side are tried."""
         lo, hi = self.base.bounding_box()
-        area = max(self.area, 1e-12)
-        h = math.sqrt(area / n_target)
-        for _ in range(20):
+        span = hi - lo
+        h = math.sqrt(max(self.area, 0.05 * span[0] * span[1]) / n_target)
+        g = np.zeros((0, 2))
+        while True:
             us = np.arange(lo[0] + h / 2, hi[0], h)
             vs = np.arange(lo[1] + h / 2, hi[1], h)
             g = np.stack(np.meshgrid(us, vs, indexing="ij"), axis=-1).reshape(-1, 2)
             g = g[self.contains(g)]
-            if len(g) >= 0.8 * n_target or h < 1e-6:
+            if len(g) >= 0.8 * n_target or max(span) / h > 1000:
                 return g
             h *= 0.9
-        return g
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n points uniformly distributed in the region (rejection from the bounding box)."""

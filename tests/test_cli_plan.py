@@ -1,0 +1,90 @@
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from planner.case import demo_case_path
+
+
+@pytest.fixture(scope="module")
+def plan_doc():
+    r = run_cli("plan", "--json")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_plan_json_document(plan_doc):
+    d = plan_doc
+    for key in ("mode", "tibial_insertion_tibia_mm", "femoral_insertion_femur_mm", "flexion_deg", "graft_force_N",
+                "reference_force_N", "graft_length_change_mm", "deviation", "placement_error", "solver", "screening"):
+        assert key in d
+    assert d["mode"] == "native"
+    assert len(d["flexion_deg"]) == len(d["graft_force_N"]) == len(d["reference_force_N"]) == 19
+    s = d["solver"]
+    assert s["starts"] >= 36 and s["best"] is not None and s["spread"] >= 0
+    assert s["optimum_not_worse_than_screening"] and d["deviation"] <= s["best_screened"]
+    assert 1000 <= len(d["screening"]) <= 5000
+    assert "clinical" in d and 0 < d["clinical"]["tibial"]["ap_depth_percent_from_anterior"] < 100
+    # the deviation is what the two force curves say
+    f, ref = np.array(d["graft_force_N"]), np.array(d["reference_force_N"])
+    assert d["deviation"] == pytest.approx(np.sum((f - ref) ** 2) / np.sum(ref ** 2), rel=1e-9)
+    # with the intact ACL as the reference, the reference is the simulate command's ACL force
+    sim = json.loads(run_cli("simulate", "--json", "--flexion-deg", "0:90:5").stdout)
+    np.testing.assert_allclose(ref, sim["forces_N"]["ACL"], atol=1e-9)
+
+
+def test_screening_pairs_can_be_recomputed(plan_doc, feikes):
+    """Anyone can recompute the screened deviations: here with the per-pair Davies path."""
+    from planner.graft import solve_graft
+    from planner.kinematics import KneeMotion
+
+    motion = KneeMotion(feikes)
+    th = np.radians(plan_doc["flexion_deg"])
+    ref = np.array(plan_doc["reference_force_N"])
+    rows = plan_doc["screening"]
+    for k in np.linspace(0, len(rows) - 1, 4).astype(int):
+        row = rows[k]
+        g = solve_graft(feikes, np.array(row["tibial_mm"]) * 1e-3, np.array(row["femoral_mm"]) * 1e-3, th, intact=motion)
+        assert row["deviation"] == pytest.approx(np.sum((g.graft_force - ref) ** 2) / np.sum(ref ** 2), rel=1e-6)
+
+
+def test_plan_text_and_out(tmp_path):
+    out = tmp_path / "plan"
+    r = run_cli("plan", str(demo_case_path()), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "Recommended insertions" in r.stdout and "placement error" in r.stdout and "% AP depth" in r.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["forces.png", "plan.json", "plan_forces.csv", "regions.png", "screening.csv"]
+
+
+def test_reconstructed_mode_small_case(tmp_path):
+    text = demo_case_path().read_text().replace('flexion_deg = "0:90:5"', 'flexion_deg = "0:90:30"')
+    text += "\n[screening]\npoints_per_region = 16\nmax_starts = 2\n"
+    text = text.replace("robust = true", "robust = false")
+    case = tmp_path / "small.toml"
+    case.write_text(text)
+    r = run_cli("plan", str(case), "--mode", "reconstructed", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["mode"] == "reconstructed"
+    np.testing.assert_allclose(d["graft_length_change_mm"], 0.0, atol=1e-8)  # the graft is a constraint
+
+
+@pytest.mark.parametrize("text, match", [
+    ('schema = "aclplan-case/1"\n', "missing table [tibial_region]"),
+    ("not toml at all [", "malformed TOML"),
+])
+def test_bad_case_files(tmp_path, text, match):
+    case = tmp_path / "bad.toml"
+    case.write_text(text)
+    out = tmp_path / "out"
+    r = run_cli("plan", str(case), "--out", str(out))
+    assert r.returncode == 2
+    assert match in r.stderr and "Traceback" not in r.stderr
+    assert len([l for l in r.stderr.splitlines() if l.startswith("aclplan: error")]) == 1
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_missing_case_file(tmp_path):
+    r = run_cli("plan", str(tmp_path / "nope.toml"))
+    assert r.returncode == 2 and "no such case file" in r.stderr

@@ -31,3 +31,19 @@ def test_part_a_smoke(tmp_path):
         assert sol.feasible == (sol.forces is not None)
         if sol.feasible:
             assert np.all(sol.forces > -1e-6)
+
+
+def test_benchmark_quick_smoke():
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "studies.benchmark", "--quick", "--json"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    figures = json.loads(r.stdout[r.stdout.index("{"):])
+    for key in ("native_pairs_per_s", "reconstructed_pairs_per_s", "plan_s", "baseline_pairs_per_s"):
+        assert figures[key] > 0
+    # the fast paths compute the same forces as the baselines they are timed against
+    assert figures["native_vs_baseline_max_diff_N"] < 1e-8
+    assert figures["reconstructed_vs_baseline_max_diff_N"] < 1e-8

@@ -23,14 +23,13 @@ Functions returned by :func:`build` (named inputs and outputs, keyword calls rea
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from anatomy import KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
+from anatomy import KneeGeometry
 
 FIELDS = {
     "ligament": (("femur", 3), ("tibia", 3), ("length", 1)),

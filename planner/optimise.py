@@ -28,7 +28,7 @@ from .graft import REPLACED, NativeBatch, davies_forces, native_insertions, solv
 from .kinematics import KneeMotion
 from .mechanism import DrawerLoad
 from .reconstructed import ReconstructedBatch
-from .regions import Ellipse, Polygon, Region
+from .regions import Ellipse, Region
 
 MM = 1e-3
 

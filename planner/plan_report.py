@@ -109,7 +109,7 @@ def to_dict(case, result) -> dict:
 
 
 def text(case, result, doc) -> str:
-    prob, m = result.problem, result.model
+    prob = result.problem
     degs = doc["flexion_deg"]
     lines = [f"ACL graft plan: {case.name}",
              f"knee {prob.knee.name}, mode {prob.mode} ("

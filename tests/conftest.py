@@ -1,11 +1,9 @@
-import os
 import shutil
 import subprocess
 import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import anatomy

@@ -1,5 +1,3 @@
-import math
-import warnings
 
 import numpy as np
 import pytest

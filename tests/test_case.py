@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from anatomy import KneeDataError
 from planner.case import CaseError, demo_case_path, load_case
 
 DEMO = demo_case_path().read_text()
@@ -47,7 +48,7 @@ def test_demo_case_loads():
 ])
 def test_bad_cases_name_the_field(tmp_path, edit, match):
     p = write(tmp_path, edit(DEMO))
-    with pytest.raises(Exception, match=match) as info:
+    with pytest.raises((CaseError, KneeDataError), match=match) as info:
         load_case(p)
     assert "\n" not in str(info.value)
 

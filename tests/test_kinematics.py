@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, strategies as st
 from scipy.optimize import fsolve
 
 from planner.kinematics import (CLOSURE_TOL, KinematicsError, KneeMotion, angles_from_rotation, closure,

@@ -1,4 +1,3 @@
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -6,7 +5,7 @@ import pytest
 
 from planner.case import footprint_plane, load_case, native_footprint_shape
 from planner.graft import native_insertions, solve_graft
-from planner.optimise import ObjectiveSpec, PlanModel, PlanProblem, placement_error, solve_plan
+from planner.optimise import ObjectiveSpec, PlanProblem, placement_error, solve_plan
 from planner.regions import Ellipse, Region
 
 MM = 1e-3

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 import anatomy
 from conftest import sphere_on_sphere_knee
-from planner.kinematics import KneeMotion, Pose, newton_fixed_flexion, rotation
+from planner.kinematics import KneeMotion, Pose, rotation
 from planner.mechanism import DrawerLoad, Frame, knee_network, tibia_equilibrium
 from planner.simulate import simulate
 from planner.statics import LAMBDA, numerical_rank, solve_davies

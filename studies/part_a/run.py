@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tomllib
-from importlib import resources
 from pathlib import Path
 
 import numpy as np

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import report
 from .clinical import femoral_percent, has_landmarks, tibial_percent
-from .graft import native_insertions
+from .graft import native_insertions, solve_graft
 
 DISTINCT_MM = 0.05  # local optima closer than this (both bones) count as one
 
@@ -98,8 +98,6 @@ def to_dict(case, result) -> dict:
         }
     doc["candidates"] = []
     for cand in case.candidates:
-        from .graft import solve_graft
-
         res = solve_graft(knee, cand.tibial, cand.femoral, m.flexion, prob.mode, prob.fixation, prob.load, m.intact)
         doc["candidates"].append({
             "name": cand.name, "tibial_insertion_tibia_mm": _mm(cand.tibial), "femoral_insertion_femur_mm": _mm(cand.femoral),

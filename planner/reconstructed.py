@@ -55,15 +55,15 @@ class PoseCurve:
         s_nodes = self.to_s(nodes)
         xs = self._solve_many(s_nodes)
         # twist reciprocal to the four elements and Mz, its sign kept continuous from s = 0 out
+        node_poses = [self._pose(x) for x in xs]
         twists = {}
         w_intact = reciprocal_twist(knee, pose, load, skip)
         for i in np.argsort(np.abs(s_nodes)):
-            w = reciprocal_twist(knee, self._pose(xs[i]), load, skip)
+            w = reciprocal_twist(knee, node_poses[i], load, skip)
             ref = twists[min(twists, key=lambda j: abs(s_nodes[j] - s_nodes[i]))] if twists else w_intact
             twists[i] = w if w @ ref > 0 else -w
         d_rows, n_rows, c_rows = [], [], []
-        for i, x in enumerate(xs):
-            pose_i = self._pose(x)
+        for i, pose_i in enumerate(node_poses):
             w = twists[i]
             w_f, _ = load_wrenches(pose_i, load)
             d_rows.append(distance_coefficients(pose_i.R, pose_i.p))

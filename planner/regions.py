@@ -24,7 +24,8 @@ Exact operations:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import brentq
@@ -257,7 +258,6 @@ class Region:
     base: Shape
     exclusions: tuple = ()
     pieces_per_ellipse: int = 6
-    _pieces: list = field(default=None, compare=False, repr=False)
 
     def contains(self, uv, tol=1e-12):
         uv = np.asarray(uv, dtype=float)
@@ -362,8 +362,10 @@ class Region:
 
     # -- convex pieces ---------------------------------------------------------------------
     def pieces(self) -> list[Piece]:
-        if self._pieces is not None:
-            return self._pieces
+        return self._convex_pieces
+
+    @cached_property
+    def _convex_pieces(self) -> list[Piece]:
         pieces = [Piece(self.base, np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool))]
         for ex in self.exclusions:
             exact = isinstance(ex, Polygon)
@@ -380,7 +382,6 @@ class Region:
                     if _nonempty(cand):
                         new.append(cand)
             pieces = new
-        object.__setattr__(self, "_pieces", pieces)
         return pieces
 
 

@@ -17,6 +17,7 @@ redundant rows, one per idle freedom).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.linalg
@@ -47,6 +48,14 @@ class Coupling:
     def freedom_twists(self) -> np.ndarray:
         """(6, 6 - c) unit twists of the relative motions the coupling allows (reciprocal to its wrenches)."""
         return scipy.linalg.null_space(self.wrenches.T)
+
+
+@lru_cache(maxsize=64)
+def _cutset(graph: CouplingGraph, tree) -> np.ndarray:
+    """Cut-set matrix of a graph, computed once per topology (read-only)."""
+    q = graph.cutset_matrix(tree)
+    q.setflags(write=False)
+    return q
 
 
 def numerical_rank(a: np.ndarray) -> tuple[int, np.ndarray]:
@@ -90,7 +99,7 @@ class CouplingNetwork:
 
     def unit_action_matrix(self, tree=None) -> np.ndarray:
         """A_N (lambda k x C) from the fundamental cut-set matrix of a spanning tree."""
-        q = self.graph.cutset_matrix(tree)
+        q = _cutset(self.graph, None if tree is None else tuple(tree))
         q_a, _ = expand_to_actions(q, self.action_counts)
         wrenches = np.hstack([c.wrenches for c in self.couplings])  # (6, C)
         # block (i, j) = Q_A[i, j] * $_j
@@ -133,20 +142,20 @@ class DaviesSolution:
     null_space: np.ndarray  # (C, C - rank): A_N null space basis
 
 
-def choose_primaries(a_n: np.ndarray, preferred=()) -> list[int]:
+def choose_primaries(a_n: np.ndarray, preferred=(), rank: int | None = None) -> list[int]:
     """Primary variables: the preferred columns first, then the columns column-pivoted QR leaves out."""
-    rank, _ = numerical_rank(a_n)
+    rank = numerical_rank(a_n)[0] if rank is None else rank
     n_primary = a_n.shape[1] - rank
     chosen = list(preferred)
     if len(chosen) > n_primary:
         raise StaticsError(f"{len(chosen)} primary variables given but the network admits {n_primary}")
     rest = [j for j in range(a_n.shape[1]) if j not in chosen]
-    if numerical_rank(a_n[:, rest])[0] < rank:
+    # pivot order puts the most independent columns first; the tail becomes primary
+    _, r, piv = scipy.linalg.qr(a_n[:, rest], pivoting=True, mode="economic")
+    diag = np.abs(np.diag(r))
+    if rank and (len(diag) < rank or diag[rank - 1] <= RANK_RTOL * diag[0]):
         raise StaticsError("the chosen primary variables are not independent: the secondary ones are not determined")
-    if len(chosen) < n_primary:
-        # pivot order puts the most independent columns first; the tail becomes primary
-        _, _, piv = scipy.linalg.qr(a_n[:, rest], pivoting=True, mode="economic")
-        chosen += sorted(rest[j] for j in piv[rank:])
+    chosen += sorted(rest[j] for j in piv[rank:])
     return chosen
 
 
@@ -160,8 +169,9 @@ def solve_davies(network: CouplingNetwork, primary_values: dict[int, float], tre
     """
     a_n = network.unit_action_matrix(tree) if a_n is None else a_n
     rows, cols = a_n.shape
-    rank, _ = numerical_rank(a_n)
-    primary = choose_primaries(a_n, list(primary_values))
+    _, s, vt = np.linalg.svd(a_n)
+    rank = int(np.sum(s > RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
+    primary = choose_primaries(a_n, list(primary_values), rank)
     if len(primary) != len(primary_values):
         missing = [network.action_labels[j] for j in primary if j not in primary_values]
         raise StaticsError(f"statics indeterminate: {cols - rank} primary variables needed, "
@@ -169,7 +179,7 @@ def solve_davies(network: CouplingNetwork, primary_values: dict[int, float], tre
     psi = _solve_secondary(a_n, primary, np.array([primary_values[j] for j in primary]))
     return DaviesSolution(psi, rows, cols, rank, tuple(primary),
                           tuple(network.action_labels[j] for j in primary),
-                          float(np.max(np.abs(a_n @ psi))), scipy.linalg.null_space(a_n))
+                          float(np.max(np.abs(a_n @ psi))), vt[rank:].T.copy())
 
 
 def _solve_secondary(a_n, primary, values):

@@ -180,3 +180,36 @@ def test_random_assembling_geometries(noise, theta):
     scale = max(1.0, np.max(np.abs(f_direct)))
     np.testing.assert_allclose(net.element_forces(sol.psi), f_direct, atol=1e-8 * scale)
     assert np.max(np.abs(net.network.body_residuals(sol.psi))) < 1e-9 * scale
+
+
+def test_primary_choice_by_hand():
+    """A weld (6 actions) between ground and a body, loaded by a force along X through the origin:
+    one primary variable.  The weld's moment actions are zero in every solution, so one of them
+    cannot be the primary; the force or the weld's X force can."""
+    from planner.screws import force_wrench, moment_wrench
+    from planner.statics import Coupling, CouplingNetwork, StaticsError, choose_primaries
+
+    weld = np.column_stack([moment_wrench(e) for e in np.eye(3)] + [force_wrench(e, np.zeros(3)) for e in np.eye(3)])
+    net = CouplingNetwork(("ground", "body"), (Coupling("weld", 0, 1, weld, "weld"),
+                                               Coupling("P", 0, 1, force_wrench([1.0, 0, 0], [0, 0, 0])[:, None], "force")))
+    a_n = net.unit_action_matrix()
+    assert a_n.shape == (6, 7) and numerical_rank(a_n)[0] == 6
+    sol = solve_davies(net, {net.column("P"): 10.0})
+    np.testing.assert_allclose(sol.psi[:6], [0, 0, 0, -10.0, 0, 0], atol=1e-12)  # the weld holds -10 N in X
+    sol = solve_davies(net, {net.column("weld", 3): -10.0})
+    assert sol.psi[net.column("P")] == pytest.approx(10.0)
+    with pytest.raises(StaticsError, match="not independent"):
+        choose_primaries(a_n, [net.column("weld", 0)])
+    assert len(choose_primaries(a_n)) == 1
+
+
+def test_indeterminate_network_asks_for_more_primaries(feikes):
+    acl = feikes.element("ACL")
+    am = replace(acl, name="AM", tibia=acl.tibia + [0.003, 0, 0])
+    pl = replace(acl, name="PL", tibia=acl.tibia - [0.003, 0, 0])
+    pose = KneeMotion(feikes).pose(math.radians(30))
+    net = knee_network(feikes, pose, elements=(am, pl) + feikes.elements[1:])
+    from planner.statics import StaticsError
+
+    with pytest.raises(StaticsError, match="indeterminate: 2 primary variables"):
+        solve_davies(net.network, {net.network.column("Fx"): 110.0})

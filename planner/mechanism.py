@@ -97,8 +97,9 @@ def load_wrenches(pose: Pose, load: DrawerLoad, frame: Frame = Frame()) -> tuple
 
 
 def _spherical(name, tail, head, point, frame):
+    """Three unit forces along the common frame's axes through the pair's centre."""
     axes = frame.vector(np.eye(3))
-    return Coupling(name, tail, head, np.stack([force_wrench(a, frame.point(point)) for a in axes], axis=1))
+    return Coupling(name, tail, head, force_wrench(axes, np.broadcast_to(frame.point(point), (3, 3))).T)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b on the last axis (the explicit formula: np.cross is slow on 3-vectors)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def force_wrench(direction, point) -> np.ndarray:
     """Unit wrench of a force of unit ``direction`` whose line passes through ``point``.
 
@@ -18,7 +27,7 @@ def force_wrench(direction, point) -> np.ndarray:
     """
     s = np.asarray(direction, dtype=float)
     s0 = np.asarray(point, dtype=float)
-    return np.concatenate([np.cross(s0, s), s], axis=-1)
+    return np.concatenate([cross(s0, s), s], axis=-1)
 
 
 def moment_wrench(axis) -> np.ndarray:
@@ -31,7 +40,7 @@ def rotation_twist(axis, point) -> np.ndarray:
     """Unit twist of a rotation about the line of ``axis`` through ``point``: (S; S0 x S)."""
     s = np.asarray(axis, dtype=float)
     s0 = np.asarray(point, dtype=float)
-    return np.concatenate([s, np.cross(s0, s)], axis=-1)
+    return np.concatenate([s, cross(s0, s)], axis=-1)
 
 
 def translation_twist(direction) -> np.ndarray:
@@ -50,11 +59,11 @@ def transform_wrench(wrench, rotation, translation) -> np.ndarray:
     w = np.asarray(wrench, dtype=float)
     m, f = w[..., :3], w[..., 3:]
     f_b = f @ np.asarray(rotation).T
-    m_b = m @ np.asarray(rotation).T + np.cross(translation, f_b)
+    m_b = m @ np.asarray(rotation).T + cross(translation, f_b)
     return np.concatenate([m_b, f_b], axis=-1)
 
 
 def point_velocity(twist, point) -> np.ndarray:
     """Velocity of ``point`` moving with ``twist``."""
     t = np.asarray(twist, dtype=float)
-    return t[..., 3:] + np.cross(t[..., :3], point)
+    return t[..., 3:] + cross(t[..., :3], point)

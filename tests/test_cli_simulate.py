@@ -59,3 +59,49 @@ def test_bad_knee_file(tmp_path):
     bad.write_text('schema = "knee/1"\n[[ligament]]\nname = "ACL"\nfemur = [0, 0, 0]\n')
     r = run_cli("simulate", "--knee", str(bad))
     assert r.returncode == 2 and "missing field 'tibia'" in r.stderr and "Traceback" not in r.stderr
+
+
+def _feikes_text():
+    from anatomy.io import bundled_path
+
+    return bundled_path("feikes2003").read_text()
+
+
+def test_original_topology_from_a_sphere_on_sphere_file(tmp_path):
+    """Contacts as femoral spheres in concave tibial spheres: seven bodies, A_N 36x32 of rank 31."""
+    text = _feikes_text().replace('''kind = "sphere_on_plane"
+sphere_centre_femur = [-5.0, 0.6, -22.3]
+plane_point_tibia = [-5.0, -20.2, -22.3]
+plane_normal_tibia = [0.0, 1.0, 0.0]''', '''kind = "sphere_on_sphere"
+sphere_centre_femur = [-5.0, 0.6, -22.3]
+tibial_centre_tibia = [-5.0, 79.8, -22.3]
+radius = 20.8''').replace('''kind = "sphere_on_plane"
+sphere_centre_femur = [5.0, -0.6, 22.3]
+plane_point_tibia = [5.0, -20.2, 22.3]
+plane_normal_tibia = [0.0, 1.0, 0.0]''', '''kind = "sphere_on_sphere"
+sphere_centre_femur = [5.0, -0.6, 22.3]
+tibial_centre_tibia = [5.0, 79.8, 22.3]
+radius = 19.6''')
+    assert text.count("sphere_on_sphere") == 2
+    knee = tmp_path / "spheres.toml"
+    knee.write_text(text)
+    r = run_cli("simulate", "--knee", str(knee), "--json", "--flexion-deg", "0,45,90")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)["davies"]
+    assert (d["rows"], d["cols"], d["rank"], d["primary"], d["bodies"]) == (36, 32, 31, ["Fx"], 7)
+
+
+def test_left_knee_file_gives_the_right_knee_forces(tmp_path):
+    import re
+
+    def flip(match):
+        x, y, z = (float(v) for v in match.group(1).split(","))
+        return f"[{x}, {y}, {-z}]"
+
+    text = re.sub(r"\[(-?[\d.]+, -?[\d.]+, -?[\d.]+)\]", flip, _feikes_text()).replace('side = "right"', 'side = "left"')
+    left = tmp_path / "left.toml"
+    left.write_text(text)
+    a = json.loads(run_cli("simulate", "--knee", str(left), "--json", "--flexion-deg", "0:90:30").stdout)
+    b = json.loads(run_cli("simulate", "--json", "--flexion-deg", "0:90:30").stdout)
+    for name in b["forces_N"]:
+        np.testing.assert_allclose(a["forces_N"][name], b["forces_N"][name], atol=1e-9)

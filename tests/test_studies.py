@@ -47,3 +47,26 @@ def test_benchmark_quick_smoke():
     # the fast paths compute the same forces as the baselines they are timed against
     assert figures["native_vs_baseline_max_diff_N"] < 1e-8
     assert figures["reconstructed_vs_baseline_max_diff_N"] < 1e-8
+
+
+def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
+    from planner.case import load_case
+    from planner.optimise import PlanModel, solve_plan
+    from studies.insertion_map import evaluate_unit, run as run_map
+    from studies.insertion_map.run import model_data
+
+    res = run_map({"points_per_region": 150, "block": 17, "workers": 2, "out": str(tmp_path)})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["femoral_map.csv", "maps.png", "tibial_map.csv"]
+    assert res["pairs"] == len(res["uv_t"]) * len(res["uv_f"])
+    # the continuous optimum is at least as good as every pair of the dense grid
+    plan = solve_plan(load_case().problem)
+    assert plan.deviation <= res["best_deviation"] + 1e-12
+    # a work unit computes the same deviations as the planner's evaluator
+    model = PlanModel(load_case().problem)
+    rt, rf = model.problem.tibial_region, model.problem.femoral_region
+    t = rt.plane.to_bone(rt.grid(20)[:3])
+    f = rf.plane.to_bone(rf.grid(20)[:4])
+    best_t, idx, best_f = evaluate_unit(model_data(model), t, f)
+    direct = model.deviation(np.repeat(t, 4, axis=0), np.tile(f, (3, 1))).reshape(3, 4)
+    np.testing.assert_allclose(best_t, direct.min(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(best_f, direct.min(axis=0), rtol=1e-12)

@@ -1,0 +1,126 @@
+"""Insertion-site map over whole regions (native mode), at a million evaluations and more.
+
+The work is cut into independent units -- a block of tibial grid points against every
+femoral grid point -- each a pure function of plain numpy data (:func:`evaluate_unit`), so the
+units can go to local threads (``workers``) or, unchanged, to a cluster: with Dask,
+``client.map(evaluate_unit, [model_data] * n, blocks, [f_all] * n)`` and ``client.gather``
+(Dask is not a dependency; nothing here imports it).
+
+    python -m studies.insertion_map [--points N] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+
+
+def model_data(model) -> dict:
+    """What a work unit needs, as plain arrays (picklable, small)."""
+    b = model.batch
+    return {"dsq": b.dsq, "num": b.num, "scale": b.scale, "reference": model.reference, "weights": model.weights}
+
+
+def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
+    """Deviation of every pair (t in the block, f in f_all); returns per-t best (J, f index) and
+    per-f best J over the block."""
+    from planner.graft import pair_monomials
+
+    nt, nf = len(t_block), len(f_all)
+    t = np.repeat(t_block, nf, axis=0)
+    f = np.tile(f_all, (nt, 1))
+    m = pair_monomials(t, f)
+    force = data["scale"] * np.sqrt(np.maximum(m @ data["dsq"], 0.0)) / (m @ data["num"])
+    w, ref = data["weights"], data["reference"]
+    j = (np.sum(w * (force - ref) ** 2, axis=1) / np.sum(w * ref ** 2)).reshape(nt, nf)
+    j = np.where(np.isfinite(j), j, np.inf)
+    return j.min(axis=1), j.argmin(axis=1), j.min(axis=0)
+
+
+def run(config: dict | None = None) -> dict:
+    from planner import report
+    from planner.case import load_case
+    from planner.optimise import PlanModel
+
+    cfg = tomllib.loads((HERE / "config.toml").read_text())
+    cfg.update(config or {})
+    case = load_case(cfg["case"] or None)
+    if case.problem.mode != "native":
+        raise ValueError("the insertion map runs in native mode")
+    model = PlanModel(case.problem)
+    rt, rf = case.problem.tibial_region, case.problem.femoral_region
+    uv_t, uv_f = rt.grid(int(cfg["points_per_region"])), rf.grid(int(cfg["points_per_region"]))
+    t_all, f_all = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
+    data = model_data(model)
+    blocks = [t_all[i:i + int(cfg["block"])] for i in range(0, len(t_all), int(cfg["block"]))]
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=int(cfg["workers"])) as pool:
+        parts = list(pool.map(lambda b: evaluate_unit(data, b, f_all), blocks))
+    elapsed = time.perf_counter() - t0
+    best_t = np.concatenate([p[0] for p in parts])
+    partner = np.concatenate([p[1] for p in parts])
+    best_f = np.min(np.array([p[2] for p in parts]), axis=0)
+    n_pairs = len(t_all) * len(f_all)
+    k = int(np.argmin(best_t))
+    res = {"pairs": n_pairs, "seconds": elapsed, "pairs_per_s": n_pairs / elapsed,
+           "best_deviation": float(best_t[k]), "best_tibial_mm": (t_all[k] * 1e3).tolist(),
+           "best_femoral_mm": (f_all[partner[k]] * 1e3).tolist(),
+           "uv_t": uv_t, "uv_f": uv_f, "best_t": best_t, "best_f": best_f}
+    files = {
+        "tibial_map.csv": report.csv_text(["u_mm", "v_mm", "best_deviation", "partner_u_mm", "partner_v_mm"],
+                                          [[*(uv_t[i] * 1e3), best_t[i], *(uv_f[partner[i]] * 1e3)] for i in range(len(uv_t))]),
+        "femoral_map.csv": report.csv_text(["u_mm", "v_mm", "best_deviation"],
+                                           [[*(uv_f[i] * 1e3), best_f[i]] for i in range(len(uv_f))]),
+        "maps.png": _plot(res, rt, rf),
+    }
+    if cfg.get("out"):
+        res["written"] = report.write_outputs(cfg["out"], files)
+    return res
+
+
+def _plot(res, rt, rf) -> bytes:
+    from planner import report
+
+    plt = report.pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    for ax, uv, best, title in ((axes[0], res["uv_t"], res["best_t"], "tibial region"),
+                                (axes[1], res["uv_f"], res["best_f"], "femoral region")):
+        sc = ax.scatter(uv[:, 0] * 1e3, uv[:, 1] * 1e3, c=np.log10(best), s=4, cmap="viridis")
+        fig.colorbar(sc, ax=ax, label="log10 J, best partner")
+        ax.set_aspect("equal")
+        ax.set_title(title)
+        ax.set_xlabel("u [mm]")
+        ax.set_ylabel("v [mm]")
+    fig.suptitle(f"insertion-site map: {res['pairs']:,} pairs")
+    return report.figure_png(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.insertion_map")
+    parser.add_argument("--points", type=int, default=None, help="grid points per region")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    cfg = {}
+    if args.points:
+        cfg["points_per_region"] = args.points
+    if args.out:
+        cfg["out"] = args.out
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run(cfg)
+    print(f"{res['pairs']:,} pairs in {res['seconds']:.2f} s ({res['pairs_per_s']:,.0f} pairs/s); best J "
+          f"{res['best_deviation']:.4g} at tibial {np.round(res['best_tibial_mm'], 2).tolist()} mm, "
+          f"femoral {np.round(res['best_femoral_mm'], 2).tolist()} mm")
+    if res.get("written"):
+        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    return 0

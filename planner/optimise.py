@@ -102,10 +102,14 @@ class PlanModel:
             self.batch = ReconstructedBatch(knee, self.poses, self.fix_pose, problem.load)
         else:
             raise PlanError(f"mode must be native or reconstructed (got {problem.mode!r})")
-        self.functions = cm.functions_for(knee, len(self.flexion), problem.mode)
         self._native_fn = None
         self.geometry = cm.geometry_vector(knee)
         self.load_vec = cm.load_vector(problem.load)
+
+    @property
+    def functions(self) -> cm.KinetostaticFunctions:
+        """The CasADi Functions of this knee's topology and grid (built on first use, cached)."""
+        return cm.functions_for(self.problem.knee, len(self.flexion), self.problem.mode)
 
     # -- batch evaluation ------------------------------------------------------------------
     def forces(self, t, f):

@@ -85,6 +85,8 @@ def cmd_simulate(args) -> int:
     from . import report
     from .simulate import simulate
 
+    if args.out:
+        report.check_out_dir(args.out)
     knee = load_knee(args.knee)
     motion = KneeMotion(knee)
     load = DrawerLoad(force=_finite(args.load_N, "--load-N"),

@@ -96,6 +96,9 @@ class PlanModel:
         if w.shape != self.flexion.shape or np.any(w < 0) or not np.any(w > 0):
             raise PlanError("objective weights: one non-negative weight per flexion angle, not all zero")
         self.weights = w
+        if not np.all(np.isfinite(self.reference)) or np.sum(w * self.reference ** 2) <= 0.0:
+            raise PlanError("the reference force is zero (or not finite) wherever the weights are non-zero: "
+                            "the deviation J is undefined (is the load zero?)")
         if problem.mode == "native":
             self.batch = NativeBatch(knee, self.poses, problem.load, self.fix_pose)
         elif problem.mode == "reconstructed":

@@ -10,6 +10,8 @@ from .optimise import solve_plan
 
 
 def run_plan(args) -> int:
+    if args.out:
+        report.check_out_dir(args.out)
     case = load_case(args.case)
     if args.mode and args.mode != case.problem.mode:
         case = with_mode(case, args.mode)

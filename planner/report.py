@@ -60,12 +60,28 @@ def pyplot():
     return plt
 
 
-def write_outputs(out_dir: str | Path, files: dict[str, bytes | str]) -> list[Path]:
-    """Write every file or none: stage in a temporary folder, then move into place."""
+def check_out_dir(out_dir: str | Path) -> Path:
+    """Fail early, before any work, when the output folder cannot be made or written."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OSError(f"--out {out_dir}: exists and is not a folder")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ancestor = out_dir
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OSError(f"--out {out_dir}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OSError(f"--out {out_dir}: {ancestor} is not writable")
+    return out_dir
+
+
+def write_outputs(out_dir: str | Path, files: dict[str, bytes | str]) -> list[Path]:
+    """Write every file or none: stage in a temporary folder, then move into place."""
+    out_dir = check_out_dir(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"--out {out_dir}: cannot create the folder ({exc.strerror})") from None
     stage = Path(tempfile.mkdtemp(prefix=".aclplan-", dir=out_dir))
     try:
         for name, content in files.items():

@@ -88,3 +88,10 @@ def test_bad_case_files(tmp_path, text, match):
 def test_missing_case_file(tmp_path):
     r = run_cli("plan", str(tmp_path / "nope.toml"))
     assert r.returncode == 2 and "no such case file" in r.stderr
+
+
+def test_zero_load_is_a_clear_error(tmp_path):
+    case = tmp_path / "zero.toml"
+    case.write_text(demo_case_path().read_text().replace("load_N = 110.0", "load_N = 0.0"))
+    r = run_cli("plan", str(case))
+    assert r.returncode == 2 and "reference force is zero" in r.stderr and "Traceback" not in r.stderr

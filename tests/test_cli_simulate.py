@@ -105,3 +105,12 @@ def test_left_knee_file_gives_the_right_knee_forces(tmp_path):
     b = json.loads(run_cli("simulate", "--json", "--flexion-deg", "0:90:30").stdout)
     for name in b["forces_N"]:
         np.testing.assert_allclose(a["forces_N"][name], b["forces_N"][name], atol=1e-9)
+
+
+def test_unusable_out_folder_fails_before_any_work(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for cmd in (["simulate"], ["plan"]):
+        r = run_cli(*cmd, "--out", str(blocker / "sub"))
+        assert r.returncode == 2 and "is not a folder" in r.stderr
+        assert r.stdout == ""  # nothing computed or printed first

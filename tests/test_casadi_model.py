@@ -113,3 +113,17 @@ def test_pose_function_matches_kinematics(sancisi):
     p = motion.pose(math.radians(50))
     x = np.array(fns.pose(pose_guess=p.coordinates + 1e-3, flexion=p.flexion, geometry=cm.geometry_vector(sancisi))["pose"]).ravel()
     np.testing.assert_allclose(x, p.coordinates, atol=1e-12)
+
+
+def test_sphere_on_sphere_topology(feikes):
+    from conftest import sphere_on_sphere_knee
+
+    knee = sphere_on_sphere_knee(feikes, 0.1)
+    motion = KneeMotion(knee)
+    fns = cm.functions_for(knee, len(GRID), "reconstructed")
+    assert cm.topology(knee)[-1] == "sphere_on_sphere"
+    t0, f0 = native_insertions(knee)
+    t, f = t0 + 1e-3, f0 - 1e-3
+    out = call(knee, motion, fns, t, f)
+    ref = solve_graft(knee, t, f, GRID, mode="reconstructed", intact=motion)
+    np.testing.assert_allclose(np.array(out["element_forces"]).T, ref.forces, atol=1e-8)

@@ -19,8 +19,9 @@ def run_plan(args) -> int:
     doc = plan_report.to_dict(case, result)
     files = None
     if args.out:  # render everything before writing anything
-        files = {"plan.json": report.json_text(doc), **plan_report.csv_files(doc),
-                 "forces.png": plan_report.force_plot(result, doc), "regions.png": plan_report.region_plot(result, doc)}
+        pngs = {"forces.png": plan_report.force_plot(result, doc), "regions.png": plan_report.region_plot(result, doc)}
+        files = {"plan.json": report.json_text(doc), **plan_report.csv_files(doc), **pngs,
+                 "report.html": plan_report.html_page(case, result, doc, pngs)}
     if args.json:
         sys.stdout.write(report.json_text(doc))
     else:

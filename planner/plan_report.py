@@ -236,3 +236,21 @@ def region_plot(result, doc) -> bytes:
     fig.suptitle("allowed regions (black), excluded native footprint (red dashed), screened deviation")
     fig.subplots_adjust(bottom=0.2, wspace=0.35)
     return report.figure_png(fig)
+
+
+def html_page(case, result, doc, pngs: dict[str, bytes]) -> str:
+    """One self-contained page (plots embedded) a surgeon can open in any browser, offline."""
+    import base64
+    import html
+
+    body = html.escape(text(case, result, doc))
+    imgs = "".join(f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+                   f"<figcaption>{html.escape(name)}</figcaption></figure>" for name, data in pngs.items())
+    return ("<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>ACL graft plan: {html.escape(case.name)}</title>"
+            "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto;padding:0 1em}"
+            "pre{background:#f6f6f6;padding:1em;overflow-x:auto;font-size:90%}img{max-width:100%}"
+            "figure{margin:1.5em 0}</style></head><body>"
+            f"<h1>ACL graft plan</h1><pre>{body}</pre>{imgs}"
+            "<p><small>Computed by aclplan; every figure on this page comes from plan.json.</small></p>"
+            "</body></html>\n")

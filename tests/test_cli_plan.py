@@ -54,7 +54,12 @@ def test_plan_text_and_out(tmp_path):
     r = run_cli("plan", str(demo_case_path()), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "Recommended insertions" in r.stdout and "placement error" in r.stdout and "% AP depth" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["forces.png", "plan.json", "plan_forces.csv", "regions.png", "screening.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["forces.png", "plan.json", "plan_forces.csv", "regions.png",
+                                                     "report.html", "screening.csv"]
+    page = (out / "report.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 2
+    assert "Recommended insertions" in page
+    assert 'src="http' not in page and "<link" not in page and "<script" not in page  # self-contained
 
 
 def test_reconstructed_mode_small_case(tmp_path):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -111,7 +110,7 @@ def simulation_table(sim) -> str:
     d = sim.davies
     lines = [
         f"knee {sim.knee}: anterior drawer Fx = {sim.load.force:g} N, Mz locks flexion",
-        f"reachable flexion {math.degrees(sim.reachable[0]):.2f} to {math.degrees(sim.reachable[1]):.2f} deg",
+        f"reachable flexion {sim.reachable_text}",
         f"Davies: A_N {d['rows']}x{d['cols']}, rank {d['rank']}, primary {', '.join(d['primary'])}; "
         f"{d['bodies']} bodies, {d['couplings']} couplings",
         "forces signed: ligaments + in tension, contacts + in compression",

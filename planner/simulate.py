@@ -31,6 +31,7 @@ class Simulation:
     equilibrium_residual: np.ndarray  # (n,) max net wrench on any body
     reachable: tuple[float, float]
     flags: list[list[str]] = field(default_factory=list)
+    reachable_text: str = ""  # with how each end was found (turning point / search bound)
 
     @property
     def flexion_deg(self) -> np.ndarray:
@@ -49,6 +50,7 @@ class Simulation:
             "knee": self.knee,
             "load": {"Fx_N": self.load.force, "point_tibia_mm": [v * 1e3 for v in self.load.point_tibia]},
             "reachable_flexion_deg": [math.degrees(v) for v in self.reachable],
+            "reachable_flexion": self.reachable_text,
             "flexion_deg": self.flexion_deg.tolist(),
             "forces_N": {n: self.forces[:, i].tolist() for i, n in enumerate(self.element_names)},
             "force_magnitudes_N": {n: np.abs(self.forces[:, i]).tolist()
@@ -100,4 +102,5 @@ def simulate(knee: KneeGeometry, flexion, load: DrawerLoad = DrawerLoad(),
                     "primary": list(sol.primary_labels), "bodies": len(net.network.bodies),
                     "couplings": len(net.network.couplings)}
     return Simulation(knee.name, thetas, poses, knee.element_names, kinds, np.array(forces),
-                      np.array(moments), load, info, np.array(residuals), motion.reachable_range, flags)
+                      np.array(moments), load, info, np.array(residuals), motion.reachable_range, flags,
+                      motion.branch.range_text())

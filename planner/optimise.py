@@ -74,6 +74,23 @@ def vogel_disc(n: int, radius: float) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
 
 
+def deviation_values(force, dl, lfix, weights, reference, spec: ObjectiveSpec) -> np.ndarray:
+    """The objective J of each pair (rows of force (N, n), length change dl (N, n), fixation
+    length lfix (N,)); inf where infeasible.  A pure function of arrays, so work units sent to
+    other processes or machines compute exactly what the planner computes."""
+    w, ref = weights, reference
+    if spec.kind == "minimax":
+        j = np.max(w * np.abs(force - ref), axis=1) / np.max(w * np.abs(ref))
+    else:
+        j = np.sum(w * (force - ref) ** 2, axis=1) / np.sum(w * ref ** 2)
+    if spec.isometry_weight:
+        j = j + spec.isometry_weight * np.sum(w * (dl / lfix[:, None]) ** 2, axis=1) / np.sum(w)
+    bad = ~np.all(np.isfinite(force), axis=1)
+    if spec.tension_only:
+        bad |= np.any(force < 0, axis=1)
+    return np.where(bad, np.inf, j)
+
+
 class PlanModel:
     """Everything about a problem that does not depend on the graft: poses, reference, batch evaluator."""
 
@@ -125,19 +142,7 @@ class PlanModel:
 
     def objective(self, force, dl, lfix) -> np.ndarray:
         """J for each pair; inf where the pair is infeasible (no closure, or slack when tension-only)."""
-        spec = self.problem.objective
-        w, ref = self.weights, self.reference
-        if spec.kind == "minimax":
-            j = np.max(w * np.abs(force - ref), axis=1) / np.max(w * np.abs(ref))
-        else:
-            j = np.sum(w * (force - ref) ** 2, axis=1) / np.sum(w * ref ** 2)
-        if spec.isometry_weight:
-            j = j + spec.isometry_weight * np.sum(w * (dl / lfix[:, None]) ** 2, axis=1) / np.sum(w)
-        bad = ~np.all(np.isfinite(force), axis=1)
-        if spec.tension_only:
-            bad |= np.any(force < 0, axis=1)
-        j = np.where(bad, np.inf, j)
-        return j
+        return deviation_values(force, dl, lfix, self.weights, self.reference, self.problem.objective)
 
     def deviation(self, t, f) -> np.ndarray:
         return self.objective(*self.forces(t, f))
@@ -399,7 +404,7 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None) -> PlanResu
     robust = None
     if problem.robust:
         t4 = time.perf_counter()
-        robust = _robust_plan(model, uv_t, uv_f)
+        robust = _robust_plan(model, uv_t, uv_f, pe)
         times["robust_s"] = time.perf_counter() - t4
     graft = solve_graft(problem.knee, t_ins, f_ins, model.flexion, problem.mode, problem.fixation, problem.load,
                         model.intact)
@@ -413,7 +418,7 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None) -> PlanResu
                       sum(o.iterations for o in optima), optima, scr, pe, robust, graft, native, times)
 
 
-def _robust_plan(model: PlanModel, uv_t, uv_f) -> dict:
+def _robust_plan(model: PlanModel, uv_t, uv_f, pe_nominal: dict) -> dict:
     """Minimise the mean deviation over the drilling-error disc (sample average, IPOPT)."""
     prob = model.problem
     disc = vogel_disc(prob.robust_samples, prob.placement_radius)
@@ -424,7 +429,6 @@ def _robust_plan(model: PlanModel, uv_t, uv_f) -> dict:
     rt, rf = prob.tibial_region, prob.femoral_region
     if not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):
         u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
-    pe_nominal = placement_error(model, uv_t, uv_f)
     pe_robust = placement_error(model, u_t, u_f)
     if pe_robust["mean"] > pe_nominal["mean"]:  # never offer a 'robust' plan that is less robust
         u_t, u_f, pe_robust, status = uv_t, uv_f, pe_nominal, status + " (nominal plan kept: no gain)"

@@ -24,24 +24,21 @@ HERE = Path(__file__).parent
 
 
 def model_data(model) -> dict:
-    """What a work unit needs, as plain arrays (picklable, small)."""
-    b = model.batch
-    return {"dsq": b.dsq, "num": b.num, "scale": b.scale, "reference": model.reference, "weights": model.weights}
+    """What a work unit needs: the native batch evaluator (numpy arrays only) and the objective's
+    data -- all picklable and small."""
+    return {"batch": model.batch, "reference": model.reference, "weights": model.weights,
+            "objective": model.problem.objective}
 
 
 def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
-    """Deviation of every pair (t in the block, f in f_all); returns per-t best (J, f index) and
-    per-f best J over the block."""
-    from planner.graft import pair_monomials
+    """Deviation of every pair (t in the block, f in f_all), computed as the planner computes it;
+    returns per-t best (J, f index) and per-f best J over the block."""
+    from planner.optimise import deviation_values
 
     nt, nf = len(t_block), len(f_all)
-    t = np.repeat(t_block, nf, axis=0)
-    f = np.tile(f_all, (nt, 1))
-    m = pair_monomials(t, f)
-    force = data["scale"] * np.sqrt(np.maximum(m @ data["dsq"], 0.0)) / (m @ data["num"])
-    w, ref = data["weights"], data["reference"]
-    j = (np.sum(w * (force - ref) ** 2, axis=1) / np.sum(w * ref ** 2)).reshape(nt, nf)
-    j = np.where(np.isfinite(j), j, np.inf)
+    force, length, lfix = data["batch"].evaluate(np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1)))
+    j = deviation_values(force, length - lfix[:, None], lfix, data["weights"], data["reference"],
+                         data["objective"]).reshape(nt, nf)
     return j.min(axis=1), j.argmin(axis=1), j.min(axis=0)
 
 

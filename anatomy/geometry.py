@@ -13,6 +13,15 @@ from typing import Union
 import numpy as np
 
 
+#: the mirror that maps a left knee's frame to a right knee's (and back): z -> -z
+MIRROR = np.diag([1.0, 1.0, -1.0])
+
+
+def mirror(v):
+    """A point or direction (..., 3) mirrored in Z (left <-> right knee frame)."""
+    return None if v is None else np.asarray(v, dtype=float) * np.array([1.0, 1.0, -1.0])
+
+
 def _frozen(vector) -> np.ndarray:
     arr = np.array(vector, dtype=float)
     arr.setflags(write=False)
@@ -127,6 +136,16 @@ class KneeGeometry:
     mirrored: bool = False
     landmarks: dict = field(default_factory=dict)  # optional named points [m], key ends in _femur/_tibia
     footprints: dict = field(default_factory=dict)  # optional native footprints: "tibial", "femoral"
+
+    def to_file_frame(self, x):
+        """Points or directions (..., 3) from the computation frame to the data file's own frame."""
+        return mirror(x) if self.mirrored else np.asarray(x, dtype=float)
+
+    from_file_frame = to_file_frame  # the mirror is its own inverse
+
+    def rotation_to_file_frame(self, r):
+        """A rotation matrix (tibia -> femur) in the data file's own frames."""
+        return MIRROR @ r @ MIRROR if self.mirrored else np.asarray(r, dtype=float)
 
     @property
     def elements(self) -> tuple[Element, ...]:

@@ -65,7 +65,7 @@ def naive_poses(knee, thetas):
     every angle independently (no continuation, no branch tracking)."""
     from scipy.optimize import fsolve
 
-    from planner.kinematics import closure
+    from planner.model.kinematics import closure
 
     out = []
     for th in thetas:
@@ -75,10 +75,10 @@ def naive_poses(knee, thetas):
 
 def bench_model(figures):
     from anatomy import load_knee
-    from planner.kinematics import KneeMotion
-    from planner.mechanism import knee_network
-    from planner.simulate import simulate
-    from planner.statics import solve_davies
+    from planner.model.kinematics import KneeMotion
+    from planner.model.mechanism import knee_network
+    from planner.model.simulate import simulate
+    from planner.model.statics import solve_davies
 
     knee = load_knee("feikes2003")
     thetas = np.radians(np.arange(0.0, 120.0 + 1e-9, 1.0))

@@ -9,7 +9,7 @@ import numpy as np
 
 
 def _pairs(knee, n, rng, spread=3e-3):
-    from planner.graft import native_insertions
+    from planner.graft.exact import native_insertions
 
     t0, f0 = native_insertions(knee)
     return t0 + rng.normal(0.0, spread, (n, 3)), f0 + rng.normal(0.0, spread, (n, 3))
@@ -17,11 +17,11 @@ def _pairs(knee, n, rng, spread=3e-3):
 
 def bench(figures: dict, quick: bool = False) -> None:
     from anatomy import load_knee
-    from planner.case import load_case
-    from planner.graft import NativeBatch, solve_graft
-    from planner.kinematics import KneeMotion
-    from planner.optimise import solve_plan
-    from planner.reconstructed import ReconstructedBatch
+    from planner.app.case import load_case
+    from planner.graft.exact import NativeBatch, solve_graft
+    from planner.model.kinematics import KneeMotion
+    from planner.plan.multistart import solve_plan
+    from planner.graft.reconstructed import ReconstructedBatch
 
     knee = load_knee("feikes2003")
     motion = KneeMotion(knee)

@@ -1,4 +1,6 @@
 
+import tomllib
+
 import numpy as np
 import pytest
 
@@ -75,7 +77,7 @@ def test_geometry_is_frozen(feikes):
 
 
 def test_units_converted(tmp_path):
-    mm = parse_knee(__import__("tomllib").loads(FEIKES_TOML))
+    mm = parse_knee(tomllib.loads(FEIKES_TOML))
     text_m = FEIKES_TOML.replace('length_unit = "mm"', 'length_unit = "m"')
     import re
 

@@ -4,11 +4,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import casadi_model as cm
-from planner.graft import NativeBatch, native_insertions, solve_graft
-from planner.kinematics import KneeMotion
-from planner.mechanism import DrawerLoad, tibia_equilibrium
-from planner.simulate import simulate
+from planner.graft import functions as cm
+from planner.graft.exact import NativeBatch, native_insertions, solve_graft
+from planner.model.kinematics import KneeMotion
+from planner.model.mechanism import DrawerLoad, tibia_equilibrium
+from planner.model.simulate import simulate
 
 GRID = np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0))
 FIX = math.radians(30.0)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from anatomy import KneeDataError
-from planner.case import CaseError, demo_case_path, load_case
+from planner.app.case import CaseError, demo_case_path, load_case
 
 DEMO = demo_case_path().read_text()
 
@@ -20,7 +20,7 @@ def test_demo_case_loads():
     assert len(p.flexion) == 19 and np.degrees(p.flexion[-1]) == pytest.approx(90.0)
     assert len(p.tibial_region.exclusions) == 1 and len(p.femoral_region.exclusions) == 1
     # the native insertions are excluded: the typical clinical case
-    from planner.graft import native_insertions
+    from planner.graft.exact import native_insertions
 
     t0, f0 = native_insertions(p.knee)
     assert not p.tibial_region.contains(p.tibial_region.plane.to_plane(t0))

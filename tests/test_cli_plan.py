@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from planner.case import demo_case_path
+from planner.app.case import demo_case_path
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +36,8 @@ def test_plan_json_document(plan_doc):
 
 def test_screening_pairs_can_be_recomputed(plan_doc, feikes):
     """Anyone can recompute the screened deviations: here with the per-pair Davies path."""
-    from planner.graft import solve_graft
-    from planner.kinematics import KneeMotion
+    from planner.graft.exact import solve_graft
+    from planner.model.kinematics import KneeMotion
 
     motion = KneeMotion(feikes)
     th = np.radians(plan_doc["flexion_deg"])

@@ -5,10 +5,10 @@ import pytest
 import scipy.linalg
 
 from anatomy import Ligament
-from planner.convex import MinimumEnergyStatics
-from planner.kinematics import KneeMotion
-from planner.mechanism import knee_network
-from planner.simulate import simulate
+from planner.model.convex import MinimumEnergyStatics
+from planner.model.kinematics import KneeMotion
+from planner.model.mechanism import knee_network
+from planner.model.simulate import simulate
 
 STIFF = {"ACL": 1.0, "AM": 1.0, "PL": 1.0, "PCL": 1.0, "MCL": 1.0, "medial": 10.0, "lateral": 10.0}
 
@@ -43,7 +43,7 @@ def test_two_bundles_minimum_energy_by_kkt(feikes):
     r = solver.solve(pose)
     net = knee_network(feikes, pose, elements=els)
     a_n = net.network.unit_action_matrix()
-    e = solver._extraction(net)
+    e = net.extraction
     cols = a_n.shape[1]
     row_fx = np.zeros(cols)
     row_fx[net.network.column("Fx")] = 1.0

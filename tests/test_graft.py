@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from planner.graft import NativeBatch, native_insertions, solve_graft, GraftError, with_graft
-from planner.kinematics import KneeMotion, closure
-from planner.reconstructed import ReconstructedBatch
-from planner.simulate import simulate
+from planner.graft.exact import NativeBatch, native_insertions, solve_graft, GraftError, with_graft
+from planner.model.kinematics import KneeMotion, closure
+from planner.graft.reconstructed import ReconstructedBatch
+from planner.model.simulate import simulate
 
 GRID = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
 FIX = math.radians(30.0)

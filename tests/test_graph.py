@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from planner.graph import CouplingGraph, GraphError, expand_to_actions
+from planner.model.graph import CouplingGraph, GraphError, expand_to_actions
 
 
 def test_cutset_of_a_triangle_by_hand():

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy.optimize import fsolve
 
-from planner.kinematics import (CLOSURE_TOL, KinematicsError, KneeMotion, angles_from_rotation, closure,
+from planner.model.kinematics import (CLOSURE_TOL, KinematicsError, KneeMotion, angles_from_rotation, closure,
                                 rotation, rotation_and_derivatives)
 
 

@@ -3,10 +3,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.case import footprint_plane, load_case, native_footprint_shape
-from planner.graft import native_insertions, solve_graft
-from planner.optimise import ObjectiveSpec, PlanProblem, placement_error, solve_plan
-from planner.regions import Ellipse, Region
+from planner.app.case import footprint_plane, load_case, native_footprint_shape
+from planner.graft.exact import native_insertions, solve_graft
+from planner.plan.multistart import ObjectiveSpec, PlanProblem, placement_error, solve_plan
+from planner.plan.regions import Ellipse, Region
 
 MM = 1e-3
 

@@ -7,11 +7,11 @@ from hypothesis import HealthCheck, assume, given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
 import anatomy
-from conftest import sphere_on_sphere_knee
-from planner.kinematics import KneeMotion, Pose, rotation
-from planner.mechanism import DrawerLoad, Frame, knee_network, tibia_equilibrium
-from planner.simulate import simulate
-from planner.statics import LAMBDA, numerical_rank, solve_davies
+from conftest import load_quiet, sphere_on_sphere_knee
+from planner.model.kinematics import KneeMotion, Pose, rotation
+from planner.model.mechanism import DrawerLoad, Frame, knee_network, tibia_equilibrium
+from planner.model.simulate import simulate
+from planner.model.statics import LAMBDA, numerical_rank, solve_davies
 
 ANGLES = np.radians([0.0, 30.0, 60.0, 90.0])
 
@@ -55,7 +55,7 @@ def test_without_the_moment_the_knee_moves(feikes):
     must vanish); dropping Fx too frees flexion: one more mobility than the idle spins."""
     pose = KneeMotion(feikes).pose(math.radians(30))
     net = knee_network(feikes, pose)
-    from planner.statics import CouplingNetwork
+    from planner.model.statics import CouplingNetwork
 
     reduced = CouplingNetwork(net.network.bodies, tuple(c for c in net.network.couplings if c.name != "Mz"))
     assert reduced.mobility() == 3  # the force coupling, like Mz, blocks flexion
@@ -83,7 +83,7 @@ def test_force_balance_by_hand(feikes):
     """Sum of forces on the tibia: elements + Fx; moment about the load point: elements + Mz."""
     pose = KneeMotion(feikes).pose(math.radians(45))
     sim = simulate(feikes, [pose.flexion])
-    from planner.mechanism import element_lines
+    from planner.model.mechanism import element_lines
 
     total = 110.0 * (pose.R @ [1.0, 0, 0])
     moment = np.array([0, 0, sim.moment[0]])
@@ -97,7 +97,7 @@ def test_force_balance_by_hand(feikes):
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6))
 def test_frame_invariance(v):
-    knee = __import__("conftest").load_quiet("feikes2003")
+    knee = load_quiet("feikes2003")
     pose = KneeMotion(knee).pose(math.radians(35))
     q = Rotation.from_rotvec(np.array(v[:3]) * 2.0).as_matrix()
     t = np.array(v[3:]) * 0.5
@@ -157,7 +157,7 @@ def test_load_scales_linearly_and_point_matters(feikes):
 def test_random_assembling_geometries(noise, theta):
     """Perturb every point by up to 3 mm (lengths = distances at the reference pose, so each
     knee assembles there), solve a pose near the reference, and check the statics."""
-    base = __import__("conftest").load_quiet("feikes2003")
+    base = load_quiet("feikes2003")
     n = np.array(noise).reshape(10, 3)
     ligs = tuple(replace(l, femur=l.femur + n[2 * i], tibia=l.tibia + n[2 * i + 1],
                          length=float(np.linalg.norm(l.femur + n[2 * i] - l.tibia - n[2 * i + 1])))
@@ -186,8 +186,8 @@ def test_primary_choice_by_hand():
     """A weld (6 actions) between ground and a body, loaded by a force along X through the origin:
     one primary variable.  The weld's moment actions are zero in every solution, so one of them
     cannot be the primary; the force or the weld's X force can."""
-    from planner.screws import force_wrench, moment_wrench
-    from planner.statics import Coupling, CouplingNetwork, StaticsError, choose_primaries
+    from planner.model.screws import force_wrench, moment_wrench
+    from planner.model.statics import Coupling, CouplingNetwork, StaticsError, choose_primaries
 
     weld = np.column_stack([moment_wrench(e) for e in np.eye(3)] + [force_wrench(e, np.zeros(3)) for e in np.eye(3)])
     net = CouplingNetwork(("ground", "body"), (Coupling("weld", 0, 1, weld, "weld"),
@@ -209,7 +209,7 @@ def test_indeterminate_network_asks_for_more_primaries(feikes):
     pl = replace(acl, name="PL", tibia=acl.tibia - [0.003, 0, 0])
     pose = KneeMotion(feikes).pose(math.radians(30))
     net = knee_network(feikes, pose, elements=(am, pl) + feikes.elements[1:])
-    from planner.statics import StaticsError
+    from planner.model.statics import StaticsError
 
     with pytest.raises(StaticsError, match="indeterminate: 2 primary variables"):
         solve_davies(net.network, {net.network.column("Fx"): 110.0})

@@ -50,8 +50,8 @@ def test_benchmark_quick_smoke():
 
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
-    from planner.case import load_case
-    from planner.optimise import PlanModel, solve_plan
+    from planner.app.case import load_case
+    from planner.plan.multistart import PlanModel, solve_plan
     from studies.insertion_map import evaluate_unit, run as run_map
     from studies.insertion_map.run import model_data
 

@@ -33,7 +33,7 @@ def model_data(model) -> dict:
 def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     """Deviation of every pair (t in the block, f in f_all), computed as the planner computes it;
     returns per-t best (J, f index) and per-f best J over the block."""
-    from planner.optimise import deviation_values
+    from planner.plan.multistart import deviation_values
 
     nt, nf = len(t_block), len(f_all)
     force, length, lfix = data["batch"].evaluate(np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1)))
@@ -43,9 +43,9 @@ def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
 
 
 def run(config: dict | None = None) -> dict:
-    from planner import report
-    from planner.case import load_case
-    from planner.optimise import PlanModel
+    from planner.app import report
+    from planner.app.case import load_case
+    from planner.plan.multistart import PlanModel
 
     cfg = tomllib.loads((HERE / "config.toml").read_text())
     cfg.update(config or {})
@@ -84,7 +84,7 @@ def run(config: dict | None = None) -> dict:
 
 
 def _plot(res, rt, rf) -> bytes:
-    from planner import report
+    from planner.app import report
 
     plt = report.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))

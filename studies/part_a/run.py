@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from anatomy import Ligament, load_knee
-from planner import report
-from planner.convex import MinimumEnergyStatics
-from planner.kinematics import KneeMotion
-from planner.mechanism import DrawerLoad
-from planner.simulate import simulate
+from planner.app import report
+from planner.model.convex import MinimumEnergyStatics
+from planner.model.kinematics import KneeMotion
+from planner.model.mechanism import DrawerLoad
+from planner.model.simulate import simulate
 
 HERE = Path(__file__).parent
 

@@ -10,24 +10,42 @@ from __future__ import annotations
 
 import numpy as np
 
+from .backend import NUMPY
+
 
 def cross(a, b) -> np.ndarray:
     """a x b on the last axis (the explicit formula: np.cross is slow on 3-vectors)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    return NUMPY.cross(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
-def force_wrench(direction, point) -> np.ndarray:
+def force_wrench(direction, point, ops=NUMPY):
     """Unit wrench of a force of unit ``direction`` whose line passes through ``point``.
 
-    Works on stacks: ``direction`` and ``point`` of shape (..., 3) give (..., 6).
+    Works on row stacks: ``direction`` and ``point`` of shape (..., 3) give (..., 6); with
+    ``ops`` a CasADi namespace, k x 3 matrices give k x 6.
     """
-    s = np.asarray(direction, dtype=float)
-    s0 = np.asarray(point, dtype=float)
-    return np.concatenate([cross(s0, s), s], axis=-1)
+    if ops is NUMPY:
+        direction, point = np.asarray(direction, dtype=float), np.asarray(point, dtype=float)
+    return ops.hstack([ops.cross(point, direction), direction])
+
+
+def moment_part(screw):
+    """The first three components: a wrench's moment, a twist's angular velocity."""
+    return screw[..., :3]
+
+
+def force_part(screw):
+    """The last three components: a wrench's force, a twist's linear velocity (of the origin point)."""
+    return screw[..., 3:]
+
+
+def force_rows(wrenches):
+    """The force part of wrenches stored as columns (6, k) -> (3, k)."""
+    return wrenches[3:, ...]
+
+
+def twist(angular, linear) -> np.ndarray:
+    return np.concatenate([np.asarray(angular, dtype=float), np.asarray(linear, dtype=float)], axis=-1)
 
 
 def moment_wrench(axis) -> np.ndarray:
@@ -57,7 +75,7 @@ def reciprocal_product(twist, wrench) -> np.ndarray:
 def transform_wrench(wrench, rotation, translation) -> np.ndarray:
     """Re-express a wrench in a frame B given the pose of A in B: x_B = t + R x_A."""
     w = np.asarray(wrench, dtype=float)
-    m, f = w[..., :3], w[..., 3:]
+    m, f = moment_part(w), force_part(w)
     f_b = f @ np.asarray(rotation).T
     m_b = m @ np.asarray(rotation).T + cross(translation, f_b)
     return np.concatenate([m_b, f_b], axis=-1)
@@ -66,4 +84,4 @@ def transform_wrench(wrench, rotation, translation) -> np.ndarray:
 def point_velocity(twist, point) -> np.ndarray:
     """Velocity of ``point`` moving with ``twist``."""
     t = np.asarray(twist, dtype=float)
-    return t[..., 3:] + cross(t[..., :3], point)
+    return force_part(t) + cross(moment_part(t), point)

@@ -76,18 +76,6 @@ class MinimumEnergyStatics:
         self.problem = cp.Problem(cp.Minimize(cp.sum_squares(cp.multiply(1.0 / np.sqrt(k), f))), cons)
         self.weights = 1.0 / k
 
-    def _extraction(self, net) -> np.ndarray:
-        """E such that element forces = E Psi (linear in Psi)."""
-        e = np.zeros((len(self.elements), self.cols))
-        for i, (kind, coupling, u) in enumerate(net.extraction):
-            cols = net.network.columns(coupling)
-            if kind == "link":
-                c = next(c for c in net.network.couplings if c.name == coupling)
-                e[i, cols] = u @ c.wrenches[3:, :]
-            else:
-                e[i, cols] = 1.0
-        return e
-
     def solve(self, pose) -> IndeterminateResult:
         net = knee_network(self.knee, pose, self.load, elements=self.elements)
         a_n = net.network.unit_action_matrix()
@@ -97,7 +85,7 @@ class MinimumEnergyStatics:
             return IndeterminateResult(f"rank changed ({rank} instead of {self.rank}): singular pose", None, None, None,
                                        self.cols - rank, None)
         self.a_param.value = s[:rank, None] * vt[:rank] / s[0]  # row space of A_N, scaled
-        self.e_param.value = self._extraction(net)
+        self.e_param.value = net.extraction
         self.problem.solve(solver=cp.CLARABEL)
         status = self.problem.status
         if status not in ("optimal", "optimal_inaccurate"):

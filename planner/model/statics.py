@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.linalg
+from anatomy import AclplanError
 
 from .graph import CouplingGraph, expand_to_actions
 
@@ -29,7 +29,7 @@ LAMBDA = 6
 RANK_RTOL = 1e-10
 
 
-class StaticsError(ValueError):
+class StaticsError(AclplanError):
     pass
 
 
@@ -47,7 +47,9 @@ class Coupling:
 
     def freedom_twists(self) -> np.ndarray:
         """(6, 6 - c) unit twists of the relative motions the coupling allows (reciprocal to its wrenches)."""
-        return scipy.linalg.null_space(self.wrenches.T)
+        _, sv, vt = np.linalg.svd(self.wrenches.T)
+        rank = int(np.sum(sv > RANK_RTOL * sv[0])) if sv.size and sv[0] > 0 else 0
+        return vt[rank:].T
 
 
 @lru_cache(maxsize=64)
@@ -92,6 +94,12 @@ class CouplingNetwork:
                 return start + component
             start += c.n_actions
         raise StaticsError(f"no coupling named '{coupling_name}'")
+
+    def coupling(self, name: str) -> Coupling:
+        for c in self.couplings:
+            if c.name == name:
+                return c
+        raise StaticsError(f"no coupling named '{name}'")
 
     def columns(self, coupling_name: str) -> slice:
         first = self.column(coupling_name, 0)
@@ -150,6 +158,12 @@ def choose_primaries(a_n: np.ndarray, preferred=(), rank: int | None = None) -> 
     if len(chosen) > n_primary:
         raise StaticsError(f"{len(chosen)} primary variables given but the network admits {n_primary}")
     rest = [j for j in range(a_n.shape[1]) if j not in chosen]
+    if len(chosen) == n_primary:  # only the independence of the rest to check
+        if rank and numerical_rank(a_n[:, rest])[0] < rank:
+            raise StaticsError("the chosen primary variables are not independent: the secondary ones are not determined")
+        return chosen
+    import scipy.linalg
+
     # pivot order puts the most independent columns first; the tail becomes primary
     _, r, piv = scipy.linalg.qr(a_n[:, rest], pivoting=True, mode="economic")
     diag = np.abs(np.diag(r))
@@ -165,7 +179,7 @@ def solve_davies(network: CouplingNetwork, primary_values: dict[int, float], tre
 
     ``primary_values`` maps action columns to known magnitudes; it must hold exactly
     C - rank(A_N) independent columns (otherwise the statics are indeterminate: use
-    :mod:`planner.convex`, which works on the returned null space).
+    :mod:`planner.model.convex`, which works on the returned null space).
     """
     a_n = network.unit_action_matrix(tree) if a_n is None else a_n
     rows, cols = a_n.shape
@@ -176,21 +190,31 @@ def solve_davies(network: CouplingNetwork, primary_values: dict[int, float], tre
         missing = [network.action_labels[j] for j in primary if j not in primary_values]
         raise StaticsError(f"statics indeterminate: {cols - rank} primary variables needed, "
                            f"values missing for {', '.join(missing)}")
-    psi = _solve_secondary(a_n, primary, np.array([primary_values[j] for j in primary]))
+    psi = solve_secondary(a_n[None], primary, np.array([[primary_values[j] for j in primary]]))[0]
     return DaviesSolution(psi, rows, cols, rank, tuple(primary),
                           tuple(network.action_labels[j] for j in primary),
                           float(np.max(np.abs(a_n @ psi))), vt[rank:].T.copy())
 
 
-def _solve_secondary(a_n, primary, values):
-    cols = a_n.shape[1]
+def solve_secondary(a_n: np.ndarray, primary, values: np.ndarray) -> np.ndarray:
+    """Davies' solution for a stack of networks of one topology: A_N (m, rows, C), the primary
+    columns and their values (m, len(primary)) -> Psi (m, C).
+
+    A_NS has full column rank (checked by the caller's choice of primaries) but redundant
+    rows, one per idle freedom: its QR factorisation gives the exact solution of the
+    consistent system."""
+    cols = a_n.shape[2]
     secondary = [j for j in range(cols) if j not in primary]
-    a_s = a_n[:, secondary]
-    rhs = -a_n[:, primary] @ values
-    q, r, piv = scipy.linalg.qr(a_s, pivoting=True, mode="economic")
-    n = a_s.shape[1]
-    z = scipy.linalg.solve_triangular(r[:n, :n], (q.T @ rhs)[:n])
-    psi = np.zeros(cols)
-    psi[primary] = values
-    psi[np.array(secondary)[piv]] = z
+    rhs = -np.einsum("mij,mj->mi", a_n[:, :, primary], values)
+    q, r = np.linalg.qr(a_n[:, :, secondary])
+    z = np.linalg.solve(r, np.einsum("mij,mi->mj", q, rhs)[..., None])[..., 0]
+    psi = np.zeros((a_n.shape[0], cols))
+    psi[:, primary] = values
+    psi[:, secondary] = z
     return psi
+
+
+def batch_rank(a_n: np.ndarray) -> np.ndarray:
+    """Numerical rank of each matrix of a stack (m, rows, C)."""
+    s = np.linalg.svd(a_n, compute_uv=False)
+    return np.sum(s > RANK_RTOL * s[:, :1], axis=1)

@@ -15,9 +15,9 @@ import numpy as np
 
 from anatomy import KneeDataError, load_knee
 
-from .kinematics import KinematicsError, KneeMotion
-from .mechanism import DrawerLoad
-from .statics import StaticsError
+from ..model.kinematics import KinematicsError, KneeMotion
+from ..model.mechanism import DrawerLoad
+from ..model.statics import StaticsError
 
 
 
@@ -27,9 +27,9 @@ class UsageError(ValueError):
 
 def _user_errors():
     from .case import CaseError
-    from .graft import GraftError
-    from .optimise import PlanError
-    from .regions import RegionError
+    from ..graft.exact import GraftError
+    from ..plan.multistart import PlanError
+    from ..plan.regions import RegionError
 
     return (KneeDataError, KinematicsError, StaticsError, UsageError, OSError, CaseError, GraftError, PlanError,
             RegionError)
@@ -83,7 +83,7 @@ def _finite(value: str, option: str) -> float:
 
 def cmd_simulate(args) -> int:
     from . import report
-    from .simulate import simulate
+    from ..model.simulate import simulate
 
     if args.out:
         report.check_out_dir(args.out)

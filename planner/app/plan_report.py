@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from . import report
-from .clinical import femoral_percent, has_landmarks, tibial_percent
-from .graft import native_insertions, solve_graft
+from ..plan.clinical import femoral_percent, has_landmarks, tibial_percent
+from ..graft.exact import native_insertions, solve_graft
 
 DISTINCT_MM = 0.05  # local optima closer than this (both bones) count as one
 
@@ -188,7 +188,7 @@ def force_plot(result, doc) -> bytes:
 
 
 def _outline(ax, shape, **kw):
-    from .regions import Ellipse
+    from ..plan.regions import Ellipse
 
     if isinstance(shape, Ellipse):
         pts = shape.boundary(np.linspace(0, 2 * math.pi, 200))

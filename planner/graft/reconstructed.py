@@ -21,9 +21,9 @@ from numpy.polynomial import chebyshev as C
 
 from anatomy import KneeGeometry
 
-from .graft import REPLACED, distance_coefficients, numerator_coefficients, pair_monomials, reciprocal_twist
-from .kinematics import Pose, closure, rotation
-from .mechanism import DrawerLoad, load_wrenches
+from .exact import REPLACED, distance_coefficients, numerator_coefficients, pair_monomials, reciprocal_twist
+from ..model.kinematics import Pose, closure, rotation
+from ..model.mechanism import DrawerLoad, load_wrenches
 
 
 class CurveError(ValueError):

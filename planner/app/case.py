@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from anatomy import KneeDataError, KneeGeometry, load_knee
-from anatomy.io import read_toml
+from anatomy import AclplanError, KneeGeometry, load_knee
+from anatomy.fields import read_toml
 
-from .mechanism import DrawerLoad
-from .optimise import ObjectiveSpec, PlanProblem
-from .regions import Ellipse, Plane, Polygon, Region, RegionError
+from ..model.mechanism import DrawerLoad
+from ..plan.multistart import ObjectiveSpec, PlanProblem
+from ..plan.regions import Ellipse, Plane, Polygon, Region, RegionError
 
 SCHEMA = "aclplan-case/1"
 MM = 1e-3
@@ -28,12 +28,12 @@ REGION_KEYS = {"plane", "origin_mm", "axis_u", "axis_v", "shape", "centre_mm", "
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale"}
 
 
-class CaseError(ValueError):
+class CaseError(AclplanError):
     """A case file that cannot be used; the message names the file and field."""
 
 
 def demo_case_path() -> Path:
-    return Path(str(resources.files("planner") / "cases" / "demo.toml"))
+    return Path(str(resources.files("planner.app") / "cases" / "demo.toml"))
 
 
 @dataclass(frozen=True)
@@ -183,10 +183,7 @@ def _default_robust_samples(mode: str, samples) -> int:
 
 def load_case(path: str | Path | None = None) -> Case:
     path = demo_case_path() if path is None else Path(path)
-    try:
-        data = read_toml(path, "case file")
-    except KneeDataError as exc:
-        raise CaseError(str(exc)) from None
+    data = read_toml(path, "case file", CaseError)
     where = str(path)
     _keys(data, TOP, where)
     if data.get("schema") != SCHEMA:

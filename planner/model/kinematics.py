@@ -21,45 +21,50 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from anatomy import KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
+from anatomy import AclplanError, KneeGeometry
+
+from . import elements as el
+from .screws import force_wrench
 
 #: closure residual accepted at a returned pose [m] (1e-12 m = 1e-9 mm)
 CLOSURE_TOL = 1e-12
 
 
-class KinematicsError(ValueError):
+class KinematicsError(AclplanError):
     """The geometry does not assemble, or a flexion angle lies outside the reachable range."""
-
-
-def _rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.array(
-        [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
-
-
-def _rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]), np.array(
-        [[0.0, 0.0, 0.0], [0.0, -s, -c], [0.0, c, -s]])
-
-
-def _ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]), np.array(
-        [[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]])
 
 
 def rotation(theta: float, beta: float, gamma: float, theta_ref: float = 0.0) -> np.ndarray:
     """R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma)."""
-    return _rz(-(theta - theta_ref))[0] @ _rx(beta)[0] @ _ry(gamma)[0]
+    return el.rotation(el.NUMPY, theta, beta, gamma, theta_ref)
+
+
+def _angular_rates(theta, beta, theta_ref):
+    """(3, 3): rows are the tibia's angular velocity per unit rate of theta, beta, gamma."""
+    a = -(theta - theta_ref)
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(beta), math.sin(beta)
+    return np.array([[0.0, 0.0, -1.0],  # R = Rz(-theta) ...
+                     [ca, sa, 0.0],  # Rz e_x
+                     [-sa * cb, ca * cb, sb]])  # Rz Rx e_y
+
+
+def coordinate_twists(theta, beta, gamma, p, theta_ref=0.0) -> np.ndarray:
+    """(6, 6): column j is the tibia's twist (angular; velocity of the origin point) per unit
+    rate of coordinate j of (theta, beta, gamma, px, py, pz)."""
+    w = _angular_rates(theta, beta, theta_ref)
+    out = np.zeros((6, 6))
+    out[:3, :3] = w.T
+    out[3:, :3] = -el.NUMPY.cross(w, p).T  # v0 = dp - w x p
+    out[3:, 3:] = np.eye(3)
+    return out
 
 
 def rotation_and_derivatives(theta, beta, gamma, theta_ref=0.0):
-    """R and its partial derivatives with respect to (theta, beta, gamma)."""
-    z, dz = _rz(-(theta - theta_ref))
-    x, dx = _rx(beta)
-    y, dy = _ry(gamma)
-    return z @ x @ y, (-dz @ x @ y, z @ dx @ y, z @ x @ dy)
+    """R and its partial derivatives with respect to (theta, beta, gamma): dR = [w]x R."""
+    r = rotation(theta, beta, gamma, theta_ref)
+    w = _angular_rates(theta, beta, theta_ref)
+    skew = [np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]]) for v in w]
+    return r, tuple(sk @ r for sk in skew)
 
 
 def angles_from_rotation(r: np.ndarray, theta_ref: float = 0.0) -> tuple[float, float, float]:
@@ -70,45 +75,60 @@ def angles_from_rotation(r: np.ndarray, theta_ref: float = 0.0) -> tuple[float, 
     return theta, beta, gamma
 
 
+class ElementModel:
+    """The stacked element model of a list of elements (numpy), with the knee's theta_ref."""
+
+    def __init__(self, elements, theta_ref: float = 0.0):
+        self.elements = tuple(elements)
+        self.n = len(self.elements)
+        self.groups = el.groups_numpy(self.elements)
+        self.work_sign = el.work_signs(self.groups, self.n)
+        self.theta_ref = theta_ref
+
+    def rotation(self, theta, beta, gamma):
+        return rotation(theta, beta, gamma, self.theta_ref)
+
+    def residual(self, r, p):
+        return el.closure(self.groups, r, p, self.n)
+
+    def wrenches(self, r, p) -> np.ndarray:
+        """(n, 6) unit wrenches of each element's positive force on the tibia (femur frame)."""
+        return force_wrench(*el.lines(self.groups, r, p, self.n))
+
+    def closure(self, theta, x, jacobian=True):
+        """Residuals (n,) [m] and their Jacobian (n, 6) wrt (theta, beta, gamma, p).
+
+        The Jacobian is the reciprocal product of each element's unit wrench with the tibia's
+        twist per coordinate, dh = -sign ($ . T): for a rotation rate w (with v0 = -w x p) that is
+        w . ((x - p) x u), for a translation rate u itself."""
+        r = self.rotation(theta, x[0], x[1])
+        p = np.asarray(x[2:5], dtype=float)
+        res, u, pts = el.evaluate(self.groups, r, p, self.n)
+        if not jacobian:
+            return res, None
+        jac = np.empty((self.n, 6))
+        jac[:, :3] = el.NUMPY.cross(pts - p, u) @ _angular_rates(theta, x[0], self.theta_ref).T
+        jac[:, 3:] = u
+        jac *= -self.work_sign[:, None]
+        return res, jac
+
+
+def element_model(knee: KneeGeometry) -> ElementModel:
+    """The knee's stacked element model, built once per knee object."""
+    cached = knee.__dict__.get("_element_model")
+    if cached is None:
+        cached = ElementModel(knee.elements, knee.reference_flexion)
+        object.__setattr__(knee, "_element_model", cached)
+    return cached
+
+
 def closure(knee: KneeGeometry, theta: float, x: np.ndarray, jacobian: bool = True):
     """Closure residuals (5,) [m] and, if asked, their Jacobian (5, 6) wrt (theta, x)."""
-    beta, gamma = x[0], x[1]
-    p = np.asarray(x[2:5])
-    r, dr = rotation_and_derivatives(theta, beta, gamma, knee.reference_flexion)
-    res = np.empty(5)
-    jac = np.zeros((5, 6)) if jacobian else None
-    for i, e in enumerate(knee.elements):
-        if isinstance(e, (Ligament, SphereOnSphere)):
-            if isinstance(e, Ligament):
-                a_t, a_f, length = e.tibia, e.femur, e.length
-            else:
-                a_t, a_f, length = e.tibial_centre_tibia, e.sphere_centre_femur, e.centre_distance
-            d = p + r @ a_t - a_f
-            dist = math.sqrt(d @ d)
-            res[i] = dist - length
-            if jacobian:
-                u = d / dist
-                for j in range(3):
-                    jac[i, j] = u @ (dr[j] @ a_t)
-                jac[i, 3:] = u
-        elif isinstance(e, SphereOnPlane):
-            n_f = r @ e.plane_normal_tibia
-            g = e.sphere_centre_femur - p - r @ e.plane_point_tibia
-            res[i] = n_f @ g - e.radius
-            if jacobian:
-                for j in range(3):
-                    jac[i, j] = (dr[j] @ e.plane_normal_tibia) @ g - n_f @ (dr[j] @ e.plane_point_tibia)
-                jac[i, 3:] = -n_f
-        else:  # pragma: no cover - the loader admits no other kind
-            raise TypeError(type(e))
-    return res, jac
+    return element_model(knee).closure(theta, x, jacobian)
 
 
-def newton_fixed_flexion(knee, theta, x0, tol=CLOSURE_TOL, max_iter=30):
-    """Newton's method on the closure at fixed flexion.  Returns (x, residual, converged).
-
-    Iterates down to round-off (a thousandth of ``tol``) and accepts below ``tol``.
-    """
+def _newton(knee, theta, x0, tol=CLOSURE_TOL, max_iter=30):
+    """Newton's method on the closure at fixed flexion: (x, residual, converged, Jacobian at x)."""
     x = np.array(x0, dtype=float)
     res, jac = closure(knee, theta, x)
     err = float(np.max(np.abs(res)))
@@ -127,7 +147,28 @@ def newton_fixed_flexion(knee, theta, x0, tol=CLOSURE_TOL, max_iter=30):
         if err < tol and err_new >= err:  # round-off floor reached
             break
         x, res, jac, err = x_new, res_new, jac_new, err_new
-    return x, err, err < tol
+    return x, err, err < tol, jac
+
+
+def newton_fixed_flexion(knee, theta, x0, tol=CLOSURE_TOL, max_iter=30):
+    """Newton's method on the closure at fixed flexion.  Returns (x, residual, converged).
+
+    Iterates down to round-off (a thousandth of ``tol``) and accepts below ``tol``.
+    """
+    return _newton(knee, theta, x0, tol, max_iter)[:3]
+
+
+def _interpolate(thetas, xs, th):
+    """Quadratic interpolation of the traced samples at th (a Newton guess)."""
+    k = int(np.clip(np.searchsorted(thetas, th), 1, len(thetas) - 1))
+    idx = [k - 1, k, k + 1] if k + 1 < len(thetas) else [k - 2, k - 1, k]
+    if idx[0] < 0:
+        return xs[0] + (xs[1] - xs[0]) * (th - thetas[0]) / (thetas[1] - thetas[0]) if len(thetas) > 1 else xs[0]
+    t0, t1, t2 = thetas[idx]
+    w0 = (th - t1) * (th - t2) / ((t0 - t1) * (t0 - t2))
+    w1 = (th - t0) * (th - t2) / ((t1 - t0) * (t1 - t2))
+    w2 = (th - t0) * (th - t1) / ((t2 - t0) * (t2 - t1))
+    return w0 * xs[idx[0]] + w1 * xs[idx[1]] + w2 * xs[idx[2]]
 
 
 @dataclass(frozen=True)
@@ -193,7 +234,7 @@ def assemble_reference(knee: KneeGeometry) -> np.ndarray:
 class KneeMotion:
     """Passive motion of a knee: traced once, then poses on demand."""
 
-    def __init__(self, knee: KneeGeometry, search_deg=(-60.0, 180.0), max_step_deg: float = 2.0,
+    def __init__(self, knee: KneeGeometry, search_deg=(-60.0, 180.0), max_step_deg: float = 4.0,
                  start: tuple[float, np.ndarray] | None = None):
         """``start`` = (theta, x): a known assembled pose to trace from, instead of assembling
         the knee at its reference flexion (e.g. a reconstructed knee at the graft's fixation angle)."""
@@ -289,7 +330,7 @@ class KneeMotion:
                 best = y_mid[0]
             else:
                 hi = mid
-            if hi - lo < 1e-13:
+            if hi - lo < 1e-10:
                 break
         return best
 
@@ -339,10 +380,8 @@ class KneeMotion:
         out = []
         for th in np.atleast_1d(np.asarray(thetas, dtype=float)):
             th = float(min(max(th, b.lower), b.upper))
-            guess = np.array([np.interp(th, b.theta, b.x[:, j]) for j in range(5)])
-            x, err, ok = newton_fixed_flexion(self.knee, th, guess)
+            x, err, ok, jac = _newton(self.knee, th, _interpolate(b.theta, b.x, th))
             if ok:
-                _, jac = closure(self.knee, th, x)
                 ok = np.sign(np.linalg.det(jac[:, 1:])) == b.det_sign or self._near_limit(th)
             if not ok:
                 x, err, ok = self._march(th)

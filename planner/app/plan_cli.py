@@ -6,7 +6,7 @@ import sys
 
 from . import plan_report, report
 from .case import load_case, with_mode
-from .optimise import solve_plan
+from ..plan.multistart import solve_plan
 
 
 def run_plan(args) -> int:

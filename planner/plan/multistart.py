@@ -23,11 +23,11 @@ import numpy as np
 
 from anatomy import KneeGeometry
 
-from . import casadi_model as cm
-from .graft import REPLACED, NativeBatch, davies_forces, native_insertions, solve_graft
-from .kinematics import KneeMotion
-from .mechanism import DrawerLoad
-from .reconstructed import ReconstructedBatch
+from ..graft import functions as cm
+from ..graft.exact import REPLACED, NativeBatch, davies_forces, native_insertions, solve_graft
+from ..model.kinematics import KneeMotion
+from ..model.mechanism import DrawerLoad
+from ..graft.reconstructed import ReconstructedBatch
 from .regions import Ellipse, Region
 
 MM = 1e-3
@@ -161,7 +161,7 @@ class PlanModel:
             force, length = self._native_fn.map(k)(t, f)
         else:
             guess = np.array([p.coordinates for p in self.poses]).T
-            force, _, _, length, _ = self.functions.kinetostatic.map(k)(
+            force, _, _, length, _, _ = self.functions.kinetostatic.map(k)(
                 t, f, self.geometry, self.flexion[None, :], self.problem.fixation, self.load_vec, guess,
                 self.fix_pose.coordinates)
         return ca.reshape(force, n, k), ca.reshape(length, n, k)

@@ -10,8 +10,8 @@ import numpy as np
 from anatomy import KneeGeometry, Ligament
 
 from .kinematics import KneeMotion, Pose
-from .mechanism import LOAD_FORCE, DrawerLoad, knee_network
-from .statics import solve_davies
+from .mechanism import LOAD_FORCE, LOAD_MOMENT, DrawerLoad, knee_network
+from .statics import StaticsError, batch_rank, choose_primaries, solve_secondary
 
 #: a force this far on the wrong side of zero is flagged as non-physical [N]
 SIGN_TOL = 1e-6
@@ -76,31 +76,55 @@ def physical_flags(names, kinds, forces) -> list[str]:
     return flags
 
 
+def _batch_davies(knee, poses, load):
+    """Davies' method at every pose at once: one topology, so one stack of A_N matrices."""
+    nets = [knee_network(knee, pose, load) for pose in poses]
+    network = nets[0].network
+    tree = network.graph.spanning_tree()
+    a_n = np.stack([n.network.unit_action_matrix(tree) for n in nets])
+    ranks = batch_rank(a_n)
+    col = network.column(LOAD_FORCE)
+    primary = choose_primaries(a_n[0], [col], int(ranks[0]))
+    bad = np.flatnonzero((ranks != ranks[0]) | (batch_rank(np.delete(a_n, col, axis=2)) < ranks))
+    if len(bad) or len(primary) != 1:
+        at = math.degrees(poses[int(bad[0]) if len(bad) else 0].flexion)
+        raise StaticsError(f"knee '{knee.name}': the statics are not determined by the drawer force at "
+                           f"{at:g} deg (singular pose)")
+    psi = solve_secondary(a_n, primary, np.full((len(poses), 1), load.force))
+    forces = np.einsum("mec,mc->me", np.stack([n.extraction for n in nets]), psi)
+    residual = np.array([np.max(np.abs(n.network.body_residuals(p))) for n, p in zip(nets, psi)])
+    info = {"rows": a_n.shape[1], "cols": a_n.shape[2], "rank": int(ranks[0]),
+            "primary": [network.action_labels[j] for j in primary], "bodies": len(network.bodies),
+            "couplings": len(network.couplings)}
+    return forces, psi[:, network.column(LOAD_MOMENT)], residual, info
+
+
 def simulate(knee: KneeGeometry, flexion, load: DrawerLoad = DrawerLoad(),
              motion: KneeMotion | None = None) -> Simulation:
-    """Forces in every element under the drawer load at each flexion angle [rad]."""
+    """Forces in every element under the drawer load at each flexion angle [rad].
+
+    Parameters
+    ----------
+    knee : KneeGeometry
+        The knee (SI units; a left knee already mirrored to a right-knee frame by the loader).
+    flexion : array_like, shape (n,)
+        Flexion angles [rad] inside the knee's reachable range.
+    load : DrawerLoad
+        The anterior drawer force [N] and where it acts (tibia frame [m]).
+    motion : KneeMotion, optional
+        The traced passive motion, if already at hand.
+
+    Returns
+    -------
+    Simulation
+        Poses, signed forces (n, 5) [N] (ligaments + in tension, contacts + in compression),
+        Mz (n,) [N m], the Davies matrix facts and the non-physical flags.
+    """
     motion = motion or KneeMotion(knee)
     thetas = np.atleast_1d(np.asarray(flexion, dtype=float))
     poses = motion.poses(thetas)
     kinds = tuple("ligament" if isinstance(e, Ligament) else "contact" for e in knee.elements)
-    forces, moments, residuals, flags = [], [], [], []
-    info = None
-    tree = None
-    for pose in poses:
-        net = knee_network(knee, pose, load)
-        if tree is None:
-            tree = net.network.graph.spanning_tree()
-        col = net.network.column(LOAD_FORCE)
-        sol = solve_davies(net.network, {col: load.force}, tree=tree)
-        f = net.element_forces(sol.psi)
-        forces.append(f)
-        moments.append(sol.psi[net.network.column("Mz")])
-        residuals.append(float(np.max(np.abs(net.network.body_residuals(sol.psi)))))
-        flags.append(physical_flags(knee.element_names, kinds, f))
-        if info is None:
-            info = {"rows": sol.rows, "cols": sol.cols, "rank": sol.rank,
-                    "primary": list(sol.primary_labels), "bodies": len(net.network.bodies),
-                    "couplings": len(net.network.couplings)}
-    return Simulation(knee.name, thetas, poses, knee.element_names, kinds, np.array(forces),
-                      np.array(moments), load, info, np.array(residuals), motion.reachable_range, flags,
-                      motion.branch.range_text())
+    forces, moments, residuals, info = _batch_davies(knee, poses, load)
+    flags = [physical_flags(knee.element_names, kinds, f) for f in forces]
+    return Simulation(knee.name, thetas, poses, knee.element_names, kinds, forces, moments, load, info,
+                      residuals, motion.reachable_range, flags, motion.branch.range_text())

@@ -28,9 +28,9 @@ import numpy as np
 
 from anatomy import KneeGeometry, Ligament
 
-from .kinematics import KinematicsError, KneeMotion, Pose
-from .mechanism import LOAD_FORCE, DrawerLoad, element_wrenches, knee_network, load_wrenches
-from .statics import solve_davies
+from ..model.kinematics import KinematicsError, KneeMotion, Pose
+from ..model.mechanism import LOAD_FORCE, DrawerLoad, element_wrenches, knee_network, load_wrenches
+from ..model.statics import solve_davies
 
 GRAFT = "graft"
 REPLACED = "ACL"

@@ -1,0 +1,172 @@
+"""The element model, written once for numpy and CasADi (see :mod:`planner.model.backend`).
+
+Each element kind (ligament fibre, sphere_on_plane, sphere_on_sphere) is one :class:`Kind`:
+its parameters (in the order of the flat geometry vector the CasADi Functions take), its
+closure residual h and the line of its unit force on the tibia.  Everything else -- the
+kinematics' Jacobian, the Davies network, the native and reconstructed batches, the CasADi
+Functions -- is derived from these two functions.  Adding a contact kind means adding one
+:class:`Kind` here (and its parser in :mod:`anatomy.io`).
+
+Residual h: a ligament's stretch |f - t| - L; a sphere on a plane's gap n.(c - q) - r; a
+sphere in a concave sphere: the centre distance minus (R_t - r), as a link.  ``work_sign``
+relates h to the element's unit wrench $ and the tibia's twist T: dh = -work_sign ($ . T).
+A positive ligament force resists stretching (+1); a positive contact force resists the
+closing of the gap (-1).  ``link`` kinds are two-force links with a spherical pair at each
+end in the Davies network; the others act directly between femur and tibia.
+
+The pose: x_femur = p + R x_tibia, R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from anatomy import KneeGeometry
+
+from .backend import NUMPY
+
+
+def rotation(ops, theta, beta, gamma, theta_ref=0.0):
+    """R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma) in either namespace."""
+    a = -(theta - theta_ref)
+    ca, sa, cb, sb, cg, sg = ops.cos(a), ops.sin(a), ops.cos(beta), ops.sin(beta), ops.cos(gamma), ops.sin(gamma)
+    rz = ops.matrix([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+    rx = ops.matrix([[1.0, 0.0, 0.0], [0.0, cb, -sb], [0.0, sb, cb]])
+    ry = ops.matrix([[cg, 0.0, sg], [0.0, 1.0, 0.0], [-sg, 0.0, cg]])
+    return ops.matmul(ops.matmul(rz, rx), ry)
+
+
+def _link(ops, r, p, q):
+    """A two-force link from the tibial anchor to the femoral one: h = |f - t| - L, force along f - t at t."""
+    t = ops.transform(r, p, q["tibial"])
+    d = q["femoral"] - t
+    dist = ops.sqrt(ops.dot(d, d))
+    return dist - q["length"], ops.scale_rows(1.0 / dist, d), t
+
+
+def _plane(ops, r, p, q):
+    """A femoral sphere on a tibial plane: h = n.(c - q) - r (the gap), force -n at the contact point."""
+    n_f = ops.rotate(r, q["normal"])
+    gap = ops.dot(n_f, q["centre"] - ops.transform(r, p, q["point"])) - q["radius"]
+    return gap, -n_f, q["centre"] - ops.scale_rows(q["radius"], n_f)
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One element kind: (role, attribute of the anatomy type, size) per parameter, and the model."""
+
+    name: str
+    params: tuple[tuple[str, str, int], ...]
+    evaluate: Callable  # (ops, R, p, params) -> (residual h (k,), force directions (k, 3), points (k, 3))
+    work_sign: float
+    link: bool
+
+    def values(self, element) -> dict:
+        """The element's parameters by role (numpy, SI)."""
+        return {role: np.asarray(getattr(element, attr), dtype=float) for role, attr, _ in self.params}
+
+
+LINK = (("tibial", "tibia", 3), ("femoral", "femur", 3), ("length", "length", 1))
+KINDS = {
+    "ligament": Kind("ligament", LINK, _link, +1.0, True),
+    "sphere_on_sphere": Kind("sphere_on_sphere", (("tibial", "tibial_centre_tibia", 3),
+                                                  ("femoral", "sphere_centre_femur", 3),
+                                                  ("length", "centre_distance", 1)),
+                             _link, +1.0, True),
+    "sphere_on_plane": Kind("sphere_on_plane", (("centre", "sphere_centre_femur", 3), ("point", "plane_point_tibia", 3),
+                                                ("normal", "plane_normal_tibia", 3), ("radius", "radius", 1)),
+                            _plane, -1.0, False),
+}
+
+
+def kind_of(element) -> Kind:
+    return KINDS[element.kind]
+
+
+def link_ends(element) -> tuple[np.ndarray, np.ndarray]:
+    """(tibial anchor, tibia frame; femoral anchor, femur frame) of a link element."""
+    q = kind_of(element).values(element)
+    return q["tibial"], q["femoral"]
+
+
+@dataclass(frozen=True)
+class Group:
+    """The elements of one kind, stacked: parameters by role, rows in ``indices`` order."""
+
+    kind: Kind
+    indices: tuple[int, ...]
+    params: dict
+
+
+def groups_numpy(elements) -> tuple[Group, ...]:
+    """Elements grouped by kind with stacked numpy parameters ((k, 3) points, (k,) scalars)."""
+    out = []
+    for name, kind in KINDS.items():
+        idx = tuple(i for i, e in enumerate(elements) if e.kind == name)
+        if idx:
+            vals = [kind.values(elements[i]) for i in idx]
+            params = {role: (np.array([v[role] for v in vals]) if size == 3 else np.array([float(v[role]) for v in vals]))
+                      for role, _, size in kind.params}
+            out.append(Group(kind, idx, params))
+    return tuple(out)
+
+
+def geometry_size(kinds) -> int:
+    return sum(size for k in kinds for _, _, size in KINDS[k].params)
+
+
+def geometry_layout(knee: KneeGeometry, elements=None) -> list[tuple[str, str, int]]:
+    """(element name, attribute, size) in the order of the flat geometry vector (then theta_ref)."""
+    elements = knee.elements if elements is None else elements
+    return [(e.name, attr, size) for e in elements for _, attr, size in kind_of(e).params] + [("knee", "reference_flexion", 1)]
+
+
+def geometry_vector(knee: KneeGeometry, elements=None) -> np.ndarray:
+    """The flat geometry vector: every element's parameters in order, then theta_ref [rad]."""
+    elements = knee.elements if elements is None else elements
+    parts = [np.atleast_1d(np.asarray(getattr(e, attr), dtype=float)) for e in elements for _, attr, _ in kind_of(e).params]
+    return np.concatenate(parts + [np.array([knee.reference_flexion])])
+
+
+def groups_symbolic(ops, kinds, geometry) -> tuple[tuple[Group, ...], object]:
+    """Groups whose parameters are slices of a symbolic geometry vector; also theta_ref."""
+    per_element, k = [], 0
+    for name in kinds:
+        d = {}
+        for role, _, size in KINDS[name].params:
+            d[role] = geometry[k:k + size].T  # a row
+            k += size
+        per_element.append(d)
+    out = []
+    for name, kind in KINDS.items():
+        idx = tuple(i for i, kn in enumerate(kinds) if kn == name)
+        if idx:
+            params = {role: ops.ca.vertcat(*[per_element[i][role] for i in idx]) for role, _, _ in kind.params}
+            out.append(Group(kind, idx, params))
+    return tuple(out), geometry[k]
+
+
+def evaluate(groups, r, p, n, ops=NUMPY):
+    """(closure residuals h (n,), unit force directions (n, 3), points of the force lines (n, 3)),
+    in element order: each element's positive force on the tibia."""
+    out = [g.kind.evaluate(ops, r, p, g.params) for g in groups]
+    idx = [g.indices for g in groups]
+    return (ops.gather([o[0] for o in out], idx, n), ops.gather_rows([o[1] for o in out], idx, n),
+            ops.gather_rows([o[2] for o in out], idx, n))
+
+
+def closure(groups, r, p, n, ops=NUMPY):
+    """Closure residuals h of all elements, in element order."""
+    return evaluate(groups, r, p, n, ops)[0]
+
+
+def lines(groups, r, p, n, ops=NUMPY):
+    """(unit directions (n, 3), points (n, 3)) of each element's positive force on the tibia."""
+    return evaluate(groups, r, p, n, ops)[1:]
+
+
+def work_signs(groups, n) -> np.ndarray:
+    return NUMPY.gather([np.full(len(g.indices), g.kind.work_sign) for g in groups], [g.indices for g in groups], n)

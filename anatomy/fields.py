@@ -70,7 +70,7 @@ class Fields:
                scale=1.0):
         v = self._get(key, required)
         if v is None:
-            return default
+            return None if default is None else float(default) * scale
         if not _is_number(v) or not math.isfinite(v):
             self.fail(f"field '{key}' must be a finite number")
         if positive and v <= 0:

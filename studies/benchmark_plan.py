@@ -18,7 +18,8 @@ def _pairs(knee, n, rng, spread=3e-3):
 def bench(figures: dict, quick: bool = False) -> None:
     from anatomy import load_knee
     from planner.app.case import load_case
-    from planner.graft.exact import NativeBatch, solve_graft
+    from planner.graft.exact import solve_graft
+    from planner.graft.native import NativeBatch
     from planner.model.kinematics import KneeMotion
     from planner.plan.multistart import solve_plan
     from planner.graft.reconstructed import ReconstructedBatch

@@ -49,3 +49,27 @@ def sphere_on_sphere_knee(knee, tibial_radius):
                                            contact + tibial_radius * c.plane_normal_tibia, tibial_radius))
     return anatomy.KneeGeometry(knee.name + "_spheres", "right", knee.reference_flexion, knee.ligaments,
                                 tuple(cons))
+
+
+def _fmt(v):
+    return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+
+def knee_toml(knee, side="right", reference_flexion_deg=None, scale=1e3):
+    """A knee/1 document (text) of a knee, in mm; a left knee gets z -> -z (its own frame)."""
+    m = (lambda v: v * [1.0, 1.0, -1.0]) if side == "left" else (lambda v: v)
+    ref = knee.reference_flexion * 180 / 3.141592653589793 if reference_flexion_deg is None else reference_flexion_deg
+    lines = ['schema = "knee/1"', f'name = "{knee.name}"', f'side = "{side}"', f"reference_flexion_deg = {ref!r}"]
+    for lig in knee.ligaments:
+        lines += ["[[ligament]]", f'name = "{lig.name}"', f"femur = {_fmt(m(lig.femur) * scale)}",
+                  f"tibia = {_fmt(m(lig.tibia) * scale)}", f"length = {lig.length * scale!r}"]
+    for c in knee.contacts:
+        lines += ["[[contact]]", f'name = "{c.name}"', f'kind = "{c.kind}"',
+                  f"sphere_centre_femur = {_fmt(m(c.sphere_centre_femur) * scale)}", f"radius = {c.radius * scale!r}"]
+        if c.kind == "sphere_on_plane":
+            lines += [f"plane_point_tibia = {_fmt(m(c.plane_point_tibia) * scale)}",
+                      f"plane_normal_tibia = {_fmt(m(c.plane_normal_tibia))}"]
+        else:
+            lines += [f"tibial_centre_tibia = {_fmt(m(c.tibial_centre_tibia) * scale)}",
+                      f"tibial_radius = {c.tibial_radius * scale!r}"]
+    return "\n".join(lines) + "\n"

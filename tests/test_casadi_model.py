@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from planner.graft import functions as cm
-from planner.graft.exact import NativeBatch, native_insertions, solve_graft
+from planner.graft.exact import native_insertions, solve_graft
+from planner.graft.native import NativeBatch
 from planner.model.kinematics import KneeMotion
 from planner.model.mechanism import DrawerLoad, tibia_equilibrium
 from planner.model.simulate import simulate

@@ -85,4 +85,4 @@ femoral_mm = [-22.69, 6.55, 5.0]
     assert p.tibial_region.exclusions[0].semi_axes[0] == pytest.approx(9.2e-3 * 1.2)
     np.testing.assert_allclose(p.reference, np.interp(np.degrees(p.flexion), [0, 90], [90, 45]))
     assert p.reference_label == "test curve"
-    assert case.candidates[0].name == "surgeon"
+    assert case.problem.candidates[0].name == "surgeon"

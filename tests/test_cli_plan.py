@@ -23,7 +23,7 @@ def test_plan_json_document(plan_doc):
     assert len(d["flexion_deg"]) == len(d["graft_force_N"]) == len(d["reference_force_N"]) == 19
     s = d["solver"]
     assert s["starts"] >= 36 and s["best"] is not None and s["spread"] >= 0
-    assert s["optimum_not_worse_than_screening"] and d["deviation"] <= s["best_screened"]
+    assert not s["fallback_to_screening"] and s["ipopt_best"] <= s["best_screened"] and d["deviation"] <= s["best_screened"]
     assert 1000 <= len(d["screening"]) <= 5000
     assert "clinical" in d and 0 < d["clinical"]["tibial"]["ap_depth_percent_from_anterior"] < 100
     # the deviation is what the two force curves say
@@ -54,7 +54,7 @@ def test_plan_text_and_out(tmp_path):
     r = run_cli("plan", str(demo_case_path()), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "Recommended insertions" in r.stdout and "placement error" in r.stdout and "% AP depth" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["forces.png", "plan.json", "plan_forces.csv", "regions.png",
+    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "plan.json", "plan_forces.csv", "regions.png",
                                                      "report.html", "screening.csv"]
     page = (out / "report.html").read_text()
     assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 2

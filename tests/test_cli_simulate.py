@@ -31,7 +31,7 @@ def test_simulate_table_and_out(tmp_path):
     r = run_cli("simulate", "--knee", "sancisi2017", "--flexion-deg", "0:90:15", "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "Davies: A_N 24x22, rank 21" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["forces.png", "simulation.csv", "simulation.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "simulation.csv", "simulation.json"]
     lines = (out / "simulation.csv").read_text().splitlines()
     assert lines[0].startswith("flexion_deg,ACL_N") and len(lines) == 8
     assert (out / "forces.png").read_bytes()[:4] == b"\x89PNG"

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.graft.exact import NativeBatch, native_insertions, solve_graft, GraftError, with_graft
+from planner.graft.exact import GraftError, native_insertions, solve_graft, with_graft
+from planner.graft.native import NativeBatch
 from planner.model.kinematics import KneeMotion, closure
 from planner.graft.reconstructed import ReconstructedBatch
 from planner.model.simulate import simulate

@@ -5,22 +5,28 @@ import pytest
 
 from planner.app.case import footprint_plane, load_case, native_footprint_shape
 from planner.graft.exact import native_insertions, solve_graft
-from planner.plan.multistart import ObjectiveSpec, PlanProblem, placement_error, solve_plan
-from planner.plan.regions import Ellipse, Region
+from planner.graft.native import NativeBatch
+from planner.model.kinematics import KneeMotion
+from planner.plan.model import PlanModel
+from planner.plan.multistart import solve_plan
+from planner.plan.problem import ObjectiveSpec, PlanProblem
+from planner.plan.regions import Ellipse, Polygon, Region
+from planner.plan.robust import placement_error
 
 MM = 1e-3
+GRID = tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0)))
 
 
-def problem(knee, exclude_native=False, **kw):
+def problem(knee, exclude_native=False, shapes=None, **kw):
     regions = []
     for which, semi in (("tibial", (6 * MM, 4 * MM)), ("femoral", (5 * MM, 3 * MM))):
         plane = footprint_plane(knee, which)
         ex = (native_footprint_shape(knee, which, plane),) if exclude_native else ()
         if exclude_native:
             semi = (semi[0] * 2.5, semi[1] * 2.0)
-        regions.append(Region(which, "tibia" if which == "tibial" else "femur", plane,
-                              Ellipse([0.0, 0.0], [1.0, 0.0], semi), ex))
-    kw.setdefault("flexion", tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0))))
+        base, exc = (Ellipse([0.0, 0.0], [1.0, 0.0], semi), ex) if shapes is None else shapes[which]
+        regions.append(Region(which, "tibia" if which == "tibial" else "femur", plane, base, exc))
+    kw.setdefault("flexion", GRID)
     kw.setdefault("screening_points", 30)
     kw.setdefault("robust", False)
     return PlanProblem(knee=knee, tibial_region=regions[0], femoral_region=regions[1], **kw)
@@ -36,82 +42,142 @@ def test_native_allowed_lands_on_native(feikes):
     res = solve_plan(problem(feikes))
     t0, f0 = native_insertions(feikes)
     assert res.deviation < 1e-10
-    assert np.linalg.norm(res.tibial_insertion - t0) < 0.05 * MM
-    assert np.linalg.norm(res.femoral_insertion - f0) < 0.05 * MM
-    np.testing.assert_allclose(res.graft.graft_force, res.model.intact_force, atol=1e-3)
+    assert np.linalg.norm(res.tibial_insertion_tibia - t0) < 0.05 * MM
+    assert np.linalg.norm(res.femoral_insertion_femur - f0) < 0.05 * MM
+    np.testing.assert_allclose(res.graft.force, res.intact_force, atol=1e-3)
 
 
 def test_demo_plan_respects_regions_and_beats_screening(demo):
     case, res = demo
     prob = case.problem
-    assert prob.tibial_region.contains_point(res.tibial_insertion)
-    assert prob.femoral_region.contains_point(res.femoral_insertion)
-    finite = res.screening["deviation"][np.isfinite(res.screening["deviation"])]
-    assert res.deviation <= finite.min()
-    assert res.success
-    # every local optimum lies in its regions too
-    for o in res.optima:
+    assert prob.tibial_region.contains_point(res.tibial_insertion_tibia)
+    assert prob.femoral_region.contains_point(res.femoral_insertion_femur)
+    assert res.solver.ipopt_best <= res.screening.deviation.min()  # IPOPT itself, not the fallback
+    assert res.success and not res.solver.fallback_used
+    for o in res.solver.optima:
         assert prob.tibial_region.contains(o.tibial_uv, tol=1e-9) and prob.femoral_region.contains(o.femoral_uv, tol=1e-9)
-    # the reported deviation is the objective recomputed on the exact path
-    ref = res.model.reference
-    j = np.sum((res.graft.graft_force - ref) ** 2) / np.sum(ref ** 2)
+    ref = res.reference_force
+    j = np.sum((res.graft.force - ref) ** 2) / np.sum(ref ** 2)  # the deviation recomputed on the exact path
     assert res.deviation == pytest.approx(j, rel=1e-9)
+
+
+def test_result_is_frozen_data(demo):
+    _, res = demo
+    with pytest.raises(AttributeError):
+        res.deviation = 0.0
+    with pytest.raises(ValueError):
+        res.graft.force[0] = 0.0
+    assert not any(type(v).__name__ in ("PlanModel", "KneeMotion", "KneeGeometry") for v in vars(res).values())
 
 
 def test_same_seed_same_result(feikes):
     p = problem(feikes, exclude_native=True, seed=3)
     a, b = solve_plan(p), solve_plan(p)
-    np.testing.assert_array_equal(a.tibial_insertion, b.tibial_insertion)
-    np.testing.assert_array_equal(a.femoral_insertion, b.femoral_insertion)
+    np.testing.assert_array_equal(a.tibial_insertion_tibia, b.tibial_insertion_tibia)
+    np.testing.assert_array_equal(a.femoral_insertion_femur, b.femoral_insertion_femur)
     assert a.deviation == b.deviation
 
 
 def test_multistart_covers_every_piece_pair(demo):
     case, res = demo
     n_t, n_f = len(case.problem.tibial_region.pieces()), len(case.problem.femoral_region.pieces())
-    assert len(res.optima) == min(n_t * n_f, case.problem.max_starts)
+    assert len(res.solver.optima) == min(n_t * n_f, case.problem.max_starts)
 
 
 def test_placement_error_figures(demo):
     case, res = demo
-    m = res.model
-    uv_t = case.problem.tibial_region.plane.to_plane(res.tibial_insertion)
-    uv_f = case.problem.femoral_region.plane.to_plane(res.femoral_insertion)
+    m = PlanModel(case.problem)
     pe = res.placement_error
-    assert pe["worst"] >= pe["mean"] >= 0 and pe["worst"] >= max(pe["tibial_only_worst"], pe["femoral_only_worst"])
-    tiny = placement_error(m, uv_t, uv_f, radius=1e-9, samples=5)
-    assert tiny["mean"] == pytest.approx(res.deviation, rel=1e-5)
-    # a larger error disc degrades the plan more
-    assert placement_error(m, uv_t, uv_f, radius=4 * MM)["mean"] > pe["mean"]
+    assert pe.worst >= pe.mean >= 0 and pe.worst >= max(pe.tibial_only_worst, pe.femoral_only_worst)
+    tiny = placement_error(m, res.tibial_uv, res.femoral_uv, radius=1e-9, samples=5)
+    assert tiny.mean == pytest.approx(res.deviation, rel=1e-5)
+    assert placement_error(m, res.tibial_uv, res.femoral_uv, radius=4 * MM).mean > pe.mean
     if res.robust:
-        assert res.robust["placement_error"]["mean"] <= pe["mean"] + 1e-15
+        assert res.robust.placement_error.mean <= pe.mean + 1e-15
 
 
-def test_tension_only_and_isometry_options(feikes):
-    base = problem(feikes, exclude_native=True)
-    plain = solve_plan(base)
-    iso = solve_plan(replace(base, objective=ObjectiveSpec(isometry_weight=50.0)))
-    rms = lambda r: float(np.sqrt(np.mean(r.graft.length_change ** 2)))
-    assert rms(iso) < rms(plain)
-    tens = solve_plan(replace(base, objective=ObjectiveSpec(tension_only=True)))
-    assert np.all(tens.graft.graft_force >= -1e-6)
+# -- every objective option and region kind against an independent dense search -------------
+
+def hand_j(force, length, lfix, ref, w, spec):
+    """The objective written out again, independently of planner.plan.objective."""
+    out = np.empty(len(force))
+    for k in range(len(force)):
+        d = force[k] - ref
+        if spec.kind == "minimax":
+            j = max(abs(wi * di) for wi, di in zip(w, d)) / max(abs(wi * ri) for wi, ri in zip(w, ref))
+        else:
+            j = sum(wi * di * di for wi, di in zip(w, d)) / sum(wi * ri * ri for wi, ri in zip(w, ref))
+        j += spec.isometry_weight * sum(wi * ((li - lfix[k]) / lfix[k]) ** 2 for wi, li in zip(w, length[k])) / sum(w)
+        if spec.tension_only and np.any(force[k] < 0):
+            j = np.inf
+        out[k] = j
+    return out
 
 
-def test_minimax_objective(feikes):
-    res = solve_plan(problem(feikes, exclude_native=True, objective=ObjectiveSpec(kind="minimax")))
-    ref = res.model.reference
-    by_hand = np.max(np.abs(res.graft.graft_force - ref)) / np.max(np.abs(ref))
-    assert res.deviation == pytest.approx(by_hand, rel=1e-9)
-    finite = res.screening["deviation"][np.isfinite(res.screening["deviation"])]
-    assert res.deviation <= finite.min()
+def dense_best(p, inside_t, inside_f, n=26):
+    """Best J over a dense grid of each region's bounding box, membership by the given test."""
+    motion = KneeMotion(p.knee)
+    poses = motion.poses(np.array(p.flexion))
+    batch = NativeBatch(p.knee, poses, p.load, motion.pose(p.fixation))
+    pts = []
+    for region, inside in ((p.tibial_region, inside_t), (p.femoral_region, inside_f)):
+        lo, hi = region.base.bounding_box()
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)), -1).reshape(-1, 2)
+        pts.append(region.plane.to_bone(g[[inside(x) for x in g]]))
+    it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(pts[0])), np.arange(len(pts[1])), indexing="ij"))
+    force, length, lfix = batch.evaluate(pts[0][it], pts[1][jf])
+    from planner.graft.exact import davies_forces
+
+    ref = davies_forces(p.knee, poses, p.load)[0][:, 0] if p.reference is None else np.array(p.reference)
+    w = np.ones(len(p.flexion)) if p.objective.weights is None else np.array(p.objective.weights)
+    return float(np.min(hand_j(force, length, lfix, ref, w, p.objective))), ref, w
+
+
+def in_ellipse(c, a, b, tol=1e-9):
+    """Closed ellipse (with a tolerance); an exclusion's boundary belongs to the region: tol < 0."""
+    return lambda x: ((x[0] - c[0]) / a) ** 2 + ((x[1] - c[1]) / b) ** 2 <= 1.0 + tol
+
+
+SPECS = [ObjectiveSpec(), ObjectiveSpec(kind="minimax"), ObjectiveSpec(isometry_weight=30.0),
+         ObjectiveSpec(tension_only=True), ObjectiveSpec(weights=tuple([0.0] * 5 + [1.0] * 5))]
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=["least_squares", "minimax", "isometry", "tension_only", "weights"])
+def test_every_objective_option_against_a_dense_search(feikes, spec):
+    p = problem(feikes, exclude_native=True, objective=spec, seed=1)
+    res = solve_plan(p)
+    fp_t, fp_f = (native_footprint_shape(feikes, w, footprint_plane(feikes, w)) for w in ("tibial", "femoral"))
+    out_t = lambda x: not in_ellipse(fp_t.centre, *fp_t.semi_axes, tol=-1e-9)(x)  # native footprints: axis-aligned here
+    out_f_shape = fp_f
+    inside_t = lambda x: in_ellipse((0, 0), 15 * MM, 8 * MM)(x) and out_t(x)
+    inside_f = lambda x: in_ellipse((0, 0), 12.5 * MM, 6 * MM)(x) and not in_ellipse(out_f_shape.centre, *out_f_shape.semi_axes, tol=-1e-9)(x)
+    best, ref, w = dense_best(p, inside_t, inside_f)
+    assert res.solver.ipopt_best is not None
+    assert res.solver.ipopt_best <= best * (1 + 1e-9) + 1e-12  # IPOPT's own optimum, no fallback involved
+    length = (res.graft.length_change + res.graft.fixation_length)[None]
+    j = hand_j(res.graft.force[None], length, np.array([res.graft.fixation_length]), ref, w, spec)[0]
+    assert res.deviation == pytest.approx(j, rel=1e-9)
+    assert inside_t(res.tibial_uv) and inside_f(res.femoral_uv)
+
+
+def test_polygon_regions_and_exclusions_against_a_dense_search(feikes):
+    """Square bases (membership |u| <= a, |v| <= b by hand), a square hole in the tibial one."""
+    sq = lambda a, b: Polygon(np.array([[-a, -b], [a, -b], [a, b], [-a, b]]))
+    shapes = {"tibial": (sq(12 * MM, 8 * MM), (sq(5 * MM, 4 * MM),)), "femoral": (sq(9 * MM, 4 * MM), ())}
+    p = problem(feikes, shapes=shapes, seed=2, flexion=tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 15.0))))
+    res = solve_plan(p)
+    inside_t = lambda x: abs(x[0]) <= 12 * MM + 1e-12 and abs(x[1]) <= 8 * MM + 1e-12 and not (abs(x[0]) < 5 * MM - 1e-12 and abs(x[1]) < 4 * MM - 1e-12)
+    inside_f = lambda x: abs(x[0]) <= 9 * MM + 1e-12 and abs(x[1]) <= 4 * MM + 1e-12
+    assert inside_t(res.tibial_uv + 0.0) and inside_f(res.femoral_uv)
+    best, _, _ = dense_best(p, inside_t, inside_f)
+    assert res.solver.ipopt_best <= best * (1 + 1e-9) + 1e-12
 
 
 def test_reference_curve_and_weights(feikes):
-    grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0))
-    ref = tuple(np.linspace(80.0, 60.0, len(grid)))
+    ref = tuple(np.linspace(80.0, 60.0, len(GRID)))
     w = tuple([0.0] * 5 + [1.0] * 5)
     res = solve_plan(problem(feikes, reference=ref, objective=ObjectiveSpec(weights=w)))
-    f = res.graft.graft_force
+    f = res.graft.force
     by_hand = np.sum(np.array(w) * (f - ref) ** 2) / np.sum(np.array(w) * np.array(ref) ** 2)
     assert res.deviation == pytest.approx(by_hand, rel=1e-9)
 
@@ -120,9 +186,8 @@ def test_reconstructed_plan_small(feikes):
     p = problem(feikes, exclude_native=True, mode="reconstructed", max_starts=3, screening_points=12,
                 flexion=tuple(np.radians([0.0, 30.0, 60.0, 90.0])))
     res = solve_plan(p)
-    assert p.tibial_region.contains_point(res.tibial_insertion)
-    exact = solve_graft(feikes, res.tibial_insertion, res.femoral_insertion, np.array(p.flexion), "reconstructed",
-                        intact=res.model.intact)
-    np.testing.assert_allclose(exact.graft_force, res.graft.graft_force, atol=1e-9)
-    finite = res.screening["deviation"][np.isfinite(res.screening["deviation"])]
-    assert res.deviation <= finite.min()
+    assert p.tibial_region.contains_point(res.tibial_insertion_tibia)
+    exact = solve_graft(feikes, res.tibial_insertion_tibia, res.femoral_insertion_femur, np.array(p.flexion),
+                        "reconstructed")
+    np.testing.assert_allclose(exact.graft_force, res.graft.force, atol=1e-9)
+    assert res.deviation <= res.screening.deviation.min()

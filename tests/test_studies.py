@@ -18,7 +18,7 @@ def test_experiment_band_is_derived_from_bundles():
 def test_part_a_smoke(tmp_path):
     res = run({"knees": ["sancisi2017"], "flexion_deg": [0.0, 90.0, 30.0], "out": str(tmp_path)})
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["acl_vs_experiment.csv", "acl_vs_experiment.png", "bundles_vs_experiment.csv",
+    assert names == [".aclplan-output", "acl_vs_experiment.csv", "acl_vs_experiment.png", "bundles_vs_experiment.csv",
                      "forces_sancisi2017.csv", "forces_sancisi2017.png"]
     r = res["knees"]["sancisi2017"]
     assert r["acl_at_experiment"].shape == (5,)
@@ -51,12 +51,13 @@ def test_benchmark_quick_smoke():
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     from planner.app.case import load_case
-    from planner.plan.multistart import PlanModel, solve_plan
+    from planner.plan.model import PlanModel
+    from planner.plan.multistart import solve_plan
     from studies.insertion_map import evaluate_unit, run as run_map
     from studies.insertion_map.run import model_data
 
     res = run_map({"points_per_region": 150, "block": 17, "workers": 2, "out": str(tmp_path)})
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["femoral_map.csv", "maps.png", "tibial_map.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "femoral_map.csv", "maps.png", "tibial_map.csv"]
     assert res["pairs"] == len(res["uv_t"]) * len(res["uv_f"])
     # the continuous optimum is at least as good as every pair of the dense grid
     plan = solve_plan(load_case().problem)

@@ -1,7 +1,8 @@
-"""The ``aclplan`` command.
+"""The ``aclplan`` command: ``simulate`` and ``plan``.
 
-User mistakes (bad files, bad options, unreachable angles) end in one line on stderr,
-``aclplan: error: ...``, exit status 2, and no output files.
+User mistakes (bad files, fields, options, unreachable angles) end in one line on stderr,
+``aclplan: error: ...``, exit status 2, and no output files; Ctrl-C ends with one line and
+exit status 130, leaving any output folder as it was.
 """
 
 from __future__ import annotations
@@ -13,99 +14,57 @@ import warnings
 
 import numpy as np
 
-from anatomy import KneeDataError, load_knee
+from anatomy import AclplanError
 
-from ..model.kinematics import KinematicsError, KneeMotion
-from ..model.mechanism import DrawerLoad
-from ..model.statics import StaticsError
+from .parsing import finite, parse_flexion, parse_point_mm
 
-
-
-class UsageError(ValueError):
-    """A bad command-line value."""
+SIMULATE_MAX_ANGLES = 20000
 
 
-def _user_errors():
-    from .case import CaseError
-    from ..graft.exact import GraftError
-    from ..plan.multistart import PlanError
-    from ..plan.regions import RegionError
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as _v
 
-    return (KneeDataError, KinematicsError, StaticsError, UsageError, OSError, CaseError, GraftError, PlanError,
-            RegionError)
-
-
-def parse_flexion(spec: str) -> np.ndarray:
-    """'0:120:5' (inclusive stop), '0,15,30' or '30' -> degrees."""
-    text = spec.strip()
     try:
-        if ":" in text:
-            parts = [float(v) for v in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-            start, stop, step = parts
-            if step <= 0 or stop < start:
-                raise UsageError(f"--flexion-deg '{spec}': need start <= stop and a positive step")
-            n = int(math.floor((stop - start) / step + 1e-9)) + 1
-            if n > 100000:
-                raise UsageError(f"--flexion-deg '{spec}': {n} angles is too many (at most 100000)")
-            values = start + step * np.arange(n)
-        else:
-            values = np.array([float(v) for v in text.split(",")])
-    except UsageError:
-        raise
-    except ValueError:
-        raise UsageError(f"--flexion-deg '{spec}': expected START:STOP:STEP or a comma list of numbers") from None
-    if values.size == 0 or not np.all(np.isfinite(values)):
-        raise UsageError(f"--flexion-deg '{spec}': angles must be finite numbers")
-    return values
+        return _v("aclplan")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree without install
+        return "unknown"
 
 
-def parse_point_mm(spec: str, option: str) -> tuple[float, float, float]:
-    try:
-        values = tuple(float(v) for v in spec.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise UsageError(f"{option} '{spec}': expected three numbers X,Y,Z in mm")
-    return tuple(v * 1e-3 for v in values)
-
-
-def _finite(value: str, option: str) -> float:
-    try:
-        v = float(value)
-    except ValueError:
-        raise UsageError(f"{option} '{value}': not a number") from None
-    if not math.isfinite(v):
-        raise UsageError(f"{option} '{value}': not a finite number")
-    return v
+def progress_wanted(args) -> bool:
+    """A progress bar only on a terminal, and never with --json."""
+    return not getattr(args, "json", False) and sys.stderr.isatty()
 
 
 def cmd_simulate(args) -> int:
-    from . import report
-    from ..model.simulate import simulate
+    from anatomy import load_knee
 
-    if args.out:
+    from ..model.kinematics import KneeMotion
+    from ..model.mechanism import DrawerLoad
+    from ..model.simulate import simulate
+    from . import report, simulate_report
+
+    if args.out is not None:
         report.check_out_dir(args.out)
     knee = load_knee(args.knee)
+    load = DrawerLoad(force=finite(args.load_N, "--load-N"),
+                      point_tibia=tuple(knee.from_file_frame(np.array(parse_point_mm(args.load_point_mm, "--load-point-mm")))))
+    degs = None if args.flexion_deg is None else parse_flexion(args.flexion_deg, "--flexion-deg", SIMULATE_MAX_ANGLES)
     motion = KneeMotion(knee)
-    load = DrawerLoad(force=_finite(args.load_N, "--load-N"),
-                      point_tibia=parse_point_mm(args.load_point_mm, "--load-point-mm"))
-    if args.flexion_deg is None:
+    if degs is None:
         degs = parse_flexion("0:120:5")
         upper = math.degrees(motion.reachable_range[1])
         if degs[-1] > upper:
             degs = degs[degs <= upper]
-            print(f"aclplan: note: knee '{knee.name}' reaches {upper:.2f} deg; default grid cut there",
-                  file=sys.stderr)
-    else:
-        degs = parse_flexion(args.flexion_deg)
+            print(f"aclplan: note: knee '{knee.name}' reaches {upper:.2f} deg; default grid cut there", file=sys.stderr)
     sim = simulate(knee, np.radians(degs), load, motion)
-    files = report.simulation_files(sim) if args.out else None
-    if args.json:
-        sys.stdout.write(report.json_text(sim.to_dict()))
-    else:
-        print(report.simulation_table(sim))
+    doc = sim.to_dict()
+    if load.force <= 0:
+        doc["flags_load"] = f"--load-N {load.force:g}: not an anterior drawer (the force must be positive)"
+    files = simulate_report.simulation_files(sim, doc) if args.out is not None else None
+    sys.stdout.write(report.json_text(doc) if args.json else simulate_report.simulation_table(sim) + "\n")
+    if load.force <= 0 and not args.json:
+        print(f"aclplan: warning: {doc['flags_load']}", file=sys.stderr)
     if files:
         written = report.write_outputs(args.out, files)
         print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
@@ -113,57 +72,83 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from .plan_cli import run_plan
+    from ..plan.multistart import solve_plan
+    from . import plan_doc, plan_text, report
+    from .case import load_case
 
-    return run_plan(args)
+    if args.out is not None:
+        report.check_out_dir(args.out)
+    case = load_case(args.case, args.mode)
+    result = solve_plan(case.problem, progress=progress_wanted(args))
+    doc = plan_doc.to_dict(result)
+    files = None
+    if args.out is not None:  # render everything before writing anything
+        from .plan_figures import plan_files
+
+        files = plan_files(result, doc)
+    sys.stdout.write(report.json_text(doc) if args.json else plan_text.text(doc) + "\n")
+    if files:
+        written = report.write_outputs(args.out, files)
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aclplan", description="Kinetostatic knee model and ACL graft planner")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"aclplan {version()}", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sim = sub.add_parser("simulate", help="forces in every ligament and contact under the anterior drawer")
     sim.add_argument("--knee", default="feikes2003", help="bundled knee name or knee/1 file (default feikes2003)")
     sim.add_argument("--load-N", default="110", help="anterior force on the tibia [N] (default 110)")
     sim.add_argument("--load-point-mm", default="0,0,0",
-                     help="where the force acts, tibia frame [mm] (default the tibia-frame origin)")
+                     help="where the force acts, tibia frame of the knee file [mm] (default the tibia-frame origin)")
     sim.add_argument("--flexion-deg", default=None,
-                     help="START:STOP:STEP or a comma list (default 0:120:5, cut at the reachable limit)")
-    sim.add_argument("--out", default=None, help="folder for CSV, JSON and PNG")
+                     help=f"START:STOP:STEP or an increasing comma list, at most {SIMULATE_MAX_ANGLES} angles "
+                          "(default 0:120:5, cut at the reachable limit)")
+    sim.add_argument("--out", default=None, help="folder for CSV, JSON and PNG (replaced whole)")
     sim.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
     sim.set_defaults(func=cmd_simulate)
-
     plan = sub.add_parser("plan", help="graft insertion points whose force best matches the intact ACL")
     plan.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
-    plan.add_argument("--mode", choices=["native", "reconstructed"], default=None)
-    plan.add_argument("--out", default=None, help="folder for JSON, CSV and PNG")
+    plan.add_argument("--mode", choices=["native", "reconstructed"], default=None,
+                      help="graft model: native (intact motion, the original method) or reconstructed "
+                           "(the graft is the fifth constraint); default: the case file's")
+    plan.add_argument("--out", default=None, help="folder for JSON, CSV, PNG and report.html (replaced whole)")
     plan.add_argument("--json", action="store_true", help="print one JSON document instead of the report")
     plan.set_defaults(func=cmd_plan)
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            status = args.func(args)
-        except _user_errors() as exc:
-            _flush_warnings(caught)
-            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            print(f"aclplan: error: {message}", file=sys.stderr)
-            return 2
-    _flush_warnings(caught)
-    return status
-
-
-def _flush_warnings(caught):
+def _flush_warnings(caught, prog):
     seen = set()
     for w in caught:
         text = str(w.message)
         if text not in seen and issubclass(w.category, UserWarning):
             seen.add(text)
-            print(f"aclplan: warning: {text}", file=sys.stderr)
+            print(f"{prog}: warning: {text}", file=sys.stderr)
+
+
+def guarded(fn, *args, prog: str = "aclplan") -> int:
+    """Run ``fn(*args)``: a user error is one line and exit 2, Ctrl-C one line and exit 130."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            status = fn(*args)
+        except AclplanError as exc:
+            _flush_warnings(caught, prog)
+            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            print(f"aclplan: error: {message}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"{prog}: interrupted (no output written)", file=sys.stderr)
+            return 130
+    _flush_warnings(caught, prog)
+    return status
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return guarded(args.func, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

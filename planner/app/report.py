@@ -1,4 +1,10 @@
-"""Tables, CSV, JSON and plots of results; output files are written all-or-nothing."""
+"""Tables, CSV, JSON, PNG and the output folder, written all-or-nothing.
+
+An output folder is replaced whole: the files are written to a staging folder beside it and
+swapped in by renames, so a reused folder holds no stale files and an interrupted run leaves
+the old folder as it was.  A folder that was not written by aclplan (no ``.aclplan-output``
+marker) is never replaced.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,14 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from anatomy import AclplanError
+
+MARKER = ".aclplan-output"
+
+
+class OutputError(AclplanError):
+    """An output folder that cannot be written."""
 
 
 def format_table(header: list[str], rows: list[list], widths=None) -> str:
@@ -40,17 +54,8 @@ def json_text(doc: dict) -> str:
     return json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n"
 
 
-def figure_png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return buf.getvalue()
-
-
 def pyplot():
-    """matplotlib.pyplot on the non-interactive backend."""
+    """matplotlib.pyplot on the non-interactive backend (imported only when a figure is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -59,88 +64,60 @@ def pyplot():
     return plt
 
 
-def check_out_dir(out_dir: str | Path) -> Path:
-    """Fail early, before any work, when the output folder cannot be made or written."""
+def figure_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    pyplot().close(fig)
+    return buf.getvalue()
+
+
+def check_out_dir(out_dir, option: str = "--out") -> Path:
+    """Fail early, before any work, when the output folder cannot be made, written or replaced."""
+    if out_dir is None or str(out_dir).strip() == "":
+        raise OutputError(f"{option}: empty folder name")
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OSError(f"--out {out_dir}: exists and is not a folder")
-    ancestor = out_dir
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise OutputError(f"{option} {out_dir}: exists and is not a folder")
+        if any(out_dir.iterdir()) and not (out_dir / MARKER).exists():
+            raise OutputError(f"{option} {out_dir}: folder is not empty and was not written by aclplan "
+                              "(choose a new or empty folder)")
+    parent = out_dir.absolute().parent
+    ancestor = parent
     while not ancestor.exists():
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise OSError(f"--out {out_dir}: {ancestor} is not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise OSError(f"--out {out_dir}: {ancestor} is not writable")
+        raise OutputError(f"{option} {out_dir}: {ancestor} is not a folder")
+    try:  # the only sure test of writability: make (and remove) a folder there
+        probe = tempfile.mkdtemp(prefix=".aclplan-probe-", dir=ancestor)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise OutputError(f"{option} {out_dir}: cannot write in {ancestor} ({exc.strerror or exc})") from None
     return out_dir
 
 
-def write_outputs(out_dir: str | Path, files: dict[str, bytes | str]) -> list[Path]:
-    """Write every file or none: stage in a temporary folder, then move into place."""
-    out_dir = check_out_dir(out_dir)
+def write_outputs(out_dir, files: dict[str, bytes | str], option: str = "--out") -> list[Path]:
+    """Write every file or none, replacing the folder whole (see the module docstring)."""
+    out_dir = check_out_dir(out_dir, option)
+    parent = out_dir.absolute().parent
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
+        parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.aclplan-", dir=parent))
     except OSError as exc:
-        raise OSError(f"--out {out_dir}: cannot create the folder ({exc.strerror})") from None
-    stage = Path(tempfile.mkdtemp(prefix=".aclplan-", dir=out_dir))
+        raise OutputError(f"{option} {out_dir}: cannot create the folder ({exc.strerror or exc})") from None
+    backup = parent / (stage.name + "-old")
     try:
         for name, content in files.items():
-            data = content.encode() if isinstance(content, str) else content
-            (stage / name).write_bytes(data)
-        written = []
-        for name in files:
-            os.replace(stage / name, out_dir / name)
-            written.append(out_dir / name)
-        return written
+            (stage / name).write_bytes(content.encode() if isinstance(content, str) else content)
+        (stage / MARKER).write_text("written by aclplan; the whole folder is replaced on the next run\n")
+        if out_dir.exists():
+            os.rename(out_dir, backup)
+        os.rename(stage, out_dir)
+    except OSError as exc:
+        raise OutputError(f"{option} {out_dir}: cannot write ({exc.strerror or exc})") from None
     finally:
+        if backup.exists() and not out_dir.exists():
+            os.rename(backup, out_dir)  # interrupted between the renames: put the old folder back
         shutil.rmtree(stage, ignore_errors=True)
-
-
-# -- simulation ------------------------------------------------------------------------------
-
-def simulation_rows(sim) -> tuple[list[str], list[list]]:
-    header = ["flexion_deg"] + [f"{n}_N" for n in sim.element_names] + ["Mz_Nm"]
-    rows = [[sim.flexion_deg[i], *sim.forces[i], sim.moment[i]] for i in range(len(sim.flexion))]
-    return header, rows
-
-
-def simulation_table(sim) -> str:
-    header, rows = simulation_rows(sim)
-    header = header + ["non-physical"]
-    rows = [r + [", ".join(sim.nonphysical(i)) or "-"] for i, r in enumerate(rows)]
-    d = sim.davies
-    lines = [
-        f"knee {sim.knee}: anterior drawer Fx = {sim.load.force:g} N, Mz locks flexion",
-        f"reachable flexion {sim.reachable_text}",
-        f"Davies: A_N {d['rows']}x{d['cols']}, rank {d['rank']}, primary {', '.join(d['primary'])}; "
-        f"{d['bodies']} bodies, {d['couplings']} couplings",
-        "forces signed: ligaments + in tension, contacts + in compression",
-        "",
-        format_table(header, rows),
-        "",
-        f"largest equilibrium residual on any body: {np.max(sim.equilibrium_residual):.2e}",
-    ]
-    n_flagged = sum(1 for f in sim.flags if f)
-    if n_flagged:
-        lines.append(f"{n_flagged} of {len(sim.flags)} poses put an element in a state the rigid model "
-                     "cannot carry physically (listed under non-physical)")
-    return "\n".join(lines)
-
-
-def simulation_plot(sim) -> bytes:
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, n in enumerate(sim.element_names):
-        ax.plot(sim.flexion_deg, sim.forces[:, i], marker=".", label=n)
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xlabel("flexion [deg]")
-    ax.set_ylabel("force [N] (ligament + tension, contact + compression)")
-    ax.set_title(f"{sim.knee}: anterior drawer {sim.load.force:g} N")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    return figure_png(fig)
-
-
-def simulation_files(sim) -> dict[str, bytes | str]:
-    header, rows = simulation_rows(sim)
-    return {"simulation.csv": csv_text(header, rows), "simulation.json": json_text(sim.to_dict()),
-            "forces.png": simulation_plot(sim)}
+        shutil.rmtree(backup, ignore_errors=True)
+    return [out_dir / name for name in files]

@@ -19,14 +19,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.polynomial import chebyshev as C
 
-from anatomy import KneeGeometry
+from anatomy import AclplanError, KneeGeometry
 
-from .exact import REPLACED, distance_coefficients, numerator_coefficients, pair_monomials, reciprocal_twist
+from .exact import REPLACED
+from .native import distance_coefficients, numerator_coefficients, pair_monomials, reciprocal_twist
 from ..model.kinematics import Pose, closure, rotation
 from ..model.mechanism import DrawerLoad, load_wrenches
 
 
-class CurveError(ValueError):
+class CurveError(AclplanError):
     pass
 
 
@@ -51,6 +52,8 @@ class PoseCurve:
         self.tau = tau if tau[2] >= 0 else -tau  # s grows with anterior translation
         self.x0 = x0
         self.s_lo, self.s_hi = self._extent(-s_max), self._extent(s_max)
+        # an end of the span that is only the span's limit (the curve goes on beyond it)
+        self.open_lo, self.open_hi = self.s_lo <= -s_max, self.s_hi >= s_max
         nodes = np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))  # Chebyshev points in [-1, 1]
         s_nodes = self.to_s(nodes)
         xs = self._solve_many(s_nodes)
@@ -147,12 +150,16 @@ class ReconstructedBatch:
         self.n_cheb = np.stack([c.n_cheb for c in self.curves], axis=1)
         self.c_cheb = np.stack([c.c_cheb for c in self.curves], axis=1)  # (deg+1, n)
         self.half_width = np.array([0.5 * (c.s_hi - c.s_lo) for c in self.curves])
+        self.open_lo = np.array([c.open_lo for c in self.curves])
+        self.open_hi = np.array([c.open_hi for c in self.curves])
         self.z0 = np.array([c.to_z(0.0) for c in self.curves])
 
     def solve(self, t, f, max_iter=12):
         """(graft force (N, n) [N], curve parameter z (N, n), fixation length (N,) [m]).
 
-        Pairs whose graft cannot close on the traced curve get NaN force (reported by the caller)."""
+        Where the graft does not close on the traced span of the curve the force is NaN; the
+        caller tells the grafts that cannot close (the curve ends inside the span) from those
+        that may close beyond it with :meth:`beyond_span`."""
         t = np.atleast_2d(t)
         f = np.atleast_2d(f)
         force = np.empty((t.shape[0], self.flexion.size))
@@ -183,3 +190,10 @@ class ReconstructedBatch:
         force = c * np.sqrt(l2)[:, None] / num
         force[~ok] = np.nan
         return force, z, np.sqrt(l2)
+
+    def beyond_span(self, force, z) -> np.ndarray:
+        """(N,) pairs with an angle where the graft was not closed and the root may lie past an
+        open end of the traced span (or Newton did not settle): the exact path must decide."""
+        lost = np.isnan(force) & (~np.isfinite(z) | (z > 1.0) & self.open_hi | (z < -1.0) & self.open_lo
+                                  | (np.abs(z) <= 1.0))
+        return np.any(lost, axis=1)

@@ -12,8 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from anatomy import AclplanError
 
-class GraphError(ValueError):
+
+class GraphError(AclplanError):
     pass
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from anatomy import KneeGeometry, Ligament
+from anatomy import MIRROR, KneeGeometry, Ligament, mirror
 
 from .kinematics import KneeMotion, Pose
 from .mechanism import LOAD_FORCE, LOAD_MOMENT, DrawerLoad, knee_network
@@ -17,8 +17,11 @@ from .statics import StaticsError, batch_rank, choose_primaries, solve_secondary
 SIGN_TOL = 1e-6
 
 
-@dataclass
+@dataclass(frozen=True)
 class Simulation:
+    """The drawer test across flexion: poses, signed forces and the Davies facts (SI, computation
+    frame; :meth:`to_dict` writes mm and degrees in the knee file's own frame)."""
+
     knee: str
     flexion: np.ndarray  # [rad]
     poses: list[Pose]
@@ -32,6 +35,7 @@ class Simulation:
     reachable: tuple[float, float]
     flags: list[list[str]] = field(default_factory=list)
     reachable_text: str = ""  # with how each end was found (turning point / search bound)
+    mirrored: bool = False  # a left knee computed in its mirrored (right-knee) frame
 
     @property
     def flexion_deg(self) -> np.ndarray:
@@ -45,10 +49,23 @@ class Simulation:
         """Names of the elements in a state the rigid model cannot carry, at pose i."""
         return [n for n, f in zip(self.element_names, self.forces[i]) if f < -SIGN_TOL]
 
+    def _file(self, x):
+        return mirror(x) if self.mirrored else np.asarray(x)
+
+    @property
+    def _sign(self) -> float:
+        """Mirroring in Z reverses ab/adduction and rotation (M Rx(b) M = Rx(-b), M Ry(g) M = Ry(-g))."""
+        return -1.0 if self.mirrored else 1.0
+
+    def _file_rotation(self, r):
+        return MIRROR @ r @ MIRROR if self.mirrored else r
+
     def to_dict(self) -> dict:
         return {
             "knee": self.knee,
-            "load": {"Fx_N": self.load.force, "point_tibia_mm": [v * 1e3 for v in self.load.point_tibia]},
+            "frame": "knee file frame: femur fixed, tibia pose x_femur = p + R x_tibia; mm"
+                     + (" (left knee)" if self.mirrored else ""),
+            "load": {"Fx_N": self.load.force, "point_tibia_mm": (self._file(np.asarray(self.load.point_tibia)) * 1e3).tolist()},
             "reachable_flexion_deg": [math.degrees(v) for v in self.reachable],
             "reachable_flexion": self.reachable_text,
             "flexion_deg": self.flexion_deg.tolist(),
@@ -57,9 +74,9 @@ class Simulation:
                                    for i, n in enumerate(self.element_names)},
             "sign_convention": "ligaments positive in tension, contacts positive in compression",
             "Mz_Nm": self.moment.tolist(),
-            "pose": [{"flexion_deg": math.degrees(p.flexion), "R": p.R.tolist(),
-                      "p_mm": (p.p * 1e3).tolist(),
-                      "beta_deg": math.degrees(p.beta), "gamma_deg": math.degrees(p.gamma),
+            "pose": [{"flexion_deg": math.degrees(p.flexion), "R": self._file_rotation(p.R).tolist(),
+                      "p_mm": (self._file(p.p) * 1e3).tolist(),
+                      "beta_deg": math.degrees(p.beta) * self._sign, "gamma_deg": math.degrees(p.gamma) * self._sign,
                       "closure_residual_mm": p.closure_residual * 1e3} for p in self.poses],
             "flags": self.flags,
             "davies": self.davies,
@@ -127,4 +144,4 @@ def simulate(knee: KneeGeometry, flexion, load: DrawerLoad = DrawerLoad(),
     forces, moments, residuals, info = _batch_davies(knee, poses, load)
     flags = [physical_flags(knee.element_names, kinds, f) for f in forces]
     return Simulation(knee.name, thetas, poses, knee.element_names, kinds, forces, moments, load, info,
-                      residuals, motion.reachable_range, flags, motion.branch.range_text())
+                      residuals, motion.reachable_range, flags, motion.branch.range_text(), knee.mirrored)

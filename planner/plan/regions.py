@@ -30,8 +30,10 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import brentq
 
+from anatomy import AclplanError
 
-class RegionError(ValueError):
+
+class RegionError(AclplanError):
     pass
 
 

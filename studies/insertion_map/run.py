@@ -6,19 +6,21 @@ units can go to local threads (``workers``) or, unchanged, to a cluster: with Da
 ``client.map(evaluate_unit, [model_data] * n, blocks, [f_all] * n)`` and ``client.gather``
 (Dask is not a dependency; nothing here imports it).
 
-    python -m studies.insertion_map [--points N] [--out DIR]
+    python -m studies.insertion_map [CASE.toml] [--points N] [--workers N] [--out DIR] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
-import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from ..common import StudyError, load_config, main as study_main, positive_int
 
 HERE = Path(__file__).parent
 
@@ -33,7 +35,7 @@ def model_data(model) -> dict:
 def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     """Deviation of every pair (t in the block, f in f_all), computed as the planner computes it;
     returns per-t best (J, f index) and per-f best J over the block."""
-    from planner.plan.multistart import deviation_values
+    from planner.plan.objective import deviation_values
 
     nt, nf = len(t_block), len(f_all)
     force, length, lfix = data["batch"].evaluate(np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1)))
@@ -42,16 +44,20 @@ def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     return j.min(axis=1), j.argmin(axis=1), j.min(axis=0)
 
 
-def run(config: dict | None = None) -> dict:
+def run(config: dict | None = None, config_file: str | None = None) -> dict:
+    """Best-partner deviation maps of both regions of a case (native mode)."""
     from planner.app import report
     from planner.app.case import load_case
-    from planner.plan.multistart import PlanModel
+    from planner.plan.model import PlanModel
 
-    cfg = tomllib.loads((HERE / "config.toml").read_text())
-    cfg.update(config or {})
+    cfg = load_config(HERE / "config.toml", config, config_file)
+    for key, cap in (("points_per_region", 100_000), ("block", 100_000), ("workers", 256)):
+        positive_int(cfg, key, cap)
+    if cfg.get("out"):
+        report.check_out_dir(cfg["out"], "out")
     case = load_case(cfg["case"] or None)
     if case.problem.mode != "native":
-        raise ValueError("the insertion map runs in native mode")
+        raise StudyError(f"{case.path}: the insertion map runs in native mode (the case says {case.problem.mode!r})")
     model = PlanModel(case.problem)
     rt, rf = case.problem.tibial_region, case.problem.femoral_region
     uv_t, uv_f = rt.grid(int(cfg["points_per_region"])), rf.grid(int(cfg["points_per_region"]))
@@ -79,7 +85,7 @@ def run(config: dict | None = None) -> dict:
         "maps.png": _plot(res, rt, rf),
     }
     if cfg.get("out"):
-        res["written"] = report.write_outputs(cfg["out"], files)
+        res["written"] = report.write_outputs(cfg["out"], files, "out")
     return res
 
 
@@ -100,24 +106,34 @@ def _plot(res, rt, rf) -> bytes:
     return report.figure_png(fig)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.insertion_map")
-    parser.add_argument("--points", type=int, default=None, help="grid points per region")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args(argv)
-    cfg = {}
-    if args.points:
-        cfg["points_per_region"] = args.points
-    if args.out:
-        cfg["out"] = args.out
+def _body(args) -> int:
     import warnings
 
+    cfg = {k: v for k, v in (("case", args.case), ("points_per_region", args.points), ("workers", args.workers),
+                             ("out", args.out)) if v is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = run(cfg)
-    print(f"{res['pairs']:,} pairs in {res['seconds']:.2f} s ({res['pairs_per_s']:,.0f} pairs/s); best J "
-          f"{res['best_deviation']:.4g} at tibial {np.round(res['best_tibial_mm'], 2).tolist()} mm, "
-          f"femoral {np.round(res['best_femoral_mm'], 2).tolist()} mm")
+        res = run(cfg, args.config)
+    if args.json:
+        keys = ("pairs", "seconds", "pairs_per_s", "best_deviation", "best_tibial_mm", "best_femoral_mm")
+        print(json.dumps({k: res[k] for k in keys}, indent=2))
+    else:
+        print(f"{res['pairs']:,} pairs in {res['seconds']:.2f} s ({res['pairs_per_s']:,.0f} pairs/s); best J "
+              f"{res['best_deviation']:.4g} at tibial {np.round(res['best_tibial_mm'], 2).tolist()} mm, "
+              f"femoral {np.round(res['best_femoral_mm'], 2).tolist()} mm")
     if res.get("written"):
         print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
     return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.insertion_map", description=__doc__.splitlines()[0])
+    parser.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
+    parser.add_argument("--points", type=int, default=None, help="grid points per region (default 1000: 1M pairs)")
+    parser.add_argument("--workers", type=int, default=None, help="local threads (default 1)")
+    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/insertion_map/config.toml")
+    parser.add_argument("--out", default=None, help="folder for the maps (CSV, PNG; replaced whole)")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON document")
+    if argv is not None:
+        sys.argv[1:] = argv
+    return study_main("python -m studies.insertion_map", parser, _body)

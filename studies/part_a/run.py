@@ -1,7 +1,7 @@
 """Part A: forces in every element across flexion under the 110 N drawer, and the ACL force
 against the robotic experiment (Sakane et al. 1997), for both bundled knees.
 
-    python -m studies.part_a [--config FILE] [--out DIR]
+    python -m studies.part_a [--config FILE] [--out DIR] [--json]
 """
 
 from __future__ import annotations
@@ -14,11 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from anatomy import Ligament, load_knee
-from planner.app import report
+from planner.app import report, simulate_report
 from planner.model.convex import MinimumEnergyStatics
 from planner.model.kinematics import KneeMotion
 from planner.model.mechanism import DrawerLoad
 from planner.model.simulate import simulate
+
+from ..common import load_config, main as study_main
 
 HERE = Path(__file__).parent
 
@@ -62,9 +64,11 @@ def band_error(model, low, high):
     return np.where(model > high, model - high, np.where(model < low, model - low, 0.0))
 
 
-def run(config: dict | None = None) -> dict:
-    cfg = tomllib.loads((HERE / "config.toml").read_text())
-    cfg.update(config or {})
+def run(config: dict | None = None, config_file: str | None = None) -> dict:
+    """Both figures of Part A for the configured knees; writes the files when ``out`` is set."""
+    cfg = load_config(HERE / "config.toml", config, config_file)
+    if cfg.get("out"):
+        report.check_out_dir(cfg["out"], "out")
     exp = load_experiment(cfg["experiment"])
     bundles = tomllib.loads((HERE / cfg.get("bundles", "bundles.toml")).read_text())
     start, stop, step = cfg["flexion_deg"]
@@ -80,16 +84,16 @@ def run(config: dict | None = None) -> dict:
         err = band_error(acl, exp["acl_band_low_N"], exp["acl_band_high_N"])
         split = bundle_split(knee, KneeMotion(knee), exp["flexion_deg"], bundles, load)
         results["knees"][name] = {"sim": sim, "acl_at_experiment": acl, "band_error": err, "bundles": split}
-        header, rows = report.simulation_rows(sim)
+        header, rows = simulate_report.simulation_rows(sim)
         files[f"forces_{name}.csv"] = report.csv_text(header, rows)
-        files[f"forces_{name}.png"] = report.simulation_plot(sim)
+        files[f"forces_{name}.png"] = simulate_report.simulation_plot(sim)
     files["acl_vs_experiment.csv"] = _comparison_csv(results)
     files["acl_vs_experiment.png"] = _comparison_plot(results, grid)
     files["bundles_vs_experiment.csv"] = report.csv_text(*_bundle_rows(results))
     results["table"] = comparison_table(results) + "\n\n" + bundle_table(results)
     results["files"] = files
     if cfg.get("out"):
-        results["written"] = report.write_outputs(cfg["out"], files)
+        results["written"] = report.write_outputs(cfg["out"], files, "out")
     return results
 
 
@@ -174,17 +178,31 @@ def _comparison_plot(results, grid) -> bytes:
     return report.figure_png(fig)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.part_a")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args(argv)
-    cfg = {"out": args.out} if args.out else {}
+def summary(results) -> dict:
+    """The figures as plain data (for --json and the pinned expectations)."""
+    return {"flexion_deg": results["experiment"]["flexion_deg"].tolist(),
+            "acl_N": {k: r["acl_at_experiment"].tolist() for k, r in results["knees"].items()},
+            "band_error_N": {k: r["band_error"].tolist() for k, r in results["knees"].items()}}
+
+
+def _body(args) -> int:
+    import json
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = run(cfg)
-    print(res["table"])
+        res = run({"out": args.out} if args.out is not None else {}, args.config)
+    print(json.dumps(summary(res), indent=2) if args.json else res["table"])
     if res.get("written"):
         print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
     return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.part_a", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/part_a/config.toml")
+    parser.add_argument("--out", default=None, help="folder for the CSV and PNG files (replaced whole)")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON document")
+    if argv is not None:
+        sys.argv[1:] = argv
+    return study_main("python -m studies.part_a", parser, _body)

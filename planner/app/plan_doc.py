@@ -1,0 +1,129 @@
+"""A plan as a JSON document, a text report and CSV tables -- rendered from the frozen
+:class:`~planner.plan.result.PlanResult` alone (mm and degrees, the knee file's own frame)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import numpy as np
+
+from . import report
+
+DISTINCT_MM = 0.05  # local optima closer than this (both bones) count as one
+FRAME = "knee file frame (tibia points in the tibia frame, femur points in the femur frame), mm"
+
+
+def mm(x):
+    return None if x is None else [round(float(v) * 1e3, 6) for v in np.ravel(x)]
+
+
+def mm_rows(x):
+    return (np.asarray(x) * 1e3).round(6).tolist()
+
+
+def distinct_optima(optima) -> list[dict]:
+    groups = []
+    for o in sorted((o for o in optima if o.success), key=lambda o: o.deviation):
+        for g in groups:
+            if (np.linalg.norm(g["tibial_uv"] - o.tibial_uv) < DISTINCT_MM * 1e-3
+                    and np.linalg.norm(g["femoral_uv"] - o.femoral_uv) < DISTINCT_MM * 1e-3):
+                g["count"] += 1
+                break
+        else:
+            groups.append({"tibial_uv": o.tibial_uv, "femoral_uv": o.femoral_uv, "deviation": o.deviation, "count": 1})
+    return groups
+
+
+def rms_force_error(result, force) -> float | None:
+    if force is None:
+        return None
+    w = result.weights
+    return float(np.sqrt(np.sum(w * (force - result.reference_force) ** 2) / np.sum(w)))
+
+
+def curve_doc(result, c) -> dict:
+    d = {"name": c.name, "success": c.success, "message": c.message,
+         "tibial_insertion_tibia_mm": mm(c.tibial_insertion_tibia), "femoral_insertion_femur_mm": mm(c.femoral_insertion_femur),
+         "deviation": c.deviation}
+    if c.force is not None:
+        d.update({"graft_force_N": c.force.tolist(), "graft_length_change_mm": (c.length_change * 1e3).tolist(),
+                  "rms_force_error_N": rms_force_error(result, c.force)})
+    return d
+
+
+def _pe(pe) -> dict:
+    d = asdict(pe)
+    d["radius_mm"] = d.pop("radius") * 1e3
+    return d
+
+
+def _solver(result) -> dict:
+    s = result.solver
+    succ = [o.deviation for o in s.optima if o.success]
+    return {"name": "ipopt (casadi.nlpsol, exact derivatives)", "success": s.success, "status": s.status,
+            "message": s.message, "nit": s.nit, "starts": len(s.optima), "succeeded": len(succ), "pieces": list(s.pieces),
+            "best": min(succ) if succ else None, "worst_local_optimum": max(succ) if succ else None,
+            "spread": (max(succ) - min(succ)) if succ else None, "best_screened": s.best_screened,
+            "fallback_to_screening": s.fallback_used, "ipopt_best": s.ipopt_best, "seed": s.seed,
+            "failed_starts": [{"status": o.status, "start_deviation": o.start_deviation} for o in s.optima if not o.success],
+            "distinct_optima": [{"tibial_plane_mm": mm(g["tibial_uv"]), "femoral_plane_mm": mm(g["femoral_uv"]),
+                                 "deviation": g["deviation"], "starts": g["count"]} for g in distinct_optima(s.optima)]}
+
+
+def _robust(r):
+    if r is None:
+        return None
+    return {"tibial_insertion_tibia_mm": mm(r.tibial_insertion_tibia), "femoral_insertion_femur_mm": mm(r.femoral_insertion_femur),
+            "tibial_uv_mm": mm(r.tibial_uv), "femoral_uv_mm": mm(r.femoral_uv), "deviation": r.deviation,
+            "placement_error": _pe(r.placement_error), "success": r.success, "status": r.status, "nit": r.nit,
+            "improved": r.improved}
+
+
+def _screening(scr) -> list[dict]:
+    t, f = mm_rows(scr.tibial_tibia), mm_rows(scr.femoral_femur)
+    return [{"tibial_mm": t[k], "femoral_mm": f[k], "deviation": float(d) if math.isfinite(d) else None}
+            for k, d in enumerate(scr.deviation)]
+
+
+def to_dict(result) -> dict:
+    """The plan as one JSON-ready document (no NaN or inf: a failure is null with a message)."""
+    g = result.graft
+    doc = {"case": result.case, "knee": result.knee, "side": result.side, "frame": FRAME, "mode": result.mode,
+           "success": result.success, "status": result.status, "message": result.message, "nit": result.nit,
+           "tibial_insertion_tibia_mm": mm(result.tibial_insertion_tibia),
+           "femoral_insertion_femur_mm": mm(result.femoral_insertion_femur),
+           "native_tibial_insertion_tibia_mm": mm(result.native.tibial_insertion_tibia),
+           "native_femoral_insertion_femur_mm": mm(result.native.femoral_insertion_femur),
+           "tibial_insertion_plane_mm": mm(result.tibial_uv), "femoral_insertion_plane_mm": mm(result.femoral_uv),
+           "flexion_deg": np.round(np.degrees(result.flexion), 9).tolist(),
+           "fixation_deg": round(math.degrees(result.fixation), 9), "load_N": result.load_force,
+           "graft_force_N": None if g.force is None else g.force.tolist(),
+           "reference_force_N": result.reference_force.tolist(), "reference": result.reference_label,
+           "intact_acl_force_N": result.intact_force.tolist(),
+           "graft_length_change_mm": None if g.length_change is None else (g.length_change * 1e3).tolist(),
+           "graft_length_at_fixation_mm": None if g.fixation_length is None else g.fixation_length * 1e3,
+           "element_forces_N": {} if g.element_forces is None else
+           {n: g.element_forces[:, i].tolist() for i, n in enumerate(g.element_names)},
+           "deviation": result.deviation,
+           "objective": dict(result.objective, weights=result.weights.tolist(), rms_force_error_N=rms_force_error(result, g.force)),
+           "placement_error": _pe(result.placement_error), "robust_plan": _robust(result.robust),
+           "solver": _solver(result), "native": curve_doc(result, result.native),
+           "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
+           "screening": _screening(result.screening), "screening_exact_fallback": result.screening.exact_fallback,
+           "timings_s": result.timings}
+    if result.clinical:
+        doc["clinical"] = result.clinical
+    return doc
+
+
+def csv_files(doc) -> dict:
+    forces = doc["graft_force_N"] or [math.nan] * len(doc["flexion_deg"])
+    dls = doc["graft_length_change_mm"] or [math.nan] * len(doc["flexion_deg"])
+    rows = [[d, a, b, a - b, dl] for d, a, b, dl in zip(doc["flexion_deg"], forces, doc["reference_force_N"], dls)]
+    header = ["flexion_deg", "graft_N", "reference_N", "difference_N", "graft_length_change_mm"]
+    scr_rows = [[*s["tibial_mm"], *s["femoral_mm"], "inf" if s["deviation"] is None else s["deviation"]]
+                for s in doc["screening"]]
+    screening = report.csv_text(["tibial_x_mm", "tibial_y_mm", "tibial_z_mm", "femoral_x_mm", "femoral_y_mm",
+                                 "femoral_z_mm", "deviation"], scr_rows)
+    return {"plan_forces.csv": report.csv_text(header, rows), "screening.csv": screening}

@@ -1,0 +1,102 @@
+"""Pictures of a plan (PNG) and the self-contained HTML page, from the PlanResult and its document."""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+
+import numpy as np
+
+from . import report
+from .plan_text import text
+
+
+def force_plot(result, doc) -> bytes:
+    plt = report.pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    degs = doc["flexion_deg"]
+    ax.plot(degs, doc["reference_force_N"], "k-", lw=2, label=f"reference: {result.reference_label}")
+    if result.graft.force is not None:
+        ax.plot(degs, result.graft.force, "o-", color="C0", label="graft at the plan")
+    if result.native.force is not None:
+        ax.plot(degs, result.native.force, "--", color="C2", label="graft at the native insertions")
+    for i, c in enumerate(result.candidates):
+        if c.force is not None:
+            ax.plot(degs, c.force, ":", color=f"C{3 + i % 6}", label=f"candidate {c.name}")
+    ax.set_xlabel("flexion [deg]")
+    ax.set_ylabel("force [N] (tension +)")
+    ax.set_title(f"{result.knee}, {result.mode} mode: J = {doc['deviation']:.3g}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return report.figure_png(fig)
+
+
+def _best_partner(scr, which):
+    dev = np.where(np.isfinite(scr.deviation), scr.deviation, np.nan)
+    grid, idx = (scr.tibial_uv, scr.pair_t) if which == 0 else (scr.femoral_uv, scr.pair_f)
+    best = np.full(len(grid), np.nan)
+    for k in range(len(grid)):
+        vals = dev[idx == k]
+        if np.any(np.isfinite(vals)):
+            best[k] = np.nanmin(vals)
+    return grid, best
+
+
+def _panel(fig, ax, result, which, label):
+    pic = result.regions[which]
+    grid, best = _best_partner(result.screening, which)
+    sc = ax.scatter(grid[:, 0] * 1e3, grid[:, 1] * 1e3, c=np.log10(best), s=18, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="log10 J (best partner)")
+    ax.plot(*(pic.outline_uv * 1e3).T, color="k", lw=1.2, label="allowed region")
+    for k, ex in enumerate(pic.exclusions_uv):
+        ax.plot(*(ex * 1e3).T, color="r", lw=1.2, ls="--", label="excluded area" if k == 0 else None)
+    plan = (result.tibial_uv, result.femoral_uv)[which] * 1e3
+    ax.plot(*(result.native_uv[which] * 1e3), "rx", ms=10, mew=2, label="native insertion")
+    ax.plot(*plan, "w*", ms=16, mec="k", label="plan")
+    r = result.placement_error.radius * 1e3
+    phi = np.linspace(0, 2 * math.pi, 100)
+    ax.plot(plan[0] + r * np.cos(phi), plan[1] + r * np.sin(phi), ":", color="0.3", lw=1, label=f"{r:g} mm drilling error")
+    if result.robust is not None:
+        ax.plot(*((result.robust.tibial_uv, result.robust.femoral_uv)[which] * 1e3), "c^", ms=9, mec="k", label="robust plan")
+    ax.set_aspect("equal")
+    ax.set_xlabel("u [mm] (along the native footprint's long axis)")
+    ax.set_ylabel("v [mm]")
+    ax.set_title(label)
+
+
+def region_plot(result, doc) -> bytes:
+    plt = report.pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 5.2))
+    _panel(fig, axes[0], result, 0, "tibial region (plateau plane)")
+    _panel(fig, axes[1], result, 1, "femoral region (notch wall)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8)
+    excluded = any(p.exclusions_uv for p in result.regions)
+    fig.suptitle("allowed regions (black)" + (", excluded areas (red dashed)" if excluded else "")
+                 + ", screened deviation")
+    fig.subplots_adjust(bottom=0.2, wspace=0.35)
+    return report.figure_png(fig)
+
+
+def html_page(doc, pngs: dict[str, bytes]) -> str:
+    """One self-contained page (plots embedded) a surgeon can open in any browser, offline."""
+    body = html.escape(text(doc))
+    imgs = "".join(f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+                   f"<figcaption>{html.escape(name)}</figcaption></figure>" for name, data in pngs.items())
+    return ("<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>ACL graft plan: {html.escape(doc['case'])}</title>"
+            "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto;padding:0 1em}"
+            "pre{background:#f6f6f6;padding:1em;overflow-x:auto;font-size:90%}img{max-width:100%}"
+            "figure{margin:1.5em 0}</style></head><body>"
+            f"<h1>ACL graft plan</h1><pre>{body}</pre>{imgs}"
+            "<p><small>Computed by aclplan; every figure on this page comes from plan.json.</small></p>"
+            "</body></html>\n")
+
+
+def plan_files(result, doc) -> dict:
+    """Every output file of ``aclplan plan --out``, rendered before anything is written."""
+    from .plan_doc import csv_files
+
+    pngs = {"forces.png": force_plot(result, doc), "regions.png": region_plot(result, doc)}
+    return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": html_page(doc, pngs)}

@@ -1,0 +1,84 @@
+"""The plan as the text a user reads in the terminal (rendered from the JSON document)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import report
+
+
+def _fmt(v, spec=".4g"):
+    return "n/a" if v is None else format(v, spec)
+
+
+def _insertions(doc) -> list[str]:
+    t, f = doc["tibial_insertion_tibia_mm"], doc["femoral_insertion_femur_mm"]
+    tn, fn = doc["native_tibial_insertion_tibia_mm"], doc["native_femoral_insertion_femur_mm"]
+    lines = [f"Recommended insertions ({doc['frame']})"]
+    for label, x, n in (("tibial", t, tn), ("femoral", f, fn)):
+        shift = float(np.linalg.norm(np.subtract(x, n)))
+        lines.append(f"  {label:8s} [{x[0]:7.2f} {x[1]:7.2f} {x[2]:7.2f}]   native [{n[0]:7.2f} {n[1]:7.2f} {n[2]:7.2f}]"
+                     f"   shift {shift:5.2f} mm")
+    c = doc.get("clinical")
+    if c:
+        lines.append(f"  tibia, % of plateau: {c['tibial']['ap_depth_percent_from_anterior']:.1f} % AP depth from anterior, "
+                     f"{c['tibial']['ml_width_percent_from_medial']:.1f} % ML width from medial "
+                     f"(native {c['native_tibial']['ap_depth_percent_from_anterior']:.1f} %, "
+                     f"{c['native_tibial']['ml_width_percent_from_medial']:.1f} %)")
+        lines.append(f"  femur, quadrant grid: {c['femoral']['depth_percent_from_deep']:.1f} % depth from the deep border, "
+                     f"{c['femoral']['height_percent_from_blumensaat']:.1f} % height from Blumensaat's line "
+                     f"(native {c['native_femoral']['depth_percent_from_deep']:.1f} %, "
+                     f"{c['native_femoral']['height_percent_from_blumensaat']:.1f} %)")
+        lines.append("  (percentages relative to the knee file's landmarks; see its comments for how they were laid)")
+    return lines
+
+
+def _table(doc) -> str:
+    n = len(doc["flexion_deg"])
+    forces = doc["graft_force_N"] or [float("nan")] * n
+    dls = doc["graft_length_change_mm"] or [float("nan")] * n
+    rows = [[d, a, b, a - b, dl] for d, a, b, dl in zip(doc["flexion_deg"], forces, doc["reference_force_N"], dls)]
+    return report.format_table(["flexion_deg", "graft_N", "reference_N", "difference_N", "graft_dL_mm"], rows)
+
+
+def _evidence(doc) -> list[str]:
+    pe, s = doc["placement_error"], doc["solver"]
+    lines = [f"placement error, {pe['radius_mm']:g} mm disc on both bones ({pe['samples_per_bone']} points each): "
+             f"mean J {_fmt(pe['mean'])}, worst J {_fmt(pe['worst'])} (tibia alone {_fmt(pe['tibial_only_worst'])}, "
+             f"femur alone {_fmt(pe['femoral_only_worst'])}); infeasible {pe['infeasible_fraction']:.0%}, outside the "
+             f"regions {pe['outside_region_fraction_tibial']:.0%} (tibia) / {pe['outside_region_fraction_femoral']:.0%} (femur)"]
+    r = doc.get("robust_plan")
+    if r:
+        lines.append(f"robust plan (minimum expected J over the disc): tibial {np.round(r['tibial_insertion_tibia_mm'], 2).tolist()} mm, "
+                     f"femoral {np.round(r['femoral_insertion_femur_mm'], 2).tolist()} mm; J {_fmt(r['deviation'])}, "
+                     f"mean J over the disc {_fmt(r['placement_error']['mean'])} [{r['status']}]")
+    if s["best"] is not None:
+        lines.append(f"solver: IPOPT from {s['starts']} starts over {s['pieces'][0]} x {s['pieces'][1]} convex pieces, "
+                     f"{s['succeeded']} succeeded ({s['starts'] - s['succeeded']} failed), {len(s['distinct_optima'])} "
+                     f"distinct optima (J from {s['best']:.4g} to {s['worst_local_optimum']:.4g}); status {s['status']}")
+    else:
+        lines.append(f"solver: no local search succeeded; status {s['status']}")
+    lines.append(f"screening: {len(doc['screening'])} pairs ({doc['screening_exact_fallback']} by the exact path), best J "
+                 f"{s['best_screened']:.4g}; " + ("the plan IS the best screened pair (no local optimum improved on it)"
+                                                 if s["fallback_to_screening"] else "IPOPT's optimum is the plan"))
+    return lines
+
+
+def text(doc) -> str:
+    degs = doc["flexion_deg"]
+    how = ("intact motion, graft in the ACL's place in the statics" if doc["mode"] == "native"
+           else f"graft is the fifth constraint, length set at {doc['fixation_deg']:g} deg")
+    lines = [f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} ({how}), "
+             f"drawer {doc['load_N']:g} N", f"reference: {doc['reference']}; objective {doc['objective']['kind']} over "
+             f"{degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]
+    lines += _insertions(doc) + ["", _table(doc), ""]
+    lines.append(f"deviation J = {doc['deviation']:.4g} (RMS force error {_fmt(doc['objective']['rms_force_error_N'], '.2f')} N)")
+    lines += _evidence(doc)
+    for cand in doc["candidates"]:
+        if cand["success"]:
+            lines.append(f"candidate '{cand['name']}': J {cand['deviation']:.4g}, RMS force error {cand['rms_force_error_N']:.2f} N")
+        else:
+            lines.append(f"candidate '{cand['name']}': FAILED: {cand['message']}")
+    for w in doc["warnings"]:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)

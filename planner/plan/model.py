@@ -1,0 +1,123 @@
+"""Everything about a planning problem that does not depend on the graft: the intact poses,
+the reference force, and the batch evaluators (numpy) and expressions (CasADi) of the graft."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..graft import functions as cm
+from ..graft.exact import REPLACED, GraftError, davies_forces, solve_graft
+from ..graft.native import NativeBatch
+from ..graft.reconstructed import ReconstructedBatch
+from ..model.kinematics import KinematicsError, KneeMotion
+from .objective import deviation_values
+from .problem import MAX_ANGLES, PlanError, PlanProblem
+
+
+def _check(problem: PlanProblem, flexion: np.ndarray, intact: KneeMotion):
+    knee = problem.knee
+    if REPLACED not in knee.element_names:
+        raise PlanError(f"knee '{knee.name}' has no ACL element to replace")
+    if problem.mode not in ("native", "reconstructed"):
+        raise PlanError(f"mode must be native or reconstructed (got {problem.mode!r})")
+    if len(flexion) > MAX_ANGLES:
+        raise PlanError(f"flexion_deg: {len(flexion)} angles is too many for planning (at most {MAX_ANGLES})")
+    lo, hi = intact.reachable_range
+    if not lo - 1e-12 <= problem.fixation <= hi + 1e-12:
+        raise PlanError(f"fixation_deg = {math.degrees(problem.fixation):g} is outside the reachable range of "
+                        f"knee '{knee.name}': {intact.branch.range_text()}")
+    try:
+        intact.check_reachable(flexion)
+    except KinematicsError as exc:
+        raise PlanError(f"flexion_deg: {exc}") from None
+
+
+class PlanModel:
+    """Poses, reference and evaluators of one problem (computation frame, SI)."""
+
+    def __init__(self, problem: PlanProblem):
+        self.problem = problem
+        knee = problem.knee
+        self.flexion = np.asarray(problem.flexion, dtype=float)
+        self.intact = KneeMotion(knee)
+        _check(problem, self.flexion, self.intact)
+        self.poses = self.intact.poses(self.flexion)
+        self.fix_pose = self.intact.pose(problem.fixation)
+        forces, _ = davies_forces(knee, self.poses, problem.load)
+        self.intact_force = forces[:, knee.element_names.index(REPLACED)]
+        self.reference = self.intact_force if problem.reference is None else np.asarray(problem.reference, dtype=float)
+        w = np.ones_like(self.flexion) if problem.objective.weights is None else np.asarray(problem.objective.weights, dtype=float)
+        if w.shape != self.flexion.shape or np.any(w < 0) or not np.any(w > 0):
+            raise PlanError("objective weights: one non-negative weight per flexion angle, not all zero")
+        self.weights = w
+        if not np.all(np.isfinite(self.reference)) or np.sum(w * self.reference ** 2) <= 0.0:
+            raise PlanError("the reference force is zero (or not finite) wherever the weights are non-zero: "
+                            "the deviation J is undefined (is the load zero?)")
+        if problem.mode == "native":
+            self.batch = NativeBatch(knee, self.poses, problem.load, self.fix_pose)
+        else:
+            self.batch = ReconstructedBatch(knee, self.poses, self.fix_pose, problem.load)
+        self._native_fn = None
+        self.geometry = cm.geometry_vector(knee)
+        self.load_vec = cm.load_vector(problem.load)
+        span = np.degrees([min(self.flexion.min(), problem.fixation), max(self.flexion.max(), problem.fixation)])
+        self.search_deg = (span[0] - 5.0, span[1] + 5.0)
+
+    @property
+    def functions(self) -> cm.KinetostaticFunctions:
+        """The CasADi Functions of this knee's topology and grid (built on first use, cached)."""
+        return cm.functions_for(self.problem.knee, len(self.flexion), self.problem.mode)
+
+    # -- batch evaluation ------------------------------------------------------------------
+    def exact(self, t, f):
+        """The exact path for one pair (GraftResult), or None when the graft cannot close."""
+        p = self.problem
+        try:
+            return solve_graft(p.knee, t, f, self.flexion, p.mode, p.fixation, p.load, self.intact, self.search_deg)
+        except (GraftError, KinematicsError):
+            return None
+
+    def forces(self, t, f):
+        """(graft force (N, n), graft length change (N, n) [m], fixation length (N,), exact-path count).
+
+        Reconstructed mode: pairs the batch cannot follow past its traced span go to the exact path;
+        a pair that cannot close at some angle has NaN force there."""
+        if self.problem.mode == "native":
+            force, length, lfix = self.batch.evaluate(t, f)
+            return force, length - lfix[:, None], lfix, 0
+        t, f = np.atleast_2d(t), np.atleast_2d(f)
+        force, z, lfix = self.batch.solve(t, f)
+        redo = np.flatnonzero(self.batch.beyond_span(force, z))
+        for i in redo:
+            res = self.exact(t[i], f[i])
+            force[i] = np.nan if res is None else res.graft_force
+        return force, np.zeros_like(force), lfix, len(redo)
+
+    def objective(self, force, dl, lfix) -> np.ndarray:
+        """J for each pair; inf where the pair is infeasible (no closure, or slack when tension-only)."""
+        return deviation_values(force, dl, lfix, self.weights, self.reference, self.problem.objective)
+
+    def deviation(self, t, f) -> np.ndarray:
+        return self.objective(*self.forces(t, f)[:3])
+
+    # -- CasADi expressions ----------------------------------------------------------------
+    def force_expressions(self, t, f):
+        """Graft force and length (n x K MX) of K symbolic insertion pairs (columns of t, f: 3 x K),
+        with exact derivatives; one mapped Function call for all K."""
+        import casadi as ca
+
+        k, n = t.shape[1], len(self.flexion)
+        if self.problem.mode == "native":
+            # the intact poses are fixed: the reciprocity closed form (tested equal to the
+            # statics Function and to Davies)
+            if self._native_fn is None:
+                self._native_fn = self.batch.casadi_function()
+            force, length = self._native_fn.map(k)(t, f)
+        else:
+            guess = np.array([p.coordinates for p in self.poses]).T
+            force, _, _, length, _, _ = self.functions.kinetostatic.map(k)(
+                t, f, self.geometry, self.flexion[None, :], self.problem.fixation, self.load_vec, guess,
+                self.fix_pose.coordinates)
+        return ca.reshape(force, n, k), ca.reshape(length, n, k)

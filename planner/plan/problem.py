@@ -1,0 +1,76 @@
+"""A planning problem: the knee, the allowed regions, the mode, the grid and the objective."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from anatomy import AclplanError, KneeGeometry
+
+from ..model.mechanism import DrawerLoad
+from .regions import Region
+
+#: flexion grids longer than this are refused by the planner
+MAX_ANGLES = 2000
+
+
+class PlanError(AclplanError):
+    """A planning problem that cannot be solved as posed; the message says which part."""
+
+
+@dataclass(frozen=True)
+class ObjectiveSpec:
+    """J = sum w (F - F_ref)^2 / sum w F_ref^2 (``least_squares``) or max w |F - F_ref| / max w |F_ref|
+    (``minimax``); plus mu sum w ((L - L_fix)/L_fix)^2 / sum w (``isometry_weight`` mu); optionally
+    F >= 0 at every angle (``tension_only``)."""
+
+    kind: str = "least_squares"
+    weights: tuple | None = None  # per grid angle; default uniform
+    isometry_weight: float = 0.0
+    tension_only: bool = False
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A surgeon's proposal, evaluated beside the plan (computation frame, SI)."""
+
+    name: str
+    tibial: np.ndarray  # tibia frame [m]
+    femoral: np.ndarray  # femur frame [m]
+
+
+@dataclass(frozen=True)
+class PlanProblem:
+    """Everything the planner needs (SI units; points and regions in the computation frame,
+    which is the knee file's frame mirrored in Z for a left knee)."""
+
+    knee: KneeGeometry
+    tibial_region: Region
+    femoral_region: Region
+    mode: str = "native"
+    flexion: tuple = tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0)))
+    fixation: float = math.radians(30.0)
+    load: DrawerLoad = DrawerLoad()
+    reference: tuple | None = None  # N per grid angle; None: the intact ACL of the same model
+    reference_label: str = "intact ACL (same model and load)"
+    objective: ObjectiveSpec = ObjectiveSpec()
+    placement_radius: float = 2e-3
+    placement_samples: int = 24  # points per bone in the error disc
+    robust: bool = True
+    robust_samples: int = 24  # points per bone in the robust objective's disc
+    seed: int = 0
+    screening_points: int = 48  # grid points per region
+    max_starts: int = 64
+    candidates: tuple = ()  # Candidate
+    length_change_limit: float = 1e-3  # warn when the graft's length changes more than this [m]
+    name: str = "plan"
+
+
+def vogel_disc(n: int, radius: float) -> np.ndarray:
+    """n points spread evenly over a disc (sunflower pattern), the centre first."""
+    k = np.arange(n)
+    r = radius * np.sqrt(k / max(n - 1, 1))
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)

@@ -1,0 +1,132 @@
+"""From the solver's findings to a :class:`~planner.plan.result.PlanResult`: the exact path for
+the plan, the native insertions and every candidate; warnings; everything in the knee file's frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..graft.exact import GRAFT, native_insertions
+from ..model.simulate import SIGN_TOL
+from .clinical import femoral_percent, has_landmarks, tibial_percent
+from .model import PlanModel
+from .problem import Candidate
+from .result import GraftCurve, PlanResult, RegionPicture, RobustPlan, Screening, SolverEvidence, finite_or_none
+from .regions import Ellipse
+
+
+def graft_curve(model: PlanModel, name: str, t, f) -> GraftCurve:
+    """The exact path for one pair, in the file frame; a graft that cannot close is a named failure."""
+    knee = model.problem.knee
+    tf, ff = knee.to_file_frame(t), knee.to_file_frame(f)
+    res = model.exact(t, f)
+    if res is None:
+        return GraftCurve(name, tf, ff, False, f"{name}: the reconstructed knee does not assemble over the grid "
+                          "(the graft locks the knee or cannot close)")
+    dl = res.length_change
+    dev = finite_or_none(model.objective(res.graft_force[None], dl[None], np.array([res.fixation_length]))[0])
+    return GraftCurve(name, tf, ff, dev is not None, "ok" if dev is not None else f"{name}: infeasible for the objective",
+                      dev, res.graft_force, dl, res.fixation_length, res.forces, res.element_names, res.moment)
+
+
+def _outline(shape) -> np.ndarray:
+    if isinstance(shape, Ellipse):
+        return shape.boundary(np.linspace(0, 2 * math.pi, 181))
+    return np.vstack([shape.vertices, shape.vertices[:1]])
+
+
+def region_picture(knee, region) -> RegionPicture:
+    pl = region.plane
+    return RegionPicture(region.name, _outline(region.base), tuple(_outline(e) for e in region.exclusions),
+                         knee.to_file_frame(pl.origin), knee.to_file_frame(pl.e_u), knee.to_file_frame(pl.e_v))
+
+
+def flags(curve: GraftCurve, flexion, kinds) -> list[str]:
+    """Non-physical states at the plan, as ``aclplan simulate`` flags them."""
+    out = []
+    if curve.element_forces is None:
+        return out
+    for i, (name, kind) in enumerate(zip(curve.element_names, kinds)):
+        bad = np.flatnonzero(curve.element_forces[:, i] < -SIGN_TOL)
+        if len(bad):
+            state = "compression" if kind == "ligament" else "tension"
+            degs = np.degrees(flexion[bad])
+            out.append(f"{name} in {state} at {len(bad)} of {len(flexion)} angles ({degs[0]:g}-{degs[-1]:g} deg, "
+                       f"down to {curve.element_forces[bad, i].min():.1f} N): not physical for a {kind} (rigid model)")
+    return out
+
+
+def warnings_for(model: PlanModel, curve: GraftCurve, fallback: bool, candidates) -> list[str]:
+    prob = model.problem
+    kinds = ["ligament" if e.kind == "ligament" else "contact" for e in prob.knee.elements]
+    out = []
+    if prob.load.force <= 0:
+        out.append(f"load_N = {prob.load.force:g}: not an anterior drawer (the force must be positive)")
+    out += flags(curve, model.flexion, kinds)
+    if prob.mode == "native" and curve.length_change is not None:
+        lim = prob.length_change_limit
+        lo, hi = float(curve.length_change.min()), float(curve.length_change.max())
+        if lo < -lim:
+            out.append(f"graft shortens by {-lo * 1e3:.2f} mm from its fixation length over the grid: a real graft "
+                       f"would go slack there (limit {lim * 1e3:g} mm); native mode keeps the intact motion")
+        if hi > lim:
+            out.append(f"graft lengthens by {hi * 1e3:.2f} mm from its fixation length over the grid: a real graft "
+                       f"would be over-stretched there (limit {lim * 1e3:g} mm)")
+    if fallback:
+        out.append("no local search improved on the best screened pair: the plan is that screened pair")
+    out += [c.message for c in candidates if not c.success]
+    return out
+
+
+def _clinical(knee, t, f):
+    if not has_landmarks(knee):
+        return None
+    t_nat, f_nat = native_insertions(knee)
+    return {"tibial": tibial_percent(knee, t), "femoral": femoral_percent(knee, f),
+            "native_tibial": tibial_percent(knee, t_nat), "native_femoral": femoral_percent(knee, f_nat)}
+
+
+def _robust(knee, r) -> RobustPlan | None:
+    if r is None:
+        return None
+    return RobustPlan(knee.to_file_frame(r["tibial"]), knee.to_file_frame(r["femoral"]), r["tibial_uv"], r["femoral_uv"],
+                      r["deviation"], r["placement_error"], r["success"], r["status"], r["nit"], r["improved"])
+
+
+def _screening(knee, scr) -> Screening:
+    return Screening(scr["uv_t"], scr["uv_f"], scr["pair_t"], scr["pair_f"], knee.to_file_frame(scr["tibial"]),
+                     knee.to_file_frame(scr["femoral"]), scr["deviation"], scr["exact_fallback"])
+
+
+def _evidence(prob, optima, best, fallback, best_scr, status) -> SolverEvidence:
+    succ = [o for o in optima if o.success]
+    message = (f"{len(optima)} local searches from {len(prob.tibial_region.pieces())} x {len(prob.femoral_region.pieces())} "
+               f"convex pieces, {len(succ)} succeeded; best screened J {best_scr:.4g}"
+               + (f", best local optimum J {best.deviation:.4g}" if best else ""))
+    return SolverEvidence(bool(best is not None and not fallback), status, message, sum(o.nit for o in optima),
+                          tuple(optima), best_scr, fallback, best.deviation if best else None, prob.seed,
+                          (len(prob.tibial_region.pieces()), len(prob.femoral_region.pieces())))
+
+
+def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, robust, times) -> PlanResult:
+    prob, knee = model.problem, model.problem.knee
+    rt, rf = prob.tibial_region, prob.femoral_region
+    t, f = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
+    graft = graft_curve(model, GRAFT, t, f)
+    native = graft_curve(model, "native insertions", *native_insertions(knee))
+    cands = tuple(graft_curve(model, c.name, c.tibial, c.femoral) for c in prob.candidates if isinstance(c, Candidate))
+    best_scr = float(scr["deviation"][int(np.argmin(scr["deviation"]))])
+    status = "screening point kept (no local optimum improved on it)" if fallback else best.status
+    solver = _evidence(prob, optima, best, fallback, best_scr, status)
+    dev = graft.deviation if graft.deviation is not None else best_scr
+    t_nat, f_nat = native_insertions(knee)
+    return PlanResult(
+        prob.name, knee.name, knee.side, prob.mode, solver.success and graft.success, status, solver.message, solver.nit,
+        knee.to_file_frame(t), knee.to_file_frame(f), uv_t, uv_f, dev, model.flexion, prob.fixation, prob.load.force,
+        knee.to_file_frame(np.asarray(prob.load.point_tibia)), model.reference, prob.reference_label, model.intact_force,
+        model.weights, {"kind": prob.objective.kind, "isometry_weight": prob.objective.isometry_weight,
+                        "tension_only": prob.objective.tension_only}, graft, native, cands, _screening(knee, scr), pe,
+        _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
+        (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(knee, t, f),
+        tuple(warnings_for(model, graft, fallback, cands)), dict(times), prob.length_change_limit)

@@ -1,0 +1,44 @@
+"""What every study shares: its configuration (validated: unknown keys are an error), the
+output folder check, and the guarded entry point (one-line errors, exit 2; Ctrl-C exit 130)."""
+
+from __future__ import annotations
+
+import sys
+import tomllib
+from pathlib import Path
+
+from anatomy import AclplanError
+from anatomy.fields import read_toml
+
+
+class StudyError(AclplanError):
+    """A bad study configuration or option."""
+
+
+def load_config(default: Path, override: dict | None = None, path: str | None = None) -> dict:
+    """The study's default config, updated by a config file and then by explicit values;
+    a key the default does not have is an error naming it."""
+    cfg = tomllib.loads(default.read_text())
+    for source, extra in ((path, read_toml(Path(path), "config file", StudyError) if path else {}),
+                          ("options", override or {})):
+        unknown = sorted(set(extra) - set(cfg))
+        if unknown:
+            raise StudyError(f"{source}: unknown config key '{unknown[0]}' (allowed: {', '.join(sorted(cfg))})")
+        cfg.update(extra)
+    return cfg
+
+
+def positive_int(cfg: dict, key: str, maximum: int | None = None) -> int:
+    v = cfg[key]
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1 or (maximum is not None and v > maximum):
+        raise StudyError(f"config '{key}' must be a positive integer" + (f" (at most {maximum})" if maximum else "")
+                         + f" (got {v!r})")
+    return v
+
+
+def main(prog: str, parser, body) -> int:
+    """Parse the arguments and run ``body(args)`` guarded like the aclplan command."""
+    from planner.app.cli import guarded
+
+    args = parser.parse_args(sys.argv[1:] if parser is not None else [])
+    return guarded(body, args, prog=prog)

@@ -110,7 +110,7 @@ def to_dict(result) -> dict:
            "placement_error": _pe(result.placement_error), "robust_plan": _robust(result.robust),
            "solver": _solver(result), "native": curve_doc(result, result.native),
            "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
-           "screening": _screening(result.screening), "screening_exact_fallback": result.screening.exact_fallback,
+           "screening": _screening(result.screening), "screening_widened": result.screening.exact_fallback,
            "timings_s": result.timings}
     if result.clinical:
         doc["clinical"] = result.clinical

@@ -58,7 +58,7 @@ def _evidence(doc) -> list[str]:
                      f"distinct optima (J from {s['best']:.4g} to {s['worst_local_optimum']:.4g}); status {s['status']}")
     else:
         lines.append(f"solver: no local search succeeded; status {s['status']}")
-    lines.append(f"screening: {len(doc['screening'])} pairs ({doc['screening_exact_fallback']} by the exact path), best J "
+    lines.append(f"screening: {len(doc['screening'])} pairs ({doc['screening_widened']} followed past the batch's span), best J "
                  f"{s['best_screened']:.4g}; " + ("the plan IS the best screened pair (no local optimum improved on it)"
                                                  if s["fallback_to_screening"] else "IPOPT's optimum is the plan"))
     return lines

@@ -157,9 +157,10 @@ class ReconstructedBatch:
     def solve(self, t, f, max_iter=12):
         """(graft force (N, n) [N], curve parameter z (N, n), fixation length (N,) [m]).
 
-        Where the graft does not close on the traced span of the curve the force is NaN; the
-        caller tells the grafts that cannot close (the curve ends inside the span) from those
-        that may close beyond it with :meth:`beyond_span`."""
+        Where the graft does not close on the traced span of the curve the force is NaN, and
+        z is +-inf where the root may lie past an open end of the span (:meth:`beyond_span`:
+        the exact path must decide) and NaN where the graft cannot close near this curve
+        (its closure has a fold inside the span and no root)."""
         t = np.atleast_2d(t)
         f = np.atleast_2d(f)
         force = np.empty((t.shape[0], self.flexion.size))
@@ -170,30 +171,59 @@ class ReconstructedBatch:
                 t[i:i + self.CHUNK], f[i:i + self.CHUNK], max_iter)
         return force, zs, lfix
 
+    @staticmethod
+    def _newton(z, g, dg, max_iter):
+        for _ in range(max_iter):
+            step = C.chebval(z, g, tensor=False) / C.chebval(z, dg, tensor=False)
+            z = z - step
+            if np.all(np.abs(step) < 1e-14):
+                break
+        return z
+
+    def _classify(self, g, z, ok):
+        """For the unclosed entries: a root bracketed on a node grid (returned as the new start),
+        or the reason there is none: +-inf = may close past an open end, NaN = a fold, no root."""
+        nodes = np.cos(np.linspace(np.pi, 0.0, 65))  # Chebyshev-Lobatto points, increasing
+        idx = np.argwhere(~ok)
+        vals = np.stack([C.chebval(x, g[:, idx[:, 0], idx[:, 1]]) for x in nodes], axis=1)  # (K, 65)
+        change = np.sign(vals[:, :-1]) * np.sign(vals[:, 1:]) <= 0
+        z0 = self.z0[idx[:, 1]]
+        dist = np.where(change, np.abs(0.5 * (nodes[:-1] + nodes[1:])[None, :] - z0[:, None]), np.inf)
+        k = np.argmin(dist, axis=1)
+        has_root = np.isfinite(dist[np.arange(len(k)), k])
+        start = np.where(has_root, 0.5 * (nodes[k] + nodes[np.minimum(k + 1, 64)]), np.nan)
+        low = np.argmin(np.abs(vals), axis=1)
+        reason = np.where((low == 0) & self.open_lo[idx[:, 1]], -np.inf,
+                          np.where((low == 64) & self.open_hi[idx[:, 1]], np.inf, np.nan))
+        out = z.copy()
+        out[idx[:, 0], idx[:, 1]] = np.where(has_root, start, reason)
+        return out, has_root, idx
+
     def _solve_block(self, t, f, max_iter):
         m = pair_monomials(t, f)
         l2 = m @ self.dsq_fix  # (N,)
         g = np.einsum("nm,kjm->knj", m, self.d_cheb)  # (deg+1, N, n): the closure |d|^2 - L^2 per pair
         g[0] -= l2[:, None]
         dg = np.einsum("nm,kjm->knj", m, self.d_der)
-        z = np.broadcast_to(self.z0, (t.shape[0], self.flexion.size)).copy()
-        for _ in range(max_iter):
-            val = C.chebval(z, g, tensor=False)
-            der = C.chebval(z, dg, tensor=False)
-            step = val / der
-            z = z - step
-            if np.all(np.abs(step) < 1e-14):
-                break
-        ok = (np.abs(z) <= 1.0) & (np.abs(C.chebval(z, g, tensor=False)) < 1e-14)
-        num = C.chebval(z, np.einsum("nm,kjm->knj", m, self.n_cheb), tensor=False)
-        c = C.chebval(z, self.c_cheb[:, None, :], tensor=False)
+        z = self._newton(np.broadcast_to(self.z0, (t.shape[0], self.flexion.size)).copy(), g, dg, max_iter)
+        closed = lambda z: (np.abs(z) <= 1.0) & (np.abs(C.chebval(np.where(np.isfinite(z), z, 0.0), g, tensor=False)) < 1e-14)
+        ok = closed(z)
+        if not np.all(ok):  # Newton left the span: look for a bracketed root, else say why there is none
+            z, has_root, idx = self._classify(g, z, ok)
+            if np.any(has_root):
+                z_try = self._newton(np.where(np.isfinite(z), z, 0.0), g, dg, max_iter)
+                ok2 = closed(z_try) & ~ok
+                z = np.where(ok2, z_try, z)
+                ok = ok | ok2
+            z = np.where(ok | ~np.isfinite(z), z, np.nan)  # bracketed but not converged: no number
+        zz = np.where(ok, z, 0.0)
+        num = C.chebval(zz, np.einsum("nm,kjm->knj", m, self.n_cheb), tensor=False)
+        c = C.chebval(zz, self.c_cheb[:, None, :], tensor=False)
         force = c * np.sqrt(l2)[:, None] / num
         force[~ok] = np.nan
         return force, z, np.sqrt(l2)
 
     def beyond_span(self, force, z) -> np.ndarray:
         """(N,) pairs with an angle where the graft was not closed and the root may lie past an
-        open end of the traced span (or Newton did not settle): the exact path must decide."""
-        lost = np.isnan(force) & (~np.isfinite(z) | (z > 1.0) & self.open_hi | (z < -1.0) & self.open_lo
-                                  | (np.abs(z) <= 1.0))
-        return np.any(lost, axis=1)
+        open end of the traced span: the exact path must decide."""
+        return np.any(np.isnan(force) & np.isinf(z), axis=1)

@@ -11,6 +11,7 @@ from ..graft import functions as cm
 from ..graft.exact import REPLACED, GraftError, davies_forces, solve_graft
 from ..graft.native import NativeBatch
 from ..graft.reconstructed import ReconstructedBatch
+from ..graft.widen import WideResolver
 from ..model.kinematics import KinematicsError, KneeMotion
 from .objective import deviation_values
 from .problem import MAX_ANGLES, PlanError, PlanProblem
@@ -59,6 +60,7 @@ class PlanModel:
             self.batch = NativeBatch(knee, self.poses, problem.load, self.fix_pose)
         else:
             self.batch = ReconstructedBatch(knee, self.poses, self.fix_pose, problem.load)
+            self.wide = WideResolver(knee, self.poses, self.fix_pose, problem.load)
         self._native_fn = None
         self.geometry = cm.geometry_vector(knee)
         self.load_vec = cm.load_vector(problem.load)
@@ -80,20 +82,18 @@ class PlanModel:
             return None
 
     def forces(self, t, f):
-        """(graft force (N, n), graft length change (N, n) [m], fixation length (N,), exact-path count).
+        """(graft force (N, n), graft length change (N, n) [m], fixation length (N,), pairs widened).
 
-        Reconstructed mode: pairs the batch cannot follow past its traced span go to the exact path;
-        a pair that cannot close at some angle has NaN force there."""
+        Reconstructed mode: pairs the batch cannot follow past its traced span are resolved on a
+        wider curve and made exact there (:mod:`planner.graft.widen`); a pair that cannot close at
+        some angle has NaN force there."""
         if self.problem.mode == "native":
             force, length, lfix = self.batch.evaluate(t, f)
             return force, length - lfix[:, None], lfix, 0
         t, f = np.atleast_2d(t), np.atleast_2d(f)
         force, z, lfix = self.batch.solve(t, f)
-        redo = np.flatnonzero(self.batch.beyond_span(force, z))
-        for i in redo:
-            res = self.exact(t[i], f[i])
-            force[i] = np.nan if res is None else res.graft_force
-        return force, np.zeros_like(force), lfix, len(redo)
+        force, n_wide = self.wide.resolve(t, f, lfix, force, z)
+        return force, np.zeros_like(force), lfix, n_wide
 
     def objective(self, force, dl, lfix) -> np.ndarray:
         """J for each pair; inf where the pair is infeasible (no closure, or slack when tension-only)."""

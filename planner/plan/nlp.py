@@ -13,6 +13,9 @@ from .regions import Ellipse, Region
 MM = 1e-3
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                  "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-8, "show_eval_warnings": False}
+#: reconstructed mode: second derivatives through the rootfinders cost more than the iterations
+#: L-BFGS adds (measured on the demo: same optima, 3.5 times faster)
+RECONSTRUCTED_OPTIONS = {"ipopt.hessian_approximation": "limited-memory"}
 
 
 def ellipse_level(e: Ellipse, uv):
@@ -70,7 +73,7 @@ class PlanNLP:
         g += region_constraints(prob.femoral_region, uv_f, piece_f)
         self.n_z = 0 if z is None else k
         x_all = x if z is None else ca.vertcat(x, z)
-        opts = dict(IPOPT_OPTIONS, **(options or {}))
+        opts = dict(IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode == "reconstructed" else {}), **(options or {}))
         self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*g)}, opts)
 
     def solve(self, x0_mm):

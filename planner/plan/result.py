@@ -76,7 +76,7 @@ class Screening(_Frozen):
     tibial_tibia: np.ndarray  # (N, 3) [m], file frame
     femoral_femur: np.ndarray
     deviation: np.ndarray  # (N,) J, +inf where the pair is infeasible
-    exact_fallback: int = 0  # pairs the batch could not follow, evaluated by the exact path
+    exact_fallback: int = 0  # pairs followed past the batch span (reconstructed mode; see planner.graft.widen)
 
     @property
     def best(self) -> int:

@@ -113,3 +113,27 @@ def test_theta_ref_is_an_input_not_baked_in(feikes, tmp_path):
         p = KneeMotion(knee).pose(math.radians(40.0))
         out = fn.pose(p.coordinates + 1e-4, p.flexion, cm.geometry_vector(knee))
         np.testing.assert_allclose(np.array(out[0]).ravel(), p.coordinates, atol=1e-10)
+
+
+def test_a_graft_that_cannot_close_is_not_a_number(feikes):
+    """Reconstructed mode: a graft whose closure has no root near the intact motion gives +inf
+    (IPOPT backs off from it) and a closure residual that says so -- never a finite force."""
+    motion = KneeMotion(feikes)
+    fn = cm.functions_for(feikes, len(GRID), "reconstructed")
+    t0, f0 = native_insertions(feikes)
+    guess = np.array([p.coordinates for p in motion.poses(GRID)]).T
+    args = dict(geometry=cm.geometry_vector(feikes), flexion=GRID[None, :], fixation=FIX,
+                load=cm.load_vector(DrawerLoad()), pose_guess=guess, fixation_guess=motion.pose(FIX).coordinates)
+    for shift in ([0.04, 0.06, 0.0], [0.0, 0.0, 0.03], [-0.02, 0.0, -0.01]):
+        bad = fn.kinetostatic(tibial_insertion_tibia=t0, femoral_insertion_femur=f0 + np.array(shift), **args)
+        force, res = np.array(bad["graft_force"]).ravel(), np.array(bad["closure_residual"]).ravel()
+        assert np.all(~np.isfinite(force[res > cm.CLOSURE_TOL]))
+        try:  # where it gives a number, it is the exact path's number (continuation from fixation)
+            exact = solve_graft(feikes, t0, f0 + np.array(shift), GRID, "reconstructed", FIX, intact=motion).graft_force
+        except Exception:
+            exact = np.full(len(GRID), np.nan)
+        finite = np.isfinite(force)
+        np.testing.assert_allclose(force[finite], exact[finite], rtol=1e-9)
+        assert not np.all(finite) or np.all(np.isfinite(exact))
+    good = fn.kinetostatic(tibial_insertion_tibia=t0, femoral_insertion_femur=f0, **args)
+    assert np.all(np.isfinite(np.array(good["graft_force"]))) and np.all(np.array(good["closure_residual"]) < 1e-12)

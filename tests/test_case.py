@@ -39,7 +39,7 @@ def test_demo_case_loads():
     (lambda t: t.replace("semi_axes_mm = [15.0, 9.0]", "semi_axes_mm = [9.0, 4.0]"), "region is empty"),
     (lambda t: t + '\n[reference]\nflexion_deg = [0.0, 60.0]\nforce_N = [80.0, 60.0]\n', "covers 0-60 deg"),
     (lambda t: t + '\n[[candidate]]\ntibial_mm = [30.0, -15.2, 0.0]\nfemoral_mm = [-30.0, 12.7, 5.0]\n',
-     "tibial insertion lies 15.00 mm outside the tibial region"),
+     "tibial insertion lies 15.000 mm outside the tibial region"),
     (lambda t: t + '\n[[candidate]]\ntibial_mm = [12.0, -14.2, 0.0]\nfemoral_mm = [-30.0, 12.7, 5.0]\n',
      "off the tibial region's plane"),
     (lambda t: t.replace("[objective]", "[objective]\nweights = [1.0, 2.0]"), "weights"),

@@ -161,8 +161,8 @@ def _candidates(top: Fields, knee, region_t, region_f) -> tuple:
             if abs(off) > 0.05 * MM:
                 f.fail(f"{label} insertion is {off * 1e3:.2f} mm off the {label} region's plane")
             uv = region.plane.to_plane(pts[label])
-            if not region.contains(uv, tol=1e-12):
-                f.fail(f"{label} insertion lies {region.distance(uv) * 1e3:.2f} mm outside the {label} region")
+            if not region.contains(uv, tol=1e-12) and region.distance(uv) > 1e-6:  # 1 um: the file's rounding
+                f.fail(f"{label} insertion lies {region.distance(uv) * 1e3:.3f} mm outside the {label} region")
         out.append(Candidate(f.string("name", f"candidate {i + 1}"), pts["tibial"], pts["femoral"]))
     return tuple(out)
 

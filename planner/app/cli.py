@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import threading
 import warnings
 
 import numpy as np
@@ -96,7 +97,7 @@ def cmd_plan(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aclplan", description="Kinetostatic knee model and ACL graft planner")
     parser.add_argument("--version", action="version", version=f"aclplan {version()}", help="print the version and exit")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="simulate or plan")
     sim = sub.add_parser("simulate", help="forces in every ligament and contact under the anterior drawer")
     sim.add_argument("--knee", default="feikes2003", help="bundled knee name or knee/1 file (default feikes2003)")
     sim.add_argument("--load-N", default="110", help="anterior force on the tibia [N] (default 110)")
@@ -128,12 +129,31 @@ def _flush_warnings(caught, prog):
             print(f"{prog}: warning: {text}", file=sys.stderr)
 
 
+def _on_sigint(signum, frame):
+    from .report import INTERRUPTED
+
+    INTERRUPTED.set()
+    raise KeyboardInterrupt
+
+
 def guarded(fn, *args, prog: str = "aclplan") -> int:
-    """Run ``fn(*args)``: a user error is one line and exit 2, Ctrl-C one line and exit 130."""
+    """Run ``fn(*args)``: a user error is one line and exit 2, Ctrl-C one line and exit 130.
+
+    A Ctrl-C is remembered even where a solver catches it (IPOPT stops and returns), so the run
+    still ends with 130 and writes nothing."""
+    import signal
+
+    from .report import INTERRUPTED
+
+    INTERRUPTED.clear()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_sigint)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             status = fn(*args)
+            if INTERRUPTED.is_set():
+                raise KeyboardInterrupt
         except AclplanError as exc:
             _flush_warnings(caught, prog)
             message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

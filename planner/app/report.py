@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,8 @@ import numpy as np
 from anatomy import AclplanError
 
 MARKER = ".aclplan-output"
+#: set by the command line's SIGINT handler: a Ctrl-C that a solver swallowed still stops the run
+INTERRUPTED = threading.Event()
 
 
 class OutputError(AclplanError):
@@ -107,6 +110,8 @@ def write_outputs(out_dir, files: dict[str, bytes | str], option: str = "--out")
         raise OutputError(f"{option} {out_dir}: cannot create the folder ({exc.strerror or exc})") from None
     backup = parent / (stage.name + "-old")
     try:
+        if INTERRUPTED.is_set():
+            raise KeyboardInterrupt
         for name, content in files.items():
             (stage / name).write_bytes(content.encode() if isinstance(content, str) else content)
         (stage / MARKER).write_text("written by aclplan; the whole folder is replaced on the next run\n")

@@ -22,7 +22,9 @@ Functions returned by :func:`build` (named inputs and outputs):
 In reconstructed mode the kinematics sit inside as rootfinders (derivatives by the implicit
 function theorem).  A rootfinder that does not close the graft (past a turning point, or no
 nearby assembly) is not a number: ``closure_residual`` reports it, and ``graft_force`` is
-then +inf (an evaluation failure IPOPT backs off from), never a finite force.
+then +inf (an evaluation failure IPOPT backs off from), never a finite force; so is a root
+that Newton found on another branch of the mechanism (more than BRANCH_ANGLE or
+BRANCH_DISTANCE from the intact pose at that angle).
 
 ``load`` = (Fx [N], load point tibia frame [m] x3, force direction tibia frame x3, Mz axis
 femur frame x3); poses are (beta, gamma, px, py, pz) [rad, m].
@@ -44,6 +46,9 @@ from ..model.screws import force_wrench
 
 #: a returned pose whose largest closure residual exceeds this is a failure [m]
 CLOSURE_TOL = 1e-9
+#: a reconstructed pose farther than this from the intact one at the same angle is another
+#: assembly of the mechanism (Newton jumped branches), not the reconstructed knee: a failure
+BRANCH_ANGLE, BRANCH_DISTANCE = 0.3, 0.02  # [rad], [m]
 LOAD_SIZE = 10
 geometry_layout = el.geometry_layout
 geometry_vector = el.geometry_vector
@@ -143,7 +148,7 @@ def build(kinds: tuple[str, ...], acl_index: int, n_angles: int, mode: str = "na
                           ["tibial_insertion_tibia", "femoral_insertion_femur", "geometry", "flexion", "pose", "load"],
                           ["element_forces", "Mz", "graft_force", "graft_length"])
     guess, fix, fix_guess = ca.MX.sym("pose_guess", 5, n), ca.MX.sym("fixation"), ca.MX.sym("fixation_guess", 5)
-    kin = rf_intact.map(n)(guess, ca.vertcat(th_v, ca.repmat(geom, 1, n)))
+    kin = intact = rf_intact.map(n)(guess, ca.vertcat(th_v, ca.repmat(geom, 1, n)))
     g_geom = ca.repmat(geom, 1, n)
     if mode == "reconstructed":
         x_fix = rf_intact(fix_guess, ca.vertcat(fix, geom))
@@ -155,8 +160,9 @@ def build(kinds: tuple[str, ...], acl_index: int, n_angles: int, mode: str = "na
     residual = ca.fabs(closure.map(n)(kin, th_v, g_geom))
     res_max = ca.mmax(residual) if n == 1 else ca.vertcat(*[ca.mmax(residual[:, i]) for i in range(n)]).T
     ef, mz, fg, glen = statics(t, f, geom, th_v, kin, load)
-    if mode == "reconstructed":  # a graft that does not close is not a number
-        ok = res_max < CLOSURE_TOL
+    if mode == "reconstructed":  # a graft that does not close (or only on another branch) is not a number
+        d = ca.fabs(kin - intact)
+        ok = (res_max < CLOSURE_TOL) * (ca.fmax(d[0, :], d[1, :]) <= BRANCH_ANGLE) * (ca.sqrt(ca.sum1(d[2:5, :] ** 2)) <= BRANCH_DISTANCE)
         fg, ef = fg / ok, ef / ca.repmat(ok, len(kinds), 1)
     kfun = ca.Function(
         f"kinetostatic_{mode}", [t, f, geom, th_v, fix, load, guess, fix_guess], [fg, ef, mz, glen, kin, res_max],

@@ -81,5 +81,7 @@ class PlanNLP:
         x0 = list(x0_mm) + [1.0] * self.n_z
         sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0)
         stats = self.solver.stats()
+        if stats["return_status"] == "User_Requested_Stop":  # IPOPT swallowed a Ctrl-C
+            raise KeyboardInterrupt
         x = np.array(sol["x"]).ravel()[:4]
         return x, stats["return_status"], bool(stats["success"]), int(stats.get("iter_count", 0))

@@ -6,6 +6,8 @@ import pytest
 from conftest import run_cli
 from planner.app.case import demo_case_path
 
+pytestmark = pytest.mark.slow  # runs the installed commands and the studies
+
 
 @pytest.fixture(scope="module")
 def plan_doc():

@@ -5,6 +5,8 @@ import pytest
 
 from conftest import run_cli
 
+pytestmark = pytest.mark.slow  # runs the installed commands and the studies
+
 
 def test_simulate_json_document():
     r = run_cli("simulate", "--json", "--flexion-deg", "0,30,60,90")

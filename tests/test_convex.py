@@ -2,12 +2,10 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 from anatomy import Ligament
 from planner.model.convex import MinimumEnergyStatics
 from planner.model.kinematics import KneeMotion
-from planner.model.mechanism import knee_network
 from planner.model.simulate import simulate
 
 STIFF = {"ACL": 1.0, "AM": 1.0, "PL": 1.0, "PCL": 1.0, "MCL": 1.0, "medial": 10.0, "lateral": 10.0}
@@ -33,34 +31,39 @@ def test_determinate_case_equals_davies(feikes):
         assert r.moment == pytest.approx(sim.moment[i], abs=1e-7)
 
 
+def line_wrench(e, pose):
+    """Unit wrench on the tibia of a positive force in e, from the geometry alone."""
+    if isinstance(e, Ligament):
+        t = pose.tibia2femur(e.tibia)
+        u = (e.femur - t) / np.linalg.norm(e.femur - t)
+        return np.concatenate([np.cross(t, u), u])
+    n = pose.R @ e.plane_normal_tibia
+    x = e.sphere_centre_femur - e.radius * n
+    return np.concatenate([np.cross(x, -n), -n])
+
+
 def test_two_bundles_minimum_energy_by_kkt(feikes):
-    """Independent check: the equality-constrained minimum of sum f^2/k from the KKT linear system."""
+    """Independent check: minimise sum f^2/k over the element forces subject to the tibia's six
+    equilibrium equations written directly from the lines of the forces (no A_N, no extraction
+    matrix): a KKT linear system in (f, Mz, multipliers)."""
     motion = KneeMotion(feikes)
     els = bundles(feikes)
     solver = MinimumEnergyStatics(feikes, els, STIFF, sign_constraints=False)
     assert solver.n_primary == 2
-    pose = motion.pose(math.radians(20))
-    r = solver.solve(pose)
-    net = knee_network(feikes, pose, elements=els)
-    a_n = net.network.unit_action_matrix()
-    e = net.extraction
-    cols = a_n.shape[1]
-    row_fx = np.zeros(cols)
-    row_fx[net.network.column("Fx")] = 1.0
-    u, s, vt = np.linalg.svd(a_n)
-    a_eq = np.vstack([vt[:solver.rank], row_fx])
-    b_eq = np.zeros(len(a_eq))
-    b_eq[-1] = 110.0
-    w = np.diag(1.0 / np.array([STIFF[x.name] for x in els]))
-    q = e.T @ w @ e
-    # minimise psi^T Q psi s.t. A psi = b: Q is singular along secondary directions free of energy,
-    # so solve in the null space of A: psi = psi0 + N z
-    psi0 = np.linalg.lstsq(a_eq, b_eq, rcond=None)[0]
-    n = scipy.linalg.null_space(a_eq)
-    z = np.linalg.lstsq(n.T @ q @ n, -n.T @ q @ psi0, rcond=None)[0]
-    f_kkt = e @ (psi0 + n @ z)
-    np.testing.assert_allclose(r.forces, f_kkt, atol=1e-5)
-    assert r.residual < 1e-7
+    for deg in (0.0, 20.0, 70.0):
+        pose = motion.pose(math.radians(deg))
+        r = solver.solve(pose)
+        w = np.stack([line_wrench(e, pose) for e in els], axis=1)  # (6, n) unit wrenches on the tibia
+        d = pose.R @ np.array([1.0, 0.0, 0.0])
+        w_fx = np.concatenate([np.cross(pose.p, d), d])
+        a = np.column_stack([w, [0, 0, 1, 0, 0, 0]])  # unknowns: n forces and Mz
+        h = np.diag([1.0 / STIFF[e.name] for e in els] + [0.0])
+        kkt = np.block([[2 * h, a.T], [a, np.zeros((6, 6))]])
+        n = len(els)
+        sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n + 1), -110.0 * w_fx]), rcond=None)[0]
+        np.testing.assert_allclose(r.forces, sol[:n], atol=1e-5)
+        assert r.moment == pytest.approx(sol[n], abs=1e-6)
+        assert r.residual < 1e-7
 
 
 def test_sign_constraints_and_infeasibility(feikes):

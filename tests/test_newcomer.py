@@ -15,6 +15,8 @@ from conftest import aclplan_command, knee_toml, load_quiet, run_cli
 from planner.app.case import demo_case_path, load_case
 from planner.app.cli import build_parser
 
+pytestmark = pytest.mark.slow  # runs the installed commands and the studies
+
 DEMO = demo_case_path().read_text()
 
 

@@ -1,7 +1,10 @@
+import pytest
 import numpy as np
 
 from studies.part_a import run
 from studies.part_a.run import band_error, load_experiment
+
+pytestmark = pytest.mark.slow  # runs the installed commands and the studies
 
 
 def test_band_error_by_hand():
@@ -71,3 +74,18 @@ def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     direct = model.deviation(np.repeat(t, 4, axis=0), np.tile(f, (3, 1))).reshape(3, 4)
     np.testing.assert_allclose(best_t, direct.min(axis=1), rtol=1e-12)
     np.testing.assert_allclose(best_f, direct.min(axis=0), rtol=1e-12)
+
+
+def test_part_a_reproduces_the_pinned_figures(tmp_path):
+    """The README's Part A numbers, recomputed (studies/part_a/expected.toml)."""
+    import tomllib
+    from pathlib import Path
+
+    exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_a" / "expected.toml").read_text())
+    res = run({"out": str(tmp_path)})
+    tol = exp["tolerance_N"]
+    for knee, values in exp["acl_N"].items():
+        np.testing.assert_allclose(res["knees"][knee]["acl_at_experiment"], values, atol=tol)
+    split = res["knees"]["feikes2003"]["bundles"]["unconstrained"]
+    np.testing.assert_allclose([s.forces[0] for s in split], exp["bundles_unconstrained_N"]["feikes2003_AM"], atol=0.01)
+    np.testing.assert_allclose([s.forces[1] for s in split], exp["bundles_unconstrained_N"]["feikes2003_PL"], atol=0.01)

@@ -82,12 +82,6 @@ def load_wrenches(pose: Pose, load: DrawerLoad, frame: Frame = Frame()) -> tuple
     return force_wrench(frame.vector(d), frame.point(x)), moment_wrench(frame.vector(axis / np.linalg.norm(axis)))
 
 
-def _spherical(name, tail, head, point, frame):
-    """Three unit forces along the common frame's axes through the pair's centre."""
-    axes = frame.vector(np.eye(3))
-    return Coupling(name, tail, head, force_wrench(axes, np.broadcast_to(frame.point(point), (3, 3))).T)
-
-
 @dataclass(frozen=True)
 class KneeNetwork:
     network: CouplingNetwork
@@ -108,6 +102,60 @@ class KneeNetwork:
         return worst
 
 
+@dataclass(frozen=True)
+class NetworkStack:
+    """The knee's coupling network at m poses of one topology: the couplings (names, bodies,
+    action counts) once, their unit action wrenches per pose."""
+
+    bodies: tuple[str, ...]
+    couplings: tuple[tuple[str, int, int, str], ...]  # (name, tail, head, kind)
+    counts: tuple[int, ...]
+    wrenches: np.ndarray  # (m, 6, C) in the common frame
+    extraction: np.ndarray  # (m, n_elements, C): element forces = extraction @ psi
+    element_names: tuple[str, ...]
+    links: tuple[tuple[str, int], ...]  # (tibial pair name, element index) per link element
+
+    def network(self, k: int = 0) -> CouplingNetwork:
+        ends = np.cumsum((0,) + self.counts)
+        return CouplingNetwork(self.bodies, tuple(Coupling(n, t, h, self.wrenches[k, :, ends[i]:ends[i + 1]], kind)
+                                                  for i, (n, t, h, kind) in enumerate(self.couplings)))
+
+
+def network_stack(knee: KneeGeometry, poses, load: DrawerLoad = DrawerLoad(), frame: Frame = Frame(),
+                  elements=None) -> NetworkStack:
+    """Couplings and unit action wrenches of the drawer-test network at every pose (vectorised)."""
+    elements = knee.elements if elements is None else tuple(elements)
+    model, n, m = _model(knee, elements), len(elements), len(poses)
+    lines = [el.lines(model.groups, p.R, p.p, n) for p in poses]
+    u, x = frame.vector(np.stack([l[0] for l in lines])), frame.point(np.stack([l[1] for l in lines]))  # (m, n, 3)
+    axes = frame.vector(np.eye(3))  # the spherical pairs' three unit forces, rows
+    bodies, couplings, blocks, extract, links = ["femur", "tibia"], [], [], [], []
+    for i, e in enumerate(elements):
+        if el.kind_of(e).link:  # a link body with a spherical pair at each end
+            bodies.append(f"{e.name} link")
+            f_fem = np.broadcast_to(frame.point(el.link_ends(e)[1]), (m, 3, 3))
+            couplings += [(f"{e.name}@femur", FEMUR, len(bodies) - 1, "spherical"), (f"{e.name}@tibia", len(bodies) - 1, TIBIA, "spherical")]
+            blocks += [force_wrench(np.broadcast_to(axes, (m, 3, 3)), f_fem), force_wrench(np.broadcast_to(axes, (m, 3, 3)), np.repeat(x[:, i, None, :], 3, axis=1))]
+            extract += [None, (i, u[:, i] @ axes.T)]
+            links.append((couplings[-1][0], i))
+        else:  # one normal force, directly between femur and tibia
+            couplings.append((e.name, FEMUR, TIBIA, "contact"))
+            blocks.append(force_wrench(u[:, i], x[:, i])[:, None, :])
+            extract.append((i, np.ones((m, 1))))
+    loads = [load_wrenches(p, load, frame) for p in poses]
+    couplings += [(LOAD_FORCE, FEMUR, TIBIA, "force"), (LOAD_MOMENT, FEMUR, TIBIA, "moment")]
+    blocks += [np.stack([w[0] for w in loads])[:, None, :], np.stack([w[1] for w in loads])[:, None, :]]
+    extract += [None, None]
+    counts = tuple(b.shape[1] for b in blocks)
+    ends = np.cumsum((0,) + counts)
+    ext = np.zeros((m, n, ends[-1]))
+    for c, item in enumerate(extract):
+        if item is not None:
+            ext[:, item[0], ends[c]:ends[c + 1]] = item[1]
+    return NetworkStack(tuple(bodies), tuple(couplings), counts, np.concatenate(blocks, axis=1).transpose(0, 2, 1),
+                        ext, tuple(e.name for e in elements), tuple(links))
+
+
 def knee_network(knee: KneeGeometry, pose: Pose, load: DrawerLoad = DrawerLoad(),
                  frame: Frame = Frame(), elements=None) -> KneeNetwork:
     """Coupling network of the knee at a pose, with the drawer load.
@@ -115,30 +163,12 @@ def knee_network(knee: KneeGeometry, pose: Pose, load: DrawerLoad = DrawerLoad()
     ``elements`` (default the knee's five) may hold any ligament/contact elements, e.g. two
     ACL bundles; the network is then statically indeterminate.
     """
-    elements = knee.elements if elements is None else tuple(elements)
-    lines_ = element_lines(knee, pose, Frame(), elements)  # femur frame; re-expressed below
-    bodies, couplings, extract, links = ["femur", "tibia"], [], [], []
-    for e, (u_femur, x) in zip(elements, lines_):
-        u = frame.vector(u_femur)
-        if el.kind_of(e).link:
-            link = len(bodies)
-            bodies.append(f"{e.name} link")
-            _, f_fem = el.link_ends(e)
-            couplings.append(_spherical(f"{e.name}@femur", FEMUR, link, f_fem, frame))
-            couplings.append(_spherical(f"{e.name}@tibia", link, TIBIA, x, frame))
-            extract.append((len(couplings) - 1, force_rows(couplings[-1].wrenches).T @ u))
-            links.append((couplings[-1].name, u))
-        else:
-            couplings.append(Coupling(e.name, FEMUR, TIBIA, force_wrench(u, frame.point(x))[:, None], "contact"))
-            extract.append((len(couplings) - 1, np.ones(1)))
-    w_f, w_m = load_wrenches(pose, load, frame)
-    couplings.append(Coupling(LOAD_FORCE, FEMUR, TIBIA, w_f[:, None], "force"))
-    couplings.append(Coupling(LOAD_MOMENT, FEMUR, TIBIA, w_m[:, None], "moment"))
-    network = CouplingNetwork(tuple(bodies), tuple(couplings))
-    extraction = np.zeros((len(elements), sum(network.action_counts)))
-    for i, (c, row) in enumerate(extract):
-        extraction[i, network.columns(couplings[c].name)] = row
-    return KneeNetwork(network, tuple(e.name for e in elements), extraction, tuple(links))
+    stack = network_stack(knee, [pose], load, frame, elements)
+    ext = stack.extraction[0]
+    network = stack.network(0)
+    links = tuple((name, force_rows(network.coupling(name).wrenches) @ ext[i, network.columns(name)])
+                  for name, i in stack.links)
+    return KneeNetwork(network, stack.element_names, ext, links)
 
 
 def tibia_equilibrium(knee: KneeGeometry, pose: Pose, load: DrawerLoad = DrawerLoad(),

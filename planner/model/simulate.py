@@ -10,8 +10,9 @@ import numpy as np
 from anatomy import MIRROR, KneeGeometry, Ligament, mirror
 
 from .kinematics import KneeMotion, Pose
-from .mechanism import LOAD_FORCE, LOAD_MOMENT, DrawerLoad, knee_network
-from .statics import StaticsError, batch_rank, choose_primaries, solve_secondary
+from .graph import expand_to_actions
+from .mechanism import LOAD_FORCE, LOAD_MOMENT, DrawerLoad, network_stack
+from .statics import LAMBDA, StaticsError, batch_rank, choose_primaries, solve_secondary
 
 #: a force this far on the wrong side of zero is flagged as non-physical [N]
 SIGN_TOL = 1e-6
@@ -95,10 +96,10 @@ def physical_flags(names, kinds, forces) -> list[str]:
 
 def _batch_davies(knee, poses, load):
     """Davies' method at every pose at once: one topology, so one stack of A_N matrices."""
-    nets = [knee_network(knee, pose, load) for pose in poses]
-    network = nets[0].network
-    tree = network.graph.spanning_tree()
-    a_n = np.stack([n.network.unit_action_matrix(tree) for n in nets])
+    stack = network_stack(knee, poses, load)
+    network = stack.network(0)
+    q_a, _ = expand_to_actions(network.graph.cutset_matrix(), list(stack.counts))
+    a_n = (q_a[None, :, None, :] * stack.wrenches[:, None, :, :]).reshape(len(poses), LAMBDA * q_a.shape[0], -1)
     ranks = batch_rank(a_n)
     col = network.column(LOAD_FORCE)
     primary = choose_primaries(a_n[0], [col], int(ranks[0]))
@@ -108,12 +109,23 @@ def _batch_davies(knee, poses, load):
         raise StaticsError(f"knee '{knee.name}': the statics are not determined by the drawer force at "
                            f"{at:g} deg (singular pose)")
     psi = solve_secondary(a_n, primary, np.full((len(poses), 1), load.force))
-    forces = np.einsum("mec,mc->me", np.stack([n.extraction for n in nets]), psi)
-    residual = np.array([np.max(np.abs(n.network.body_residuals(p))) for n, p in zip(nets, psi)])
+    forces = np.einsum("mec,mc->me", stack.extraction, psi)
+    residual = np.max(np.abs(body_residuals(stack, psi)), axis=(1, 2))
     info = {"rows": a_n.shape[1], "cols": a_n.shape[2], "rank": int(ranks[0]),
             "primary": [network.action_labels[j] for j in primary], "bodies": len(network.bodies),
             "couplings": len(network.couplings)}
     return forces, psi[:, network.column(LOAD_MOMENT)], residual, info
+
+
+def body_residuals(stack, psi) -> np.ndarray:
+    """Net wrench on every body (m, bodies, 6) for action magnitudes psi (m, C)."""
+    out = np.zeros((psi.shape[0], len(stack.bodies), 6))
+    ends = np.cumsum((0,) + stack.counts)
+    for i, (_, tail, head, _) in enumerate(stack.couplings):
+        w = np.einsum("mjc,mc->mj", stack.wrenches[:, :, ends[i]:ends[i + 1]], psi[:, ends[i]:ends[i + 1]])
+        out[:, head] += w
+        out[:, tail] -= w
+    return out
 
 
 def simulate(knee: KneeGeometry, flexion, load: DrawerLoad = DrawerLoad(),

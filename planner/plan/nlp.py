@@ -12,7 +12,8 @@ from .regions import Ellipse, Region
 
 MM = 1e-3
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
-                 "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-8, "show_eval_warnings": False}
+                 "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-8, "show_eval_warnings": False,
+                 "ipopt.bound_relax_factor": 0.0}  # optima inside the exact regions: no snapping back needed
 #: reconstructed mode: second derivatives through the rootfinders cost more than the iterations
 #: L-BFGS adds (measured on the demo: same optima, 3.5 times faster)
 RECONSTRUCTED_OPTIONS = {"ipopt.hessian_approximation": "limited-memory"}

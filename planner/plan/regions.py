@@ -28,8 +28,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.optimize import brentq
-
 from anatomy import AclplanError
 
 
@@ -96,6 +94,8 @@ class Ellipse:
         def g(phi):  # derivative of half the squared distance along the boundary
             return (a * np.cos(phi) - p[0]) * (-a * np.sin(phi)) + (b * np.sin(phi) - p[1]) * (b * np.cos(phi))
 
+        from scipy.optimize import brentq  # imported where needed: it costs a third of a second
+
         vals = g(phis)
         out = []
         for i in range(n):
@@ -110,6 +110,8 @@ class Ellipse:
 
     def crossings_with_curve(self, curve_points_fn, span, n=512):
         """Parameters in span where a parametrised curve crosses this ellipse."""
+        from scipy.optimize import brentq
+
         ts = np.linspace(span[0], span[1], n + 1)
         vals = self.level(curve_points_fn(ts))
         out = []

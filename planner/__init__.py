@@ -11,7 +11,7 @@ The public API (SI units inside: metres, newtons, radians; points name their fra
     result = planner.plan(case)                            # PlanResult (frozen data)
 
 Layers (arrows point down only; see the README):
-``planner.app`` (command line, case files, outputs) -> ``planner.plan`` (problem, regions,
+``planner.app`` (command line, case files, outputs) -> ``planner.planning`` (problem, regions,
 objective, NLP, multistart, results) -> ``planner.graft`` (exact path, batches, CasADi
 Functions) -> ``planner.model`` (element model, kinematics, Davies statics) -> ``anatomy``.
 Names are imported on first use, so ``import planner`` stays cheap.
@@ -32,14 +32,14 @@ _API = {
     "solve_graft": ("planner.graft.exact", "solve_graft"),
     "Case": ("planner.app.case", "Case"),
     "load_case": ("planner.app.case", "load_case"),
-    "PlanProblem": ("planner.plan.problem", "PlanProblem"),
-    "ObjectiveSpec": ("planner.plan.problem", "ObjectiveSpec"),
-    "PlanResult": ("planner.plan.result", "PlanResult"),
-    "GraftCurve": ("planner.plan.result", "GraftCurve"),
-    "PlacementError": ("planner.plan.result", "PlacementError"),
-    "RobustPlan": ("planner.plan.result", "RobustPlan"),
-    "Screening": ("planner.plan.result", "Screening"),
-    "SolverEvidence": ("planner.plan.result", "SolverEvidence"),
+    "PlanProblem": ("planner.planning.problem", "PlanProblem"),
+    "ObjectiveSpec": ("planner.planning.problem", "ObjectiveSpec"),
+    "PlanResult": ("planner.planning.result", "PlanResult"),
+    "GraftCurve": ("planner.planning.result", "GraftCurve"),
+    "PlacementError": ("planner.planning.result", "PlacementError"),
+    "RobustPlan": ("planner.planning.result", "RobustPlan"),
+    "Screening": ("planner.planning.result", "Screening"),
+    "SolverEvidence": ("planner.planning.result", "SolverEvidence"),
     "plan_document": ("planner.app.plan_doc", "to_dict"),
 }
 
@@ -67,8 +67,8 @@ def plan(case_or_problem, mode: str | None = None, progress: bool = False):
         solver's evidence.  Raises :class:`AclplanError` for a problem that cannot be posed.
     """
     from planner.app.case import Case, load_case
-    from planner.plan.multistart import solve_plan
-    from planner.plan.problem import PlanProblem
+    from planner.planning.multistart import solve_plan
+    from planner.planning.problem import PlanProblem
 
     if isinstance(case_or_problem, PlanProblem):
         return solve_plan(case_or_problem, progress=progress)

@@ -78,7 +78,7 @@ def bench_reconstructed(figures, say, quick, rng):
 
 def bench_plans(figures, say, quick):
     from planner.app.case import load_case
-    from planner.plan.multistart import solve_plan
+    from planner.planning.multistart import solve_plan
 
     case = load_case()
     plan_times = [_timed(lambda: solve_plan(case.problem)) for _ in range(1 if quick else 3)]

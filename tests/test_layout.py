@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ["anatomy", "planner.model", "planner.graft", "planner.plan", "planner.app"]
+LAYERS = ["anatomy", "planner.model", "planner.graft", "planner.planning", "planner.app"]
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 
 

@@ -91,8 +91,8 @@ native_scale = 1.5''')
 
 
 def test_a_candidate_that_locks_the_knee_is_its_own_failure(tmp_path, feikes):
-    from planner.plan.model import PlanModel
-    from planner.plan.multistart import screen
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import screen
 
     small = DEMO.replace('flexion_deg = "0:90:5"', 'flexion_deg = "0:90:30"').replace("robust = true", "robust = false")
     small += "\n[screening]\npoints_per_region = 12\nmax_starts = 2\n"

@@ -7,11 +7,11 @@ from planner.app.case import footprint_plane, load_case, native_footprint_shape
 from planner.graft.exact import native_insertions, solve_graft
 from planner.graft.native import NativeBatch
 from planner.model.kinematics import KneeMotion
-from planner.plan.model import PlanModel
-from planner.plan.multistart import solve_plan
-from planner.plan.problem import ObjectiveSpec, PlanProblem
-from planner.plan.regions import Ellipse, Polygon, Region
-from planner.plan.robust import placement_error
+from planner.planning.model import PlanModel
+from planner.planning.multistart import solve_plan
+from planner.planning.problem import ObjectiveSpec, PlanProblem
+from planner.planning.regions import Ellipse, Polygon, Region
+from planner.planning.robust import placement_error
 
 MM = 1e-3
 GRID = tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0)))
@@ -99,7 +99,7 @@ def test_placement_error_figures(demo):
 # -- every objective option and region kind against an independent dense search -------------
 
 def hand_j(force, length, lfix, ref, w, spec):
-    """The objective written out again, independently of planner.plan.objective."""
+    """The objective written out again, independently of planner.planning.objective."""
     out = np.empty(len(force))
     for k in range(len(force)):
         d = force[k] - ref

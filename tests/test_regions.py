@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from planner.plan.regions import Ellipse, Plane, Polygon, Region, RegionError
+from planner.planning.regions import Ellipse, Plane, Polygon, Region, RegionError
 
 MM = 1e-3
 PLANE = Plane([0.0, -0.015, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])

@@ -44,7 +44,7 @@ def test_benchmark_quick_smoke():
     r = subprocess.run([sys.executable, "-m", "studies.benchmark", "--quick", "--json"], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr
-    figures = json.loads(r.stdout[r.stdout.index("{"):])
+    figures = json.loads(r.stdout)  # exactly one JSON document on stdout, the text on stderr
     for key in ("native_pairs_per_s", "reconstructed_pairs_per_s", "plan_s", "baseline_pairs_per_s"):
         assert figures[key] > 0
     # the fast paths compute the same forces as the baselines they are timed against
@@ -54,8 +54,8 @@ def test_benchmark_quick_smoke():
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     from planner.app.case import load_case
-    from planner.plan.model import PlanModel
-    from planner.plan.multistart import solve_plan
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
     from studies.insertion_map import evaluate_unit, run as run_map
     from studies.insertion_map.run import model_data
 

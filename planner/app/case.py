@@ -20,8 +20,8 @@ from anatomy.fields import Fields, read_toml
 from anatomy.io import resolve_knee
 
 from ..model.mechanism import DrawerLoad
-from ..plan.problem import MAX_ANGLES, Candidate, ObjectiveSpec, PlanProblem
-from ..plan.regions import Ellipse, Plane, Polygon, Region, RegionError
+from ..planning.problem import MAX_ANGLES, Candidate, ObjectiveSpec, PlanProblem
+from ..planning.regions import Ellipse, Plane, Polygon, Region, RegionError
 from .parsing import UsageError, check_grid, parse_flexion
 
 SCHEMA = "aclplan-case/1"

@@ -73,7 +73,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from ..plan.multistart import solve_plan
+    from ..planning.multistart import solve_plan
     from . import plan_doc, plan_text, report
     from .case import load_case
 

@@ -1,5 +1,5 @@
 """A plan as a JSON document, a text report and CSV tables -- rendered from the frozen
-:class:`~planner.plan.result.PlanResult` alone (mm and degrees, the knee file's own frame)."""
+:class:`~planner.planning.result.PlanResult` alone (mm and degrees, the knee file's own frame)."""
 
 from __future__ import annotations
 

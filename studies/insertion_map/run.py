@@ -35,7 +35,7 @@ def model_data(model) -> dict:
 def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     """Deviation of every pair (t in the block, f in f_all), computed as the planner computes it;
     returns per-t best (J, f index) and per-f best J over the block."""
-    from planner.plan.objective import deviation_values
+    from planner.planning.objective import deviation_values
 
     nt, nf = len(t_block), len(f_all)
     force, length, lfix = data["batch"].evaluate(np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1)))
@@ -44,11 +44,19 @@ def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     return j.min(axis=1), j.argmin(axis=1), j.min(axis=0)
 
 
-def run(config: dict | None = None, config_file: str | None = None) -> dict:
-    """Best-partner deviation maps of both regions of a case (native mode)."""
+def _progress(items, total, enabled):
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, total=total, desc="insertion map", unit="block", leave=False)
+
+
+def run(config: dict | None = None, config_file: str | None = None, progress: bool = False) -> dict:
+    """Best-partner deviation maps of both regions of a case (native mode); a progress bar if asked."""
     from planner.app import report
     from planner.app.case import load_case
-    from planner.plan.model import PlanModel
+    from planner.planning.model import PlanModel
 
     cfg = load_config(HERE / "config.toml", config, config_file)
     for key, cap in (("points_per_region", 100_000), ("block", 100_000), ("workers", 256)):
@@ -66,7 +74,7 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
     blocks = [t_all[i:i + int(cfg["block"])] for i in range(0, len(t_all), int(cfg["block"]))]
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=int(cfg["workers"])) as pool:
-        parts = list(pool.map(lambda b: evaluate_unit(data, b, f_all), blocks))
+        parts = list(_progress(pool.map(lambda b: evaluate_unit(data, b, f_all), blocks), len(blocks), progress))
     elapsed = time.perf_counter() - t0
     best_t = np.concatenate([p[0] for p in parts])
     partner = np.concatenate([p[1] for p in parts])
@@ -113,7 +121,7 @@ def _body(args) -> int:
                              ("out", args.out)) if v is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = run(cfg, args.config)
+        res = run(cfg, args.config, progress=not args.json and sys.stderr.isatty())
     if args.json:
         keys = ("pairs", "seconds", "pairs_per_s", "best_deviation", "best_tibial_mm", "best_femoral_mm")
         print(json.dumps({k: res[k] for k in keys}, indent=2))

@@ -1,6 +1,6 @@
 """The deviation J of a graft from the reference force, as numbers and as CasADi expressions.
 
-Both forms implement :class:`~planner.plan.problem.ObjectiveSpec` and are tested against
+Both forms implement :class:`~planner.planning.problem.ObjectiveSpec` and are tested against
 each other and against a hand computation.
 """
 

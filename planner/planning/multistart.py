@@ -5,7 +5,7 @@ a deterministic multistart that starts IPOPT from the best screened pair of ever
 convex pieces of the two regions (exact derivatives through the CasADi graft expressions),
 the placement-error figures over a disc of drilling error, and optionally a robust plan
 minimising the expected deviation over that disc.  The result is a frozen
-:class:`~planner.plan.result.PlanResult` (see :mod:`planner.plan.summary`).
+:class:`~planner.planning.result.PlanResult` (see :mod:`planner.planning.summary`).
 """
 
 from __future__ import annotations

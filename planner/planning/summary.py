@@ -1,4 +1,4 @@
-"""From the solver's findings to a :class:`~planner.plan.result.PlanResult`: the exact path for
+"""From the solver's findings to a :class:`~planner.planning.result.PlanResult`: the exact path for
 the plan, the native insertions and every candidate; warnings; everything in the knee file's frame."""
 
 from __future__ import annotations

@@ -114,6 +114,41 @@ class Footprint:
         return float(np.pi * self.semi_axes[0] * self.semi_axes[1])
 
 
+@dataclass(frozen=True)
+class Fibre:
+    """An elastic ligament fibre of the compliant knee (Blankevoort & Huiskes 1991 law).
+
+    ``stiffness`` k [N per unit strain]; ``reference_strain`` eps_r at the knee's reference pose,
+    so the slack length is L0 = L_ref / (1 + eps_r) with L_ref the insertions' distance there.
+    ``ligament`` groups bundles (e.g. "ACL" for the AM and PL bundles) for removal and resultants.
+    """
+
+    name: str
+    ligament: str
+    femur: np.ndarray  # femur frame [m]
+    tibia: np.ndarray  # tibia frame [m]
+    stiffness: float  # [N]
+    reference_strain: float
+    slack_length: float  # L0 [m]
+    source: str = ""
+
+    kind = "fibre"
+
+    def __post_init__(self):
+        object.__setattr__(self, "femur", _frozen(self.femur))
+        object.__setattr__(self, "tibia", _frozen(self.tibia))
+
+
+@dataclass(frozen=True)
+class Compliance:
+    """Settings of the compliant knee written in the knee file (``[compliance]``), SI."""
+
+    joint_compression: float = 10.0  # [N], along the tibial long axis, keeps the unloaded state unique
+    contact_stiffness: float = 0.0  # [N/m]; 0 = rigid unilateral contacts
+    load_point_tibia: tuple = (0.0, 0.0, 0.0)  # default drawer load point [m]
+    source: str = ""
+
+
 Contact = Union[SphereOnPlane, SphereOnSphere]
 Element = Union[Ligament, SphereOnPlane, SphereOnSphere]
 
@@ -136,6 +171,8 @@ class KneeGeometry:
     mirrored: bool = False
     landmarks: dict = field(default_factory=dict)  # optional named points [m], key ends in _femur/_tibia
     footprints: dict = field(default_factory=dict)  # optional native footprints: "tibial", "femoral"
+    fibres: tuple = ()  # optional elastic fibres of the compliant knee (Fibre)
+    compliance: Compliance = Compliance()
 
     def to_file_frame(self, x):
         """Points or directions (..., 3) from the computation frame to the data file's own frame."""
@@ -175,4 +212,4 @@ class KneeGeometry:
         ligs = tuple(element if e.name == element.name else e for e in self.ligaments)
         cons = tuple(element if e.name == element.name else e for e in self.contacts)
         return KneeGeometry(self.name, self.side, self.reference_flexion, ligs, cons,
-                            self.source, self.mirrored, self.landmarks, self.footprints)
+                            self.source, self.mirrored, self.landmarks, self.footprints, self.fibres, self.compliance)

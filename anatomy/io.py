@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import AclplanError
 from .fields import Fields, read_toml
-from .geometry import Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere, mirror
+from .geometry import Compliance, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere, mirror
 
 SCHEMA = "knee/1"
 LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -66,7 +66,8 @@ def load_knee(name_or_path: str | Path = "feikes2003") -> KneeGeometry:
 
 
 TOP_KEYS = {"schema", "name", "side", "length_unit", "reference_flexion_deg", "ligament",
-            "contact", "landmarks", "footprint", "source"}
+            "contact", "landmarks", "footprint", "source", "fibre", "compliance"}
+FIBRE_KEYS = {"name", "ligament", "femur", "tibia", "stiffness_N", "reference_strain", "slack_length", "source"}
 FOOTPRINT_FRAMES = {"tibial": "tibia", "femoral": "femur"}
 
 
@@ -197,6 +198,35 @@ def _footprints(rd: _Reader, top: Fields) -> dict:
     return out
 
 
+def _fibre(rd: _Reader, table, i) -> Fibre:
+    """An elastic fibre; L0 from ``slack_length``, else the listed distance / (1 + eps_r)."""
+    name, f = rd.element_fields(table, "fibre", i, FIBRE_KEYS)
+    fem, tib = rd.point(f, "femur"), rd.point(f, "tibia")
+    dist = float(np.linalg.norm(fem - tib))
+    if dist <= MIN_DISTANCE:
+        f.fail("femur and tibia points coincide (a fibre of zero length)")
+    k = f.number("stiffness_N", required=True)
+    if k <= 0:
+        f.fail(f"field 'stiffness_N' must be positive (got {k:g})")
+    eps = f.number("reference_strain", 0.0)
+    if abs(eps) >= 0.5:
+        f.fail(f"field 'reference_strain' must lie in (-0.5, 0.5) (got {eps:g})")
+    slack = _length(f, rd, "slack_length", dist / (1.0 + eps))
+    lo, hi = LIGAMENT_LENGTH_RANGE
+    if not lo <= dist <= hi:
+        f.fail(f"length {dist * 1e3:.4g} mm is outside the plausible {lo * 1e3:g}-{hi * 1e3:g} mm (a wrong unit?)")
+    return Fibre(name, f.string("ligament", name), fem, tib, k, eps, slack, f.string("source", ""))
+
+
+def _compliance(rd: _Reader, top: Fields) -> Compliance:
+    f = top.table_of("compliance", allowed={"joint_compression_N", "contact_stiffness_N_per_mm", "load_point_mm", "source"})
+    point = rd.point(f, "load_point_mm", required=False)
+    return Compliance(f.number("joint_compression_N", 10.0, minimum=0.0, maximum=1e4),
+                      f.number("contact_stiffness_N_per_mm", 0.0, minimum=0.0, maximum=1e9, scale=1e3),
+                      tuple(float(v) for v in (np.zeros(3) if point is None else point / rd.scale * 1e-3)),
+                      f.string("source", ""))
+
+
 def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
     """Validate a parsed knee/1 document and return it in SI units."""
     top = Fields(data, where, KneeDataError, TOP_KEYS)
@@ -214,5 +244,6 @@ def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
     if n_constraints != 5:
         top.fail(f"the knee mechanism needs exactly 5 constraints (ligaments + contacts), got {n_constraints}")
     source = top.string("source", "") if data.get("source", "") != "" else ""
+    fibres = tuple(_fibre(rd, t, i) for i, t in enumerate(top.tables("fibre")))
     return KneeGeometry(name, side, ref, ligaments, contacts, source, rd.mirrored, _landmarks(rd, top),
-                        _footprints(rd, top))
+                        _footprints(rd, top), fibres, _compliance(rd, top))

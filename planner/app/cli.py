@@ -17,7 +17,7 @@ import numpy as np
 
 from anatomy import AclplanError
 
-from .parsing import finite, parse_flexion, parse_point_mm
+from .parsing import UsageError, finite, parse_flexion, parse_point_mm
 
 SIMULATE_MAX_ANGLES = 20000
 
@@ -37,6 +37,26 @@ def progress_wanted(args) -> bool:
     return not getattr(args, "json", False) and sys.stderr.isatty()
 
 
+def _compliant(args, knee, motion, degs) -> int:
+    from ..model.compliant import CompliantKnee
+    from ..model.drawer import drawer, to_dict
+    from . import compliant_report, report
+
+    loads = parse_flexion(args.load_N, "--load-N", 200) if ":" in args.load_N or "," in args.load_N else \
+        np.array([finite(args.load_N, "--load-N")])
+    if np.any(loads < 0):
+        raise UsageError(f"--load-N '{args.load_N}': a drawer load must not be negative")
+    point = None if args.load_point_mm is None else knee.from_file_frame(np.array(parse_point_mm(args.load_point_mm, "--load-point-mm")))
+    sim = drawer(CompliantKnee(knee, tuple(args.remove or ())), np.radians(degs), loads, point, motion)
+    doc = to_dict(sim)
+    out = compliant_report.files(sim, doc) if args.out is not None else None
+    sys.stdout.write(report.json_text(doc) if args.json else compliant_report.table(sim) + "\n")
+    if out:
+        written = report.write_outputs(args.out, out)
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from anatomy import load_knee
 
@@ -47,9 +67,9 @@ def cmd_simulate(args) -> int:
 
     if args.out is not None:
         report.check_out_dir(args.out)
+    if args.remove and args.model != "compliant":
+        raise UsageError("--remove needs --model compliant (the rigid model has exactly five constraints)")
     knee = load_knee(args.knee)
-    load = DrawerLoad(force=finite(args.load_N, "--load-N"),
-                      point_tibia=tuple(knee.from_file_frame(np.array(parse_point_mm(args.load_point_mm, "--load-point-mm")))))
     degs = None if args.flexion_deg is None else parse_flexion(args.flexion_deg, "--flexion-deg", SIMULATE_MAX_ANGLES)
     motion = KneeMotion(knee)
     if degs is None:
@@ -58,6 +78,10 @@ def cmd_simulate(args) -> int:
         if degs[-1] > upper:
             degs = degs[degs <= upper]
             print(f"aclplan: note: knee '{knee.name}' reaches {upper:.2f} deg; default grid cut there", file=sys.stderr)
+    if args.model == "compliant":
+        return _compliant(args, knee, motion, degs)
+    load = DrawerLoad(force=finite(args.load_N, "--load-N"),
+                      point_tibia=tuple(knee.from_file_frame(np.array(parse_point_mm(args.load_point_mm or "0,0,0", "--load-point-mm")))))
     sim = simulate(knee, np.radians(degs), load, motion)
     doc = sim.to_dict()
     if load.force <= 0:
@@ -94,15 +118,27 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    from .calibrate_cli import cmd_calibrate as run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aclplan", description="Kinetostatic knee model and ACL graft planner")
     parser.add_argument("--version", action="version", version=f"aclplan {version()}", help="print the version and exit")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="simulate or plan")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="simulate, plan or calibrate")
     sim = sub.add_parser("simulate", help="forces in every ligament and contact under the anterior drawer")
     sim.add_argument("--knee", default="feikes2003", help="bundled knee name or knee/1 file (default feikes2003)")
-    sim.add_argument("--load-N", default="110", help="anterior force on the tibia [N] (default 110)")
-    sim.add_argument("--load-point-mm", default="0,0,0",
-                     help="where the force acts, tibia frame of the knee file [mm] (default the tibia-frame origin)")
+    sim.add_argument("--model", choices=["rigid", "compliant"], default="rigid",
+                     help="rigid: the published 1-DOF mechanism (default); compliant: elastic fibres, unilateral contacts")
+    sim.add_argument("--load-N", default="110", help="anterior force on the tibia [N] (default 110); with --model "
+                                                    "compliant also START:STOP:STEP or a list (a load-ATT curve)")
+    sim.add_argument("--load-point-mm", default=None,
+                     help="where the force acts, tibia frame of the knee file [mm] (default the tibia-frame origin, "
+                          "or the knee file's [compliance] load_point_mm)")
+    sim.add_argument("--remove", action="append", metavar="LIGAMENT",
+                     help="compliant model: leave out a ligament or fibre (repeatable), e.g. --remove ACL")
     sim.add_argument("--flexion-deg", default=None,
                      help=f"START:STOP:STEP or an increasing comma list, at most {SIMULATE_MAX_ANGLES} angles "
                           "(default 0:120:5, cut at the reachable limit)")
@@ -117,6 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--out", default=None, help="folder for JSON, CSV, PNG and report.html (replaced whole)")
     plan.add_argument("--json", action="store_true", help="print one JSON document instead of the report")
     plan.set_defaults(func=cmd_plan)
+    cal = sub.add_parser("calibrate", help="fit the compliant knee's reference strains to measured laxity")
+    cal.add_argument("knee", help="bundled knee name or knee/1 file with [[fibre]] tables")
+    cal.add_argument("--laxity", action="append", metavar="FLEXION_DEG:LOAD_N:ATT_MM",
+                     help="a measured anterior tibial translation (repeat for several points)")
+    cal.add_argument("--fit-stiffness", action="store_true", help="also fit one scale factor of every fibre's stiffness")
+    cal.add_argument("--out", required=True, help="the calibrated knee/1 file to write")
+    cal.add_argument("--json", action="store_true", help="print one JSON document instead of the tables")
+    cal.set_defaults(func=cmd_calibrate)
     return parser
 
 

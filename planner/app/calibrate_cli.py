@@ -1,0 +1,111 @@
+"""``aclplan calibrate``: fit the compliant knee's reference strains to measured laxity."""
+
+from __future__ import annotations
+
+import math
+import sys
+from datetime import date
+
+import numpy as np
+
+from .parsing import UsageError
+from .report import format_table, json_text, write_outputs
+
+
+def parse_laxity(spec: str):
+    from ..model.calibration import LaxityPoint
+
+    parts = spec.split(":")
+    try:
+        deg, load, att = (float(v) for v in parts)
+    except ValueError:
+        raise UsageError(f"--laxity '{spec}': expected FLEXION_DEG:LOAD_N:ATT_MM (three numbers)") from None
+    if not all(math.isfinite(v) for v in (deg, load, att)):
+        raise UsageError(f"--laxity '{spec}': numbers must be finite")
+    if load <= 0:
+        raise UsageError(f"--laxity '{spec}': the load must be positive (got {load:g} N)")
+    if att <= 0:
+        raise UsageError(f"--laxity '{spec}': the translation must be positive (got {att:g} mm)")
+    return LaxityPoint(math.radians(deg), load, att * 1e-3)
+
+
+def _doc(cal, source) -> dict:
+    return {"knee": cal.knee.name, "source_knee": source, "success": cal.success, "status": cal.status, "nit": cal.nit,
+            "stiffness_scale": cal.stiffness_scale,
+            "points": [{"flexion_deg": round(math.degrees(p.flexion), 9), "load_N": p.load, "measured_att_mm": p.att * 1e3,
+                        "default_att_mm": None if not np.isfinite(d) else d * 1e3,
+                        "fitted_att_mm": None if not np.isfinite(m) else m * 1e3,
+                        "residual_mm": None if not np.isfinite(m) else (m - p.att) * 1e3}
+                       for p, d, m in zip(cal.points, cal.default_att, cal.model_att)],
+            "reference_strains": {n: {"default": a, "fitted": b} for n, (a, b) in cal.strains.items()}}
+
+
+def _text(doc) -> str:
+    rows = [[f"{p['flexion_deg']:g}", f"{p['load_N']:g}", f"{p['measured_att_mm']:.2f}",
+             "-" if p["default_att_mm"] is None else f"{p['default_att_mm']:.2f}",
+             "-" if p["fitted_att_mm"] is None else f"{p['fitted_att_mm']:.2f}",
+             "failed" if p["residual_mm"] is None else f"{p['residual_mm']:+.2f}"] for p in doc["points"]]
+    strains = [[n, f"{v['default']:.4f}", f"{v['fitted']:.4f}"] for n, v in doc["reference_strains"].items()]
+    return "\n".join([f"calibration of {doc['source_knee']} to {len(rows)} laxity points: IPOPT {doc['status']} "
+                      f"({doc['nit']} iterations), stiffness scale {doc['stiffness_scale']:.3f}",
+                      "ATT of the forward model (re-solved with the fitted parameters), residual = model - measured", "",
+                      format_table(["flexion_deg", "load_N", "measured_mm", "default_mm", "fitted_mm", "residual_mm"], rows), "",
+                      format_table(["fibre", "eps_r default", "eps_r fitted"], strains)])
+
+
+def cmd_calibrate(args) -> int:
+    from anatomy import load_knee
+    from anatomy.writer import knee_toml
+
+    from ..model.calibration import CalibrationError, calibrate
+
+    if not args.laxity:
+        raise UsageError("give at least one --laxity FLEXION_DEG:LOAD_N:ATT_MM")
+    points = [parse_laxity(s) for s in args.laxity]
+    out = check_out_file(args.out)
+    knee = load_knee(args.knee)
+    cal = calibrate(knee, points, args.fit_stiffness)
+    doc = _doc(cal, args.knee)
+    if not cal.success or any(p["residual_mm"] is None for p in doc["points"]):
+        raise CalibrationError(f"calibration of {args.knee} failed ({cal.status}); no file written")
+    comments = [f"Calibrated by aclplan calibrate on {date.today().isoformat()} from {args.knee}:",
+                "reference strains fitted to laxity " + ", ".join(args.laxity) + " (FLEXION_DEG:LOAD_N:ATT_MM)",
+                f"stiffness scale {cal.stiffness_scale:.6g}; residuals (mm) "
+                + ", ".join(f"{p['residual_mm']:+.3f}" for p in doc["points"])]
+    sys.stdout.write(json_text(doc) if args.json else _text(doc) + "\n")
+    write_file(out, knee_toml(cal.knee, comments))
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def check_out_file(path):
+    """The --out file: a .toml path whose folder exists and is writable (checked before any work)."""
+    import os
+    from pathlib import Path
+
+    from .report import OutputError
+
+    if path is None or not str(path).strip():
+        raise OutputError("--out: give the knee file to write (e.g. --out calibrated.toml)")
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"--out {p}: is a folder; give a file name")
+    parent = p.absolute().parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise OutputError(f"--out {p}: cannot write in {parent}")
+    return p
+
+
+def write_file(path, text: str) -> None:
+    """Write atomically: a temporary file beside it, then a rename."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.absolute().parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

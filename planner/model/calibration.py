@@ -1,0 +1,150 @@
+"""Calibration of the compliant knee to measured laxity (anterior tibial translation).
+
+Fits the fibres' reference strains (bounded, pulled gently towards their defaults so that a few
+laxity points give a unique fit) and optionally one stiffness scale for all fibres, so that the
+model's ATT matches measured (flexion, load, ATT) points.  One IPOPT problem (CasADi) holds the
+equilibria inside: for every point an unloaded and a loaded state q with contact forces
+lambda >= 0, the stationarity of the Lagrangian, gap >= 0 and lambda * gap <= 1e-10 (relaxed
+complementarity); the load direction is the tibia's anterior axis of that point's unloaded
+state.  The fitted knee is then re-solved by the forward model and the fit residual per point
+is that forward model's ATT minus the measurement -- not the optimiser's own value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from anatomy import AclplanError, KneeGeometry
+
+from .compliant import CompliantKnee, parameters
+from .drawer import drawer
+from .kinematics import KneeMotion
+
+STRAIN_BOUND = 0.15  # |eps_r - default| <= this, and |eps_r| < 0.5
+REGULARISATION = 1e-2  # weight of ((eps - eps_default) / 0.01)^2 against (ATT error / 1 mm)^2
+COMPLEMENTARITY = 1e-10
+
+
+class CalibrationError(AclplanError):
+    """Laxity data that cannot be fitted (bad points, a failed optimisation)."""
+
+
+@dataclass(frozen=True)
+class LaxityPoint:
+    flexion: float  # [rad]
+    load: float  # [N]
+    att: float  # [m]
+
+
+@dataclass(frozen=True)
+class Calibration:
+    knee: KneeGeometry  # the calibrated knee
+    points: tuple
+    model_att: np.ndarray  # forward model at the fit [m] (NaN where the state failed)
+    default_att: np.ndarray  # forward model before the fit [m]
+    strains: dict  # fibre -> (default, fitted)
+    stiffness_scale: float
+    success: bool
+    status: str
+    nit: int
+
+
+def _forward(knee, points):
+    ck = CompliantKnee(knee)
+    motion = KneeMotion(knee)
+    out = []
+    for p in points:
+        sim = drawer(ck, [p.flexion], [p.load], motion=motion)
+        out.append(sim.att[0, 0] if sim.ok[0, 0] else np.nan)
+    return np.array(out)
+
+
+def _state_vars(ca, ck, p_sym, q, lam):
+    out = ck.evaluate(q=q, p=p_sym, lam=lam)
+    return out["residual"], out["gap"], out["load_point"], out["R"]
+
+
+def _point_problem(ca, ck, knee, pt, eps, scale, guess):
+    """Variables, constraints (g, lbg, ubg) and ATT expression of one laxity point."""
+    fibres, comp = ck.fibres, knee.compliance.joint_compression
+    pose = KneeMotion(knee).pose(pt.flexion)
+    c = pose.R @ np.array([0.0, 1.0, 0.0])
+    base = parameters(knee, fibres, pt.flexion, compression=comp, comp_direction=c,
+                      point=knee.compliance.load_point_tibia, contact_stiffness=knee.compliance.contact_stiffness)
+    nf, nc = len(fibres), len(knee.contacts)
+    l_ref = np.array([f.slack_length * (1 + f.reference_strain) for f in fibres])
+    k = np.array([f.stiffness for f in fibres])
+    ng = len(base) - 1 - 2 * nf - 12
+    q0, q1, l0, l1 = ca.MX.sym("q0", 5), ca.MX.sym("q1", 5), ca.MX.sym("lam0", nc), ca.MX.sym("lam1", nc)
+    head = ca.vertcat(base[:1 + ng], l_ref / (1 + eps), scale * k)
+    load0 = ca.DM(base[1 + ng + 2 * nf:])
+    r0, g0, x0, rot0 = _state_vars(ca, ck, ca.vertcat(head, 0.0, load0[1:]), q0, l0)
+    d = rot0[:, 0]
+    load1 = ca.vertcat(pt.load, load0[1:4], d, load0[7:])
+    r1, g1, x1, _ = _state_vars(ca, ck, ca.vertcat(head, load1), q1, l1)
+    g = [r0, r1, g0, g1, l0 * g0, l1 * g1]
+    lbg = [np.zeros(5), np.zeros(5), np.zeros(nc), np.zeros(nc), -np.inf * np.ones(nc), -np.inf * np.ones(nc)]
+    ubg = [np.zeros(5), np.zeros(5), np.inf * np.ones(nc), np.inf * np.ones(nc), COMPLEMENTARITY * np.ones(nc),
+           COMPLEMENTARITY * np.ones(nc)]
+    return ca.vertcat(q0, q1, l0, l1), guess, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), ca.dot(d, x1 - x0)
+
+
+def _guess(ck, knee, pt):
+    motion = KneeMotion(knee)
+    pose = motion.pose(pt.flexion)
+    c = pose.R @ np.array([0.0, 1.0, 0.0])
+    comp = knee.compliance.joint_compression
+    s0 = ck.solve(pt.flexion, pose.coordinates, compression=comp, comp_direction=c, point=knee.compliance.load_point_tibia)
+    s1 = ck.solve(pt.flexion, s0.q, force=pt.load, point=knee.compliance.load_point_tibia,
+                  direction=s0.R @ np.array([1.0, 0.0, 0.0]), compression=comp, comp_direction=c)
+    return np.concatenate([s0.q, s1.q, s0.contact_forces, s1.contact_forces])
+
+
+def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibration:
+    """Fit the reference strains (and optionally a stiffness scale) to laxity points."""
+    import casadi as ca
+
+    ck = CompliantKnee(knee)
+    motion = KneeMotion(knee)
+    for p in points:
+        if p.load <= 0:
+            raise CalibrationError(f"--laxity {math.degrees(p.flexion):g}:{p.load:g}:{p.att * 1e3:g}: the load must be positive")
+        try:
+            motion.check_reachable([p.flexion])
+        except AclplanError as exc:
+            raise CalibrationError(f"--laxity {math.degrees(p.flexion):g}:{p.load:g}:{p.att * 1e3:g}: {exc}") from None
+    eps0 = np.array([f.reference_strain for f in ck.fibres])
+    eps, scale = ca.MX.sym("eps", len(eps0)), ca.MX.sym("scale") if fit_stiffness else 1.0
+    xs, x0s, gs, lbgs, ubgs, obj = [eps], [eps0], [], [], [], REGULARISATION * ca.sumsqr((eps - eps0) / 0.01)
+    if fit_stiffness:
+        xs.append(scale)
+        x0s.append([1.0])
+    for p in points:
+        x, guess, g, lbg, ubg, att = _point_problem(ca, ck, knee, p, eps, scale, _guess(ck, knee, p))
+        xs.append(x), x0s.append(guess), gs.append(g), lbgs.append(lbg), ubgs.append(ubg)
+        obj = obj + ((att - p.att) / 1e-3) ** 2
+    lo = np.concatenate([np.maximum(eps0 - STRAIN_BOUND, -0.45), [0.25] if fit_stiffness else []])
+    hi = np.concatenate([np.minimum(eps0 + STRAIN_BOUND, 0.45), [4.0] if fit_stiffness else []])
+    nx_fixed = len(lo)
+    x_all = ca.vertcat(*xs)
+    lbx = np.concatenate([lo, -np.inf * np.ones(x_all.shape[0] - nx_fixed)])
+    ubx = np.concatenate([hi, np.inf * np.ones(x_all.shape[0] - nx_fixed)])
+    solver = ca.nlpsol("calibration", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*gs)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
+                        "ipopt.tol": 1e-8, "show_eval_warnings": False})
+    sol = solver(x0=np.concatenate([np.ravel(v) for v in x0s]), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbgs),
+                 ubg=np.concatenate(ubgs))
+    stats = solver.stats()
+    x = np.array(sol["x"]).ravel()
+    fitted, s = x[:len(eps0)], float(x[len(eps0)]) if fit_stiffness else 1.0
+    by_name = dict(zip((f.name for f in ck.fibres), fitted))
+    new = tuple(replace(f, reference_strain=float(by_name[f.name]), stiffness=f.stiffness * s,
+                        slack_length=f.slack_length * (1 + f.reference_strain) / (1 + by_name[f.name]))
+                if f.name in by_name else f for f in knee.fibres)
+    fitted_knee = replace(knee, fibres=new)
+    return Calibration(fitted_knee, tuple(points), _forward(fitted_knee, points), _forward(knee, points),
+                       {f.name: (f.reference_strain, by_name[f.name]) for f in ck.fibres}, s, bool(stats["success"]),
+                       stats["return_status"], int(stats.get("iter_count", 0)))

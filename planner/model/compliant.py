@@ -1,0 +1,200 @@
+"""The compliant knee: elastic fibres, unilateral contacts, the drawer test as the robot does it.
+
+At each flexion angle theta (held: the reaction is Mz) the tibia's five other coordinates
+q = (beta, gamma, px, py, pz) are free.  Equilibrium is the minimum of the potential energy
+
+    Pi(q) = sum_i U_i(eps_i(q)) - F d . x_P(q) - C c . x_O(q)   [+ kc/2 sum min(gap_j, 0)^2]
+
+subject to the contact gaps gap_j(q) >= 0 (rigid unilateral contacts; with an elastic
+foundation kc > 0 there is no constraint), solved by IPOPT (CasADi, exact derivatives).
+U_i is the Blankevoort energy of fibre i (:mod:`planner.model.fibres`), F the drawer force along
+d (the tibia's anterior axis in the unloaded pose, a dead load) at the tibial load point P,
+C a small joint compression along c (the tibial long axis in the rigid model's passive pose)
+at the tibial origin O.  The gaps come from the element model (:mod:`planner.model.elements`):
+gap = -work_sign * h.  Contact forces are the multipliers (>= 0), fibre forces f(eps) >= 0.
+
+Stability: the Hessian of the Lagrangian on the free coordinates, restricted to the tangent
+space of the active contacts, must be positive definite; its smallest eigenvalue is reported
+(translations scaled by 50 mm so that both kinds of coordinate weigh alike).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from anatomy import AclplanError, KneeGeometry, Ligament
+
+from . import elements as el
+from . import fibres as law
+from .backend import casadi_ops
+
+#: translations are scaled by this in the reported stiffness eigenvalue [m]
+LENGTH_SCALE = 0.05
+#: an equilibrium whose stationarity residual exceeds this is not converged [N or N m]
+RESIDUAL_TOL = 1e-6
+
+
+class CompliantError(AclplanError):
+    """A compliant-model request that cannot be met (no fibres, unknown ligament to remove...)."""
+
+
+def fibre_elements(fibres):
+    """The fibres as length-measuring link elements of the element model (length 0: h = |f - t|)."""
+    return tuple(Ligament(f.name, f.femur, f.tibia, 0.0) for f in fibres)
+
+
+@dataclass(frozen=True)
+class Topology:
+    n_fibres: int
+    contact_kinds: tuple[str, ...]
+
+
+def _potential(ca, topo: Topology):
+    """Symbolic potential, gaps and helpers: x = q (5), p = parameters (see :func:`parameters`)."""
+    ops = casadi_ops()
+    kinds = ("ligament",) * topo.n_fibres + topo.contact_kinds
+    n_geom = el.geometry_size(kinds) + 1
+    nf, nc = topo.n_fibres, len(topo.contact_kinds)
+    q, theta = ca.SX.sym("q", 5), ca.SX.sym("flexion")
+    rest = ca.SX.sym("parameters", n_geom + 2 * nf + 12)
+    geom = rest[:n_geom]
+    l0, k = rest[n_geom:n_geom + nf], rest[n_geom + nf:n_geom + 2 * nf]
+    load = rest[n_geom + 2 * nf:]
+    force, point, d, comp, c, kc = load[0], load[1:4], load[4:7], load[7], load[8:11], load[11]
+    groups, theta_ref = el.groups_symbolic(ops, kinds, geom)
+    r = el.rotation(ops, theta, q[0], q[1], theta_ref)
+    pos = q[2:5]
+    h, _, _ = el.evaluate(groups, r, pos, len(kinds), ops)
+    eps = h[:nf] / l0 - 1.0
+    signs = np.array([el.KINDS[kd].work_sign for kd in topo.contact_kinds])
+    gap = -ca.DM(signs) * h[nf:] if nc else ca.SX(0, 1)
+    x_p = pos + ca.mtimes(r, point)
+    energy = ca.sum1(law.energy(eps, k, l0, ca.if_else)) - force * ca.dot(d, x_p) - comp * ca.dot(c, pos)
+    energy = energy + 0.5 * kc * ca.sumsqr(ca.fmin(gap, 0.0))
+    return {"q": q, "theta": theta, "p": ca.vertcat(theta, rest), "energy": energy, "gap": gap, "eps": eps,
+            "x_p": x_p, "r": r}
+
+
+@lru_cache(maxsize=16)
+def functions(topo: Topology, rigid: bool):
+    """IPOPT solver and evaluation Functions for a topology (cached; the knee is a parameter)."""
+    import casadi as ca
+
+    s = _potential(ca, topo)
+    q, p = s["q"], s["p"]
+    nlp = {"x": q, "p": p, "f": s["energy"]}
+    if rigid and len(topo.contact_kinds):
+        nlp["g"] = s["gap"]
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
+            "ipopt.max_iter": 200, "show_eval_warnings": False, "ipopt.bound_relax_factor": 0.0}
+    solver = ca.nlpsol("compliant_equilibrium", "ipopt", nlp, opts)
+    lam = ca.SX.sym("lam", len(topo.contact_kinds))
+    lagr = s["energy"] - (ca.dot(lam, s["gap"]) if rigid and len(topo.contact_kinds) else 0)
+    grad = ca.gradient(lagr, q)
+    evaluate = ca.Function("compliant_state", [q, p, lam],
+                           [s["energy"], s["gap"], s["eps"], s["x_p"], s["r"], grad, ca.hessian(lagr, q)[0],
+                            ca.jacobian(s["gap"], q), ca.gradient(lagr, s["theta"])],
+                           ["q", "p", "lam"], ["energy", "gap", "strain", "load_point", "R", "residual", "hessian",
+                                               "gap_jacobian", "dlagrangian_dtheta"])
+    return solver, evaluate
+
+
+def parameters(knee: KneeGeometry, fibres, theta, force=0.0, point=(0.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0),
+               compression=0.0, comp_direction=(0.0, 1.0, 0.0), contact_stiffness=0.0) -> np.ndarray:
+    """The parameter vector p of the Functions (SI; directions in the femur frame)."""
+    geom = el.geometry_vector(knee, fibre_elements(fibres) + tuple(knee.contacts))
+    l0 = np.array([f.slack_length for f in fibres])
+    k = np.array([f.stiffness for f in fibres])
+    load = np.concatenate([[force], point, direction, [compression], comp_direction, [contact_stiffness]])
+    return np.concatenate([[theta], geom, l0, k, load])
+
+
+def topology(knee: KneeGeometry, fibres) -> Topology:
+    return Topology(len(fibres), tuple(c.kind for c in knee.contacts))
+
+
+@dataclass(frozen=True)
+class State:
+    """One equilibrium of the compliant knee at a held flexion (SI, computation frame)."""
+
+    flexion: float
+    q: np.ndarray  # (beta, gamma, px, py, pz)
+    R: np.ndarray
+    converged: bool
+    status: str
+    residual: float  # max |stationarity| [N or N m]
+    min_eigenvalue: float  # of the reduced stiffness (scaled coordinates) [J]
+    stable: bool
+    fibre_forces: np.ndarray  # (nf,) [N], >= 0
+    fibre_strains: np.ndarray
+    contact_forces: np.ndarray  # (nc,) [N], >= 0
+    gaps: np.ndarray  # (nc,) [m]
+    load_point: np.ndarray  # femur frame [m]
+    mz: float  # reaction holding flexion [N m]
+    energy: float
+
+    @property
+    def ok(self) -> bool:
+        return self.converged and self.stable
+
+
+def _reduced_min_eigenvalue(hess, jac, active) -> float:
+    scale = np.diag([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    h = scale @ hess @ scale
+    a = jac[active] @ scale if np.any(active) else np.zeros((0, 5))
+    if a.shape[0]:
+        _, sv, vt = np.linalg.svd(a)
+        rank = int(np.sum(sv > 1e-9 * max(sv[0], 1e-300)))
+        z = vt[rank:].T
+    else:
+        z = np.eye(5)
+    if z.shape[1] == 0:
+        return math.inf
+    return float(np.min(np.linalg.eigvalsh(z.T @ h @ z)))
+
+
+class CompliantKnee:
+    """The compliant model of one knee: its fibres (optionally without a ligament) and settings."""
+
+    def __init__(self, knee: KneeGeometry, remove: tuple = ()):
+        if not knee.fibres:
+            raise CompliantError(f"knee '{knee.name}' has no [[fibre]] tables: the compliant model needs its "
+                                 "elastic fibres (see the README, 'Compliant knee')")
+        groups = {f.ligament for f in knee.fibres} | {f.name for f in knee.fibres}
+        for name in remove:
+            if name not in groups:
+                raise CompliantError(f"--remove {name}: knee '{knee.name}' has no ligament or fibre of that name "
+                                     f"(it has {', '.join(sorted({f.ligament for f in knee.fibres}))})")
+        self.knee = knee
+        self.fibres = tuple(f for f in knee.fibres if f.ligament not in remove and f.name not in remove)
+        self.removed = tuple(remove)
+        self.rigid = knee.compliance.contact_stiffness == 0.0
+        self.solver, self.evaluate = functions(topology(knee, self.fibres), self.rigid)
+
+    def solve(self, theta, q0, **load) -> State:
+        """The equilibrium at flexion theta from the guess q0 (load: see :func:`parameters`)."""
+        p = parameters(self.knee, self.fibres, theta, contact_stiffness=self.knee.compliance.contact_stiffness, **load)
+        nc = len(self.knee.contacts)
+        kw = {"lbg": 0.0, "ubg": math.inf} if self.rigid and nc else {}
+        sol = self.solver(x0=q0, p=p, **kw)
+        stats = self.solver.stats()
+        q = np.array(sol["x"]).ravel()
+        lam = -np.array(sol["lam_g"]).ravel() if kw else np.zeros(nc)
+        lam = np.maximum(lam, 0.0)
+        out = self.evaluate(q=q, p=p, lam=lam)
+        gap = np.array(out["gap"]).ravel() if nc else np.zeros(0)
+        forces = lam if self.rigid else self.knee.compliance.contact_stiffness * np.maximum(-gap, 0.0)
+        eps = np.array(out["strain"]).ravel()
+        active = (lam > 1e-9) if self.rigid else np.zeros(nc, dtype=bool)
+        jac = np.array(out["gap_jacobian"]).reshape(nc, 5) if nc else np.zeros((0, 5))
+        mineig = _reduced_min_eigenvalue(np.array(out["hessian"]), jac, active)
+        residual = float(np.max(np.abs(np.array(out["residual"]))))
+        converged = bool(stats["success"]) and residual < RESIDUAL_TOL
+        k = np.array([f.stiffness for f in self.fibres])
+        return State(theta, q, np.array(out["R"]), converged, stats["return_status"], residual, mineig, mineig > 0.0,
+                     law.force(eps, k), eps, forces, gap, np.array(out["load_point"]).ravel(),
+                     -float(out["dlagrangian_dtheta"]), float(out["energy"]))

@@ -1,0 +1,162 @@
+"""The drawer test on the compliant knee, as the robot does it: at each flexion the unloaded
+equilibrium, then the anterior force along the tibia's anterior axis of that unloaded pose
+(a dead load), each state checked (converged, stable, and at rest held near the passive motion).
+
+ATT is the displacement of the load point along the load direction from the unloaded state;
+the coupled rotation is the change of gamma (internal rotation positive for a right knee).
+A failed state (not converged, unstable, or a knee whose fibres do not hold it at rest) is
+reported with its reason for that angle and load, never as a number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from anatomy import MIRROR
+
+from .compliant import CompliantKnee, State
+from .kinematics import KneeMotion
+
+#: at rest the compliant knee must stay this close to the rigid passive motion [m], and some fibre must
+#: carry at least HOLD_FORCE: otherwise its fibres do not hold it (it slid to where they are all slack)
+HOLD_DISTANCE, HOLD_FORCE = 6e-3, 1.0
+#: a contact whose gap exceeds this has lifted off [m]
+LIFTOFF_GAP = 1e-6
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class CompliantSimulation:
+    """Drawer states over flexion (n) and loads (m); SI, computation frame; None-free arrays use NaN
+    only where ``ok`` is False (the JSON writes null there)."""
+
+    knee: str
+    mirrored: bool
+    flexion: np.ndarray  # (n,) [rad]
+    loads: np.ndarray  # (m,) [N]
+    load_point: np.ndarray  # tibia frame [m]
+    compression: float  # [N]
+    fibre_names: tuple
+    fibre_ligaments: tuple
+    contact_names: tuple
+    removed: tuple
+    ok: np.ndarray  # (n, m) bool
+    status: tuple  # (n, m) messages ("ok" or the reason)
+    att: np.ndarray  # (n, m) [m]
+    rotation: np.ndarray  # (n, m) [rad]
+    fibre_forces: np.ndarray  # (n, m, nf) [N]
+    ligament_forces: dict  # ligament -> (n, m) resultant of its bundles' force vectors [N]
+    contact_forces: np.ndarray  # (n, m, nc) [N]
+    liftoff: np.ndarray  # (n, m, nc) bool
+    mz: np.ndarray  # (n, m) [N m]
+    residual: np.ndarray  # (n, m)
+    min_eigenvalue: np.ndarray  # (n, m)
+    rest_offset: np.ndarray  # (n, 2): unloaded state's distance [m] and rotation [rad] from the passive pose
+    rest_contact_forces: np.ndarray  # (n, nc) [N]
+    rest_fibre_forces: np.ndarray  # (n, nf) [N]
+
+
+def _ligament_resultants(ck, state: State) -> dict:
+    out = {}
+    for lig in dict.fromkeys(f.ligament for f in ck.fibres):
+        total = np.zeros(3)
+        for f, force in zip(ck.fibres, state.fibre_forces):
+            if f.ligament == lig:
+                t = state.q[2:5] + state.R @ f.tibia
+                total += force * (f.femur - t) / np.linalg.norm(f.femur - t)
+        out[lig] = float(np.linalg.norm(total))
+    return out
+
+
+def _rest(ck, theta, pose, compression):
+    c = pose.R @ np.array([0.0, 1.0, 0.0])
+    s0 = ck.solve(theta, pose.coordinates, compression=compression, comp_direction=c)
+    offset = (float(np.linalg.norm(s0.q[2:5] - pose.p)), float(np.max(np.abs(s0.q[:2] - pose.coordinates[:2]))))
+    if not s0.converged:
+        return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
+    if not s0.stable:
+        return s0, c, offset, f"unloaded equilibrium unstable (smallest stiffness eigenvalue {s0.min_eigenvalue:.3g})"
+    if offset[0] > HOLD_DISTANCE or np.max(s0.fibre_forces, initial=0.0) < HOLD_FORCE:
+        return s0, c, offset, (f"not held at rest: the fibres let the tibia slide {offset[0] * 1e3:.1f} mm / "
+                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where they are slack")
+    return s0, c, offset, "ok"
+
+
+def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None) -> CompliantSimulation:
+    """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other)."""
+    knee = ck.knee
+    motion = motion or KneeMotion(knee)
+    flexion, loads = np.atleast_1d(np.asarray(flexion, float)), np.atleast_1d(np.asarray(loads, float))
+    point = np.asarray(knee.compliance.load_point_tibia if load_point is None else load_point, float)
+    comp = knee.compliance.joint_compression
+    motion.check_reachable(flexion)
+    n, m, nf, nc = len(flexion), len(loads), len(ck.fibres), len(knee.contacts)
+    ligs = tuple(dict.fromkeys(f.ligament for f in ck.fibres))
+    arr = {k: np.full((n, m) + s, np.nan) for k, s in (("att", ()), ("rot", ()), ("fib", (nf,)), ("con", (nc,)),
+                                                          ("mz", ()), ("res", ()), ("eig", ()))}
+    ligf = {lig: np.full((n, m), np.nan) for lig in ligs}
+    ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
+    rest_off, rest_con, rest_fib = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf))
+    for i, (theta, pose) in enumerate(zip(flexion, motion.poses(flexion))):
+        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp)
+        rest_con[i], rest_fib[i] = s0.contact_forces, s0.fibre_forces
+        row, d, q = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q
+        for j, load in enumerate(loads):
+            if why != "ok":
+                row.append(why)
+                continue
+            s1 = ck.solve(theta, q, force=load, point=point, direction=d, compression=comp, comp_direction=c)
+            q = s1.q
+            good = s1.converged and s1.stable
+            row.append("ok" if good else (f"did not converge ({s1.status}, residual {s1.residual:.2g})" if not s1.converged
+                                          else f"unstable (smallest stiffness eigenvalue {s1.min_eigenvalue:.3g})"))
+            arr["res"][i, j], arr["eig"][i, j] = s1.residual, s1.min_eigenvalue
+            if not good:
+                continue
+            ok[i, j] = True
+            arr["att"][i, j] = d @ (s1.load_point - s0.load_point)
+            arr["rot"][i, j] = _wrap(s1.q[1] - s0.q[1])
+            arr["fib"][i, j], arr["con"][i, j], arr["mz"][i, j] = s1.fibre_forces, s1.contact_forces, s1.mz
+            lift[i, j] = s1.gaps > LIFTOFF_GAP
+            for lig, v in _ligament_resultants(ck, s1).items():
+                ligf[lig][i, j] = v
+        status.append(tuple(row))
+    return CompliantSimulation(knee.name, knee.mirrored, flexion, loads, point, comp, tuple(f.name for f in ck.fibres),
+                               tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
+                               ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
+                               arr["res"], arr["eig"], rest_off, rest_con, rest_fib)
+
+
+def _nullable(a):
+    a = np.asarray(a, dtype=float)
+    return [None if not np.isfinite(v) else float(v) for v in a.ravel()] if a.ndim <= 1 else [_nullable(r) for r in a]
+
+
+def to_dict(sim: CompliantSimulation) -> dict:
+    """The JSON document of ``aclplan simulate --model compliant`` (mm, degrees, the knee file's frame)."""
+    sign = -1.0 if sim.mirrored else 1.0  # mirroring in Z reverses the rotation gamma
+    return {
+        "model": "compliant", "knee": sim.knee, "removed": list(sim.removed),
+        "flexion_deg": np.round(np.degrees(sim.flexion), 9).tolist(), "load_N": sim.loads.tolist(),
+        "load_point_tibia_mm": ((MIRROR @ sim.load_point if sim.mirrored else sim.load_point) * 1e3).tolist(),
+        "joint_compression_N": sim.compression,
+        "sign_convention": "fibres and ligaments >= 0 in tension, contacts >= 0 in compression",
+        "ok": sim.ok.tolist(), "status": [list(r) for r in sim.status],
+        "att_mm": _nullable(sim.att * 1e3), "rotation_deg": _nullable(np.degrees(sim.rotation) * sign),
+        "ligament_forces_N": {k: _nullable(v) for k, v in sim.ligament_forces.items()},
+        "fibre_forces_N": {name: _nullable(sim.fibre_forces[:, :, i]) for i, name in enumerate(sim.fibre_names)},
+        "contact_forces_N": {name: _nullable(sim.contact_forces[:, :, i]) for i, name in enumerate(sim.contact_names)},
+        "contact_liftoff": {name: sim.liftoff[:, :, i].tolist() for i, name in enumerate(sim.contact_names)},
+        "Mz_Nm": _nullable(sim.mz), "equilibrium_residual": _nullable(sim.residual),
+        "min_stiffness_eigenvalue": _nullable(sim.min_eigenvalue),
+        "rest": {"offset_from_passive_mm": (sim.rest_offset[:, 0] * 1e3).tolist(),
+                 "offset_from_passive_deg": np.degrees(sim.rest_offset[:, 1]).tolist(),
+                 "contact_forces_N": {n: sim.rest_contact_forces[:, i].tolist() for i, n in enumerate(sim.contact_names)},
+                 "fibre_forces_N": {n: sim.rest_fibre_forces[:, i].tolist() for i, n in enumerate(sim.fibre_names)}},
+    }

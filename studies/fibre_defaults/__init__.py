@@ -1,0 +1,1 @@
+"""How the bundled knees' default [[fibre]] sets were constructed (prints the TOML)."""

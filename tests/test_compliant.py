@@ -1,0 +1,161 @@
+"""The compliant knee: force law, equilibrium checked independently, signs, stability, failures."""
+
+import json
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from conftest import load_quiet, run_cli
+from planner.model import fibres as law
+from planner.model.closure import coordinate_twists
+from planner.model.compliant import CompliantKnee
+from planner.model.drawer import drawer, to_dict
+
+DEG = np.radians([0.0, 30.0, 60.0, 90.0])
+
+
+@pytest.fixture(scope="module")
+def sancisi_ck():
+    return CompliantKnee(load_quiet("sancisi2017"))
+
+
+def test_force_law_by_hand():
+    k = 5000.0
+    np.testing.assert_allclose(law.force(np.array([-0.01, 0.0, 0.03, 0.06, 0.1]), k),
+                               [0.0, 0.0, k * 0.03 ** 2 / 0.12, k * 0.06 ** 2 / 0.12, k * (0.1 - 0.03)])
+    assert law.force(0.06, k) == pytest.approx(k * (0.06 - 0.03))  # continuous at 2 eps_l
+    eps = np.linspace(-0.05, 0.15, 81)
+    h = 1e-7
+    np.testing.assert_allclose((law.energy(eps + h, k, 0.04) - law.energy(eps - h, k, 0.04)) / (2 * h),
+                               0.04 * law.force(eps, k), atol=1e-4)  # dU/d(eps) = L0 f
+    np.testing.assert_allclose((law.force(eps + h, k) - law.force(eps - h, k)) / (2 * h), law.stiffness(eps, k), atol=1e-2)
+
+
+def _wrench(u, x):
+    return np.concatenate([np.cross(x, u), u])
+
+
+def test_equilibrium_by_an_independent_wrench_balance(sancisi_ck):
+    """At a solved state the wrenches of fibres, contacts, drawer force and compression, written
+    from the geometry in numpy, do no work on any free coordinate's twist, and their work on the
+    flexion twist is the reported Mz."""
+    ck, knee = sancisi_ck, sancisi_ck.knee
+    sim = drawer(ck, DEG, [110.0])
+    assert sim.ok.all()
+    from planner.model.kinematics import KneeMotion
+
+    motion = KneeMotion(knee)
+    for i, theta in enumerate(DEG):
+        pose = motion.pose(theta)
+        c = pose.R @ np.array([0.0, 1.0, 0.0])
+        s0 = ck.solve(theta, pose.coordinates, compression=10.0, comp_direction=c)
+        d = s0.R @ np.array([1.0, 0.0, 0.0])
+        s = ck.solve(theta, s0.q, force=110.0, direction=d, compression=10.0, comp_direction=c)
+        r, p = s.R, s.q[2:5]
+        w = 110.0 * _wrench(d, p) + 10.0 * _wrench(c, p)
+        for f, force in zip(ck.fibres, s.fibre_forces):
+            t = p + r @ f.tibia
+            w += force * _wrench((f.femur - t) / np.linalg.norm(f.femur - t), t)
+        for con, lam in zip(knee.contacts, s.contact_forces):
+            n = r @ con.plane_normal_tibia
+            w += lam * _wrench(-n, con.sphere_centre_femur - con.radius * n)
+        tw = coordinate_twists(theta, s.q[0], s.q[1], p, knee.reference_flexion)
+        work = w @ tw
+        np.testing.assert_allclose(work[1:], 0.0, atol=1e-6)
+        assert -work[0] == pytest.approx(-s.mz, abs=1e-6) or work[0] == pytest.approx(s.mz, abs=1e-6)
+        assert sim.att[i, 0] == pytest.approx(d @ (s.load_point - s0.load_point), abs=1e-12)
+
+
+def test_physical_signs_hold_at_every_converged_state(sancisi_ck):
+    sim = drawer(sancisi_ck, np.radians(np.arange(0.0, 105.0, 15.0)), [0.0, 50.0, 110.0])
+    ok = sim.ok
+    assert ok.all()
+    assert np.all(sim.fibre_forces[ok] >= 0.0) and np.all(sim.contact_forces[ok] >= 0.0)
+    gaps_open = sim.liftoff[ok]
+    assert np.all(sim.contact_forces[ok][gaps_open] == 0.0)  # a lifted contact carries nothing
+    np.testing.assert_allclose(sim.att[:, 0], 0.0, atol=1e-9)  # no drawer, no translation
+    assert np.all(np.diff(sim.att, axis=1) > 0)  # more load, more translation
+    assert np.all(sim.min_eigenvalue[ok] > 0) and np.all(sim.residual[ok] < 1e-6)
+
+
+def test_acl_deficient_knee_is_looser(sancisi_ck):
+    knee = sancisi_ck.knee
+    intact = drawer(sancisi_ck, np.radians([30.0]), [110.0])
+    cut = drawer(CompliantKnee(knee, ("ACL",)), np.radians([30.0]), [110.0])
+    assert cut.ok.all() and "ACL" not in cut.ligament_forces
+    assert cut.att[0, 0] - intact.att[0, 0] > 3e-3
+
+
+def test_states_that_fail_are_reported_not_numbers(tmp_path):
+    """feikes2003's default fibres do not hold it at rest beyond extension: failures, named, null in JSON."""
+    ck = CompliantKnee(load_quiet("feikes2003"))
+    sim = drawer(ck, np.radians([0.0, 45.0]), [110.0])
+    assert sim.ok[0, 0] and not sim.ok[1, 0] and "not held" in sim.status[1][0]
+    assert np.isnan(sim.att[1, 0])
+    doc = json.loads(json.dumps(to_dict(sim), allow_nan=False))
+    assert doc["att_mm"][1][0] is None and doc["status"][1][0].startswith("not held")
+    loose = CompliantKnee(load_quiet("sancisi2017"), ("ACL", "PCL", "MCL", "LCL"))
+    assert not drawer(loose, np.radians([30.0]), [110.0]).ok.any()
+
+
+@pytest.mark.slow
+def test_calibration_fits_laxity_and_writes_a_knee(tmp_path):
+    out = tmp_path / "cal.toml"
+    r = run_cli("calibrate", "sancisi2017", "--laxity", "0:110:3", "--laxity", "30:110:6", "--laxity", "90:110:6.5",
+                "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    for p in doc["points"]:
+        assert abs(p["residual_mm"]) < 1.0 and abs(p["residual_mm"]) < abs(p["default_att_mm"] - p["measured_att_mm"])
+    # the written knee loads and its forward model gives the reported ATT
+    sim = json.loads(run_cli("simulate", "--model", "compliant", "--knee", str(out), "--flexion-deg", "0,30,90",
+                             "--json").stdout)
+    np.testing.assert_allclose([a[0] for a in sim["att_mm"]], [p["fitted_att_mm"] for p in doc["points"]], atol=1e-6)
+    assert "Calibrated by aclplan calibrate" in out.read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("edit, match", [
+    (lambda t: t.replace("stiffness_N = 5000", "stiffness_N = 0", 1), "stiffness_N"),
+    (lambda t: t.replace("reference_strain = 0.0200", "reference_strain = 0.5", 1), "reference_strain"),
+    (lambda t: t.replace("tibia = [4.00, -15.20, 1.00]", "tibia = [-28.24, 15.58, 5.00]", 1), "zero length"),
+])
+def test_bad_fibre_fields(tmp_path, edit, match):
+    from anatomy.io import bundled_path
+
+    p = tmp_path / "k.toml"
+    p.write_text(edit(bundled_path("feikes2003").read_text()))
+    r = run_cli("simulate", "--model", "compliant", "--knee", str(p))
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args, match", [
+    (["simulate", "--model", "compliant", "--remove", "ACLX"], "--remove ACLX"),
+    (["simulate", "--remove", "ACL"], "--remove needs --model compliant"),
+    (["simulate", "--model", "compliant", "--load-N", "-5"], "must not be negative"),
+    (["calibrate", "sancisi2017", "--laxity", "30:-110:6", "--out", "x.toml"], "load must be positive"),
+    (["calibrate", "sancisi2017", "--laxity", "150:110:6", "--out", "x.toml"], "outside the reachable range"),
+    (["calibrate", "sancisi2017", "--laxity", "30:110", "--out", "x.toml"], "FLEXION_DEG:LOAD_N:ATT_MM"),
+])
+def test_compliant_user_errors(tmp_path, args, match):
+    r = run_cli(*args, cwd=tmp_path)
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "x.toml").exists()
+
+
+def test_knee_writer_round_trip(tmp_path):
+    from anatomy import load_knee
+    from anatomy.writer import knee_toml
+
+    for name in ("feikes2003", "sancisi2017"):
+        knee = load_quiet(name)
+        p = tmp_path / f"{name}.toml"
+        p.write_text(knee_toml(knee, ["round trip"]))
+        back = load_quiet(str(p))
+        for a, b in zip(knee.fibres, back.fibres):
+            np.testing.assert_allclose(a.femur, b.femur, atol=1e-9)
+            assert a.slack_length == pytest.approx(b.slack_length, rel=1e-8)
+        assert tomllib.loads(p.read_text())["schema"] == "knee/1"

@@ -159,3 +159,11 @@ def test_knee_writer_round_trip(tmp_path):
             np.testing.assert_allclose(a.femur, b.femur, atol=1e-9)
             assert a.slack_length == pytest.approx(b.slack_length, rel=1e-8)
         assert tomllib.loads(p.read_text())["schema"] == "knee/1"
+
+
+def test_att_is_the_load_point_displacement_wherever_the_load_acts(sancisi_ck):
+    """Moving the load point changes ATT through the moment arms, not by the offset itself: with the
+    load point moved 10 mm anteriorly, the unloaded and loaded states measure the same point."""
+    base = drawer(sancisi_ck, np.radians([30.0]), [110.0])
+    moved = drawer(sancisi_ck, np.radians([30.0]), [110.0], load_point=np.array([0.01, 0.0, 0.0]))
+    assert abs(moved.att[0, 0] - base.att[0, 0]) < 2e-3

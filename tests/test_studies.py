@@ -19,7 +19,7 @@ def test_experiment_band_is_derived_from_bundles():
 
 
 def test_part_a_smoke(tmp_path):
-    res = run({"knees": ["sancisi2017"], "flexion_deg": [0.0, 90.0, 30.0], "out": str(tmp_path)})
+    res = run({"knees": ["sancisi2017"], "flexion_deg": [0.0, 90.0, 30.0], "out": str(tmp_path), "compliant": False})
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == [".aclplan-output", "acl_vs_experiment.csv", "acl_vs_experiment.png", "bundles_vs_experiment.csv",
                      "forces_sancisi2017.csv", "forces_sancisi2017.png"]
@@ -82,10 +82,28 @@ def test_part_a_reproduces_the_pinned_figures(tmp_path):
     from pathlib import Path
 
     exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_a" / "expected.toml").read_text())
-    res = run({"out": str(tmp_path)})
+    res = run({"out": str(tmp_path), "compliant": False})
     tol = exp["tolerance_N"]
     for knee, values in exp["acl_N"].items():
         np.testing.assert_allclose(res["knees"][knee]["acl_at_experiment"], values, atol=tol)
     split = res["knees"]["feikes2003"]["bundles"]["unconstrained"]
     np.testing.assert_allclose([s.forces[0] for s in split], exp["bundles_unconstrained_N"]["feikes2003_AM"], atol=0.01)
     np.testing.assert_allclose([s.forces[1] for s in split], exp["bundles_unconstrained_N"]["feikes2003_PL"], atol=0.01)
+
+
+def test_part_a_compliant_figures_are_pinned(tmp_path):
+    """Rigid and compliant side by side (sancisi2017): defaults, calibrated, ACL-deficient; pinned."""
+    import tomllib
+    from pathlib import Path
+
+    exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_a" / "expected.toml").read_text())["compliant"]
+    res = run({"knees": ["sancisi2017"], "out": str(tmp_path)})
+    c = res["knees"]["sancisi2017"]["compliant"]
+    np.testing.assert_allclose(c["default_att"] * 1e3, exp["sancisi2017_att_mm"], atol=exp["tolerance_mm"])
+    np.testing.assert_allclose(c["default_acl"], exp["sancisi2017_acl_N"], atol=exp["tolerance_N"])
+    np.testing.assert_allclose(c["cal_att"] * 1e3, exp["sancisi2017_calibrated_att_mm"], atol=exp["calibrated_tolerance_mm"])
+    np.testing.assert_allclose(c["cal_acl"], exp["sancisi2017_calibrated_acl_N"], atol=exp["calibrated_tolerance_N"])
+    i30 = int(np.argmin(np.abs(c["cut_degs"] - 30.0)))
+    assert (c["cal_cut_90"][i30] - c["cal_att_90"][i30]) * 1e3 == pytest.approx(
+        exp["sancisi2017_acl_deficient_increase_30deg_90N_mm"], abs=0.05)
+    assert "PREDICTED" in res["compliant_table"] and "compliant_vs_experiment.png" in res["files"]

@@ -74,9 +74,9 @@ def _ligament_resultants(ck, state: State) -> dict:
     return out
 
 
-def _rest(ck, theta, pose, compression):
+def _rest(ck, theta, pose, compression, point):
     c = pose.R @ np.array([0.0, 1.0, 0.0])
-    s0 = ck.solve(theta, pose.coordinates, compression=compression, comp_direction=c)
+    s0 = ck.solve(theta, pose.coordinates, point=point, compression=compression, comp_direction=c)
     offset = (float(np.linalg.norm(s0.q[2:5] - pose.p)), float(np.max(np.abs(s0.q[:2] - pose.coordinates[:2]))))
     if not s0.converged:
         return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
@@ -104,7 +104,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
     rest_off, rest_con, rest_fib = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf))
     for i, (theta, pose) in enumerate(zip(flexion, motion.poses(flexion))):
-        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp)
+        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point)
         rest_con[i], rest_fib[i] = s0.contact_forces, s0.fibre_forces
         row, d, q = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q
         for j, load in enumerate(loads):

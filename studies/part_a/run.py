@@ -87,10 +87,20 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
         header, rows = simulate_report.simulation_rows(sim)
         files[f"forces_{name}.csv"] = report.csv_text(header, rows)
         files[f"forces_{name}.png"] = simulate_report.simulation_plot(sim)
+    if cfg.get("compliant", True):
+        from .compliant import laxity_data, plot as compliant_plot, run_compliant, table as compliant_table
+
+        lax = laxity_data()
+        for name, r in results["knees"].items():
+            r["compliant"] = run_compliant(load_knee(name), exp, lax)
+        results["compliant_table"] = compliant_table(results["knees"], exp, lax)
+        files["compliant_vs_experiment.png"] = compliant_plot(results["knees"], exp)
+        files["compliant_vs_experiment.txt"] = results["compliant_table"]
     files["acl_vs_experiment.csv"] = _comparison_csv(results)
     files["acl_vs_experiment.png"] = _comparison_plot(results, grid)
     files["bundles_vs_experiment.csv"] = report.csv_text(*_bundle_rows(results))
-    results["table"] = comparison_table(results) + "\n\n" + bundle_table(results)
+    results["table"] = comparison_table(results) + "\n\n" + bundle_table(results) + (
+        "\n\n" + results["compliant_table"] if "compliant_table" in results else "")
     results["files"] = files
     if cfg.get("out"):
         results["written"] = report.write_outputs(cfg["out"], files, "out")

@@ -1,0 +1,58 @@
+"""Compliant-knee speed figures (called by ``python -m studies.benchmark``)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+
+def _cold(knee, ck, thetas, load):
+    """Baseline: every state solved by a freshly built IPOPT problem from a cold start (q = 0)."""
+    import casadi as ca
+
+    from planner.model.compliant import _potential, parameters, topology
+    from planner.model.kinematics import KneeMotion
+
+    s = _potential(ca, topology(knee, ck.fibres))
+    motion = KneeMotion(knee)
+    for theta in thetas:
+        c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
+        for force in (0.0, load):
+            solver = ca.nlpsol("cold", "ipopt", {"x": s["q"], "p": s["p"], "f": s["energy"], "g": s["gap"]},
+                               {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+            solver(x0=np.zeros(5), p=parameters(knee, ck.fibres, theta, force=force, compression=10.0, comp_direction=c),
+                   lbg=0.0, ubg=np.inf)
+
+
+def bench(figures: dict, say=print, quick: bool = False) -> None:
+    import warnings
+
+    from anatomy import load_knee
+    from planner.model.calibration import LaxityPoint, calibrate
+    from planner.model.compliant import CompliantKnee
+    from planner.model.drawer import drawer
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee("sancisi2017")
+    ck = CompliantKnee(knee)
+    thetas = np.radians(np.arange(0.0, 105.0 + 1e-9, 5.0))  # sancisi2017 reaches 109 deg
+    drawer(ck, thetas[:2], [110.0])  # build the Functions once
+    t0 = time.perf_counter()
+    drawer(ck, thetas, [110.0])
+    figures["compliant_drawer_s"] = time.perf_counter() - t0
+    n_cold = 3 if quick else len(thetas)
+    t0 = time.perf_counter()
+    _cold(knee, ck, thetas[:n_cold], 110.0)
+    figures["baseline_compliant_cold_s"] = (time.perf_counter() - t0) * len(thetas) / n_cold
+    say(f"compliant drawer, sancisi2017 0-105 deg by 5 ({2 * len(thetas)} states): {figures['compliant_drawer_s']:.3f} s   "
+        f"baseline, a new IPOPT problem per state from a cold start: {figures['baseline_compliant_cold_s']:.2f} s")
+    if not quick:
+        points = [LaxityPoint(math.radians(d), 90.0, a * 1e-3) for d, a in ((0, 4.0), (20, 5.9), (30, 6.0), (60, 4.7), (90, 3.7))]
+        t0 = time.perf_counter()
+        cal = calibrate(knee, points)
+        figures["calibration_five_points_s"] = time.perf_counter() - t0
+        say(f"calibration of sancisi2017 to five laxity points (KSSTA 2020, 90 N): {figures['calibration_five_points_s']:.1f} s "
+            f"({cal.status}, residuals {np.round((cal.model_att - [p.att for p in points]) * 1e3, 2).tolist()} mm)")

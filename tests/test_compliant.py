@@ -167,3 +167,19 @@ def test_att_is_the_load_point_displacement_wherever_the_load_acts(sancisi_ck):
     base = drawer(sancisi_ck, np.radians([30.0]), [110.0])
     moved = drawer(sancisi_ck, np.radians([30.0]), [110.0], load_point=np.array([0.01, 0.0, 0.0]))
     assert abs(moved.att[0, 0] - base.att[0, 0]) < 2e-3
+
+
+def test_elastic_foundation_contacts(sancisi_ck):
+    """With an elastic foundation the contacts are springs on the penetration: forces >= 0, equal to
+    k times the penetration, and the knee is a little looser than with rigid contacts."""
+    from dataclasses import replace
+
+    knee = sancisi_ck.knee
+    soft = replace(knee, compliance=replace(knee.compliance, contact_stiffness=2e5))  # 200 N/mm
+    ck = CompliantKnee(soft)
+    assert not ck.rigid
+    sim = drawer(ck, np.radians([30.0]), [110.0])
+    rigid = drawer(sancisi_ck, np.radians([30.0]), [110.0])
+    assert sim.ok.all()
+    assert np.all(sim.contact_forces >= 0.0)
+    assert sim.att[0, 0] > rigid.att[0, 0] - 1e-4

@@ -49,6 +49,16 @@ def bench(figures: dict, say=print, quick: bool = False) -> None:
     figures["baseline_compliant_cold_s"] = (time.perf_counter() - t0) * len(thetas) / n_cold
     say(f"compliant drawer, sancisi2017 0-105 deg by 5 ({2 * len(thetas)} states): {figures['compliant_drawer_s']:.3f} s   "
         f"baseline, a new IPOPT problem per state from a cold start: {figures['baseline_compliant_cold_s']:.2f} s")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        feikes = CompliantKnee(load_knee("feikes2003"))
+    grid = np.radians(np.arange(0.0, 120.0 + 1e-9, 5.0))
+    drawer(feikes, grid[:1], [110.0])
+    t0 = time.perf_counter()
+    sim = drawer(feikes, grid, [110.0])
+    figures["compliant_drawer_feikes_0_120_s"] = time.perf_counter() - t0
+    say(f"compliant drawer, feikes2003 0-120 deg by 5: {figures['compliant_drawer_feikes_0_120_s']:.3f} s "
+        f"({int(sim.ok.sum())} of {sim.ok.size} angles held; the others are reported as failures)")
     if not quick:
         points = [LaxityPoint(math.radians(d), 90.0, a * 1e-3) for d, a in ((0, 4.0), (20, 5.9), (30, 6.0), (60, 4.7), (90, 3.7))]
         t0 = time.perf_counter()

@@ -1,7 +1,6 @@
 """The compliant knee: force law, equilibrium checked independently, signs, stability, failures."""
 
 import json
-import math
 import tomllib
 
 import numpy as np
@@ -147,7 +146,6 @@ def test_compliant_user_errors(tmp_path, args, match):
 
 
 def test_knee_writer_round_trip(tmp_path):
-    from anatomy import load_knee
     from anatomy.writer import knee_toml
 
     for name in ("feikes2003", "sancisi2017"):

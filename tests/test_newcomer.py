@@ -1,7 +1,6 @@
 """What a new user and a reviewer found (issue: one model written once): each with a test."""
 
 import json
-import os
 import re
 import signal
 import subprocess
@@ -40,7 +39,6 @@ def test_version_and_help_text():
 @pytest.mark.parametrize("out", ["", "/proc/aclplan-x"])
 def test_unwritable_out_fails_before_any_work(out):
     for cmd in (["simulate"], ["plan"]):
-        t0 = time.perf_counter()
         r = run_cli(*cmd, "--out", out)
         one_error(r, "--out")
         assert r.stdout == ""

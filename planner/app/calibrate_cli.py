@@ -9,7 +9,7 @@ from datetime import date
 import numpy as np
 
 from .parsing import UsageError
-from .report import format_table, json_text, write_outputs
+from .report import format_table, json_text
 
 
 def parse_laxity(spec: str):

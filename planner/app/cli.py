@@ -37,10 +37,21 @@ def progress_wanted(args) -> bool:
     return not getattr(args, "json", False) and sys.stderr.isatty()
 
 
+def _emit(args, doc: dict, text: str, files) -> int:
+    """Print the document (one JSON document with --json, else the text), then write the files."""
+    from . import report
+
+    sys.stdout.write(report.json_text(doc) if args.json else text + "\n")
+    if files:
+        written = report.write_outputs(args.out, files)
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+    return 0
+
+
 def _compliant(args, knee, motion, degs) -> int:
     from ..model.compliant import CompliantKnee
     from ..model.drawer import drawer, to_dict
-    from . import compliant_report, report
+    from . import compliant_report
 
     loads = parse_flexion(args.load_N, "--load-N", 200) if ":" in args.load_N or "," in args.load_N else \
         np.array([finite(args.load_N, "--load-N")])
@@ -49,12 +60,7 @@ def _compliant(args, knee, motion, degs) -> int:
     point = None if args.load_point_mm is None else knee.from_file_frame(np.array(parse_point_mm(args.load_point_mm, "--load-point-mm")))
     sim = drawer(CompliantKnee(knee, tuple(args.remove or ())), np.radians(degs), loads, point, motion)
     doc = to_dict(sim)
-    out = compliant_report.files(sim, doc) if args.out is not None else None
-    sys.stdout.write(report.json_text(doc) if args.json else compliant_report.table(sim) + "\n")
-    if out:
-        written = report.write_outputs(args.out, out)
-        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
-    return 0
+    return _emit(args, doc, compliant_report.table(sim), compliant_report.files(sim, doc) if args.out is not None else None)
 
 
 def cmd_simulate(args) -> int:
@@ -86,14 +92,10 @@ def cmd_simulate(args) -> int:
     doc = sim.to_dict()
     if load.force <= 0:
         doc["flags_load"] = f"--load-N {load.force:g}: not an anterior drawer (the force must be positive)"
-    files = simulate_report.simulation_files(sim, doc) if args.out is not None else None
-    sys.stdout.write(report.json_text(doc) if args.json else simulate_report.simulation_table(sim) + "\n")
     if load.force <= 0 and not args.json:
         print(f"aclplan: warning: {doc['flags_load']}", file=sys.stderr)
-    if files:
-        written = report.write_outputs(args.out, files)
-        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
-    return 0
+    return _emit(args, doc, simulate_report.simulation_table(sim),
+                 simulate_report.simulation_files(sim, doc) if args.out is not None else None)
 
 
 def cmd_plan(args) -> int:
@@ -111,11 +113,7 @@ def cmd_plan(args) -> int:
         from .plan_figures import plan_files
 
         files = plan_files(result, doc)
-    sys.stdout.write(report.json_text(doc) if args.json else plan_text.text(doc) + "\n")
-    if files:
-        written = report.write_outputs(args.out, files)
-        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
-    return 0
+    return _emit(args, doc, plan_text.text(doc), files)
 
 
 def cmd_calibrate(args) -> int:

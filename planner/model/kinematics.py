@@ -26,6 +26,10 @@ from anatomy import KneeGeometry
 from .closure import (CLOSURE_TOL, ElementModel, KinematicsError, _newton, angles_from_rotation, closure,  # noqa: F401
                       coordinate_twists, element_model, newton_fixed_flexion, rotation, rotation_and_derivatives)
 
+__all__ = ["CLOSURE_TOL", "ElementModel", "KinematicsError", "KneeMotion", "MotionBranch", "Pose", "angles_from_rotation",
+           "assemble_reference", "closure", "coordinate_twists", "element_model", "newton_fixed_flexion", "rotation",
+           "rotation_and_derivatives"]
+
 
 def _interpolate(thetas, xs, th):
     """Quadratic interpolation of the traced samples at th (a Newton guess)."""

@@ -88,9 +88,9 @@ def test_acl_deficient_knee_is_looser(sancisi_ck):
 
 
 def test_states_that_fail_are_reported_not_numbers(tmp_path):
-    """feikes2003's default fibres do not hold it at rest beyond extension: failures, named, null in JSON."""
+    """feikes2003's default fibres hold it at rest to 90 deg but not beyond: failures, named, null in JSON."""
     ck = CompliantKnee(load_quiet("feikes2003"))
-    sim = drawer(ck, np.radians([0.0, 45.0]), [110.0])
+    sim = drawer(ck, np.radians([0.0, 120.0]), [110.0])
     assert sim.ok[0, 0] and not sim.ok[1, 0] and "not held" in sim.status[1][0]
     assert np.isnan(sim.att[1, 0])
     doc = json.loads(json.dumps(to_dict(sim), allow_nan=False))

@@ -97,7 +97,10 @@ def test_part_a_compliant_figures_are_pinned(tmp_path):
     from pathlib import Path
 
     exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_a" / "expected.toml").read_text())["compliant"]
-    res = run({"knees": ["sancisi2017"], "out": str(tmp_path)})
+    res = run({"out": str(tmp_path)})
+    f = res["knees"]["feikes2003"]["compliant"]
+    np.testing.assert_allclose(f["default_att"] * 1e3, exp["feikes2003_att_mm"], atol=exp["tolerance_mm"])
+    np.testing.assert_allclose(f["default_acl"], exp["feikes2003_acl_N"], atol=exp["tolerance_N"])
     c = res["knees"]["sancisi2017"]["compliant"]
     np.testing.assert_allclose(c["default_att"] * 1e3, exp["sancisi2017_att_mm"], atol=exp["tolerance_mm"])
     np.testing.assert_allclose(c["default_acl"], exp["sancisi2017_acl_N"], atol=exp["tolerance_N"])

@@ -133,7 +133,8 @@ def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibr
     lbx = np.concatenate([lo, -np.inf * np.ones(x_all.shape[0] - nx_fixed)])
     ubx = np.concatenate([hi, np.inf * np.ones(x_all.shape[0] - nx_fixed)])
     solver = ca.nlpsol("calibration", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*gs)},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
+                        "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_iter": 15,
                         "ipopt.tol": 1e-8, "show_eval_warnings": False})
     sol = solver(x0=np.concatenate([np.ravel(v) for v in x0s]), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbgs),
                  ubg=np.concatenate(ubgs))

@@ -17,6 +17,14 @@ what this module records (the printed values are pasted into the data files):
   tibial point around the fibular head, chosen as the pair most nearly isometric over 0-90 deg of
   the rigid passive motion with a length of 45-65 mm (the LCL is near isometric to mid flexion);
   k = 2400 N (Lenhart 2015).
+* Posteromedial structure: the pair, from a grid of femoral points (x -30..0, y -5..15, z -30..30 mm)
+  and posterior tibial points (x -30..15, y -30..-22, z -30..30 mm), 20-60 mm long and within 6 %
+  of isometric over 0-90 deg, that leaves the fewest angles at which the other taut fibres and the
+  contacts admit a motion slackening every fibre without closing a contact (a linear-programming
+  force-closure check; ties: the most isometric); k = 1000 N (assumed).  Added only to a knee that
+  the other fibres do not hold (feikes2003; sancisi2017 needs none).  With flat plateaus this
+  is what holds feikes2003 at rest in flexion (its PCL is short and oblique: posteromedial sliding
+  slackens it) -- a role the posteromedial corner and the menisci play in a real knee.
 * Posterior capsule, medial and lateral: posterior femoral condyles (x = -25 mm, y = +3 mm) to the
   posterior tibial plateau (x = -28 mm, y = -22 mm), z = +-22 mm (assumed); k = 1000 N each
   (assumed); slack length = the length at the reference pose (taut only in extension).
@@ -60,6 +68,57 @@ def _lcl(knee, poses):
     return tib[j], fem[i]
 
 
+def _jacobians(fibres, theta, x, theta_ref):
+    from planner.model.compliant import fibre_elements
+    from planner.model.kinematics import ElementModel
+
+    scale = np.array([1.0, 1.0, 0.05, 0.05, 0.05])
+    return ElementModel(fibre_elements(fibres), theta_ref).closure(theta, x)[1][:, 1:] * scale, scale
+
+
+def escape_angles(knee, fibres, poses) -> list[float]:
+    """Angles [deg] at which the taut fibres and the contacts admit a motion that shortens every
+    taut fibre and closes no contact (no force closure at rest): a linear programme per angle."""
+    from scipy.optimize import linprog
+
+    from planner.model.kinematics import ElementModel
+
+    contacts = ElementModel(knee.contacts, knee.reference_flexion)
+    out = []
+    for pose in poses:
+        x = pose.coordinates
+        jf, scale = _jacobians(fibres, pose.flexion, x, knee.reference_flexion)
+        jc = contacts.closure(pose.flexion, x)[1][:, 1:] * scale * -contacts.work_sign[:, None]
+        taut = np.array([np.linalg.norm(f.femur - pose.tibia2femur(f.tibia)) > f.slack_length for f in fibres])
+        a = np.vstack([jf[taut], -jc])
+        b = np.concatenate([-1e-3 * np.ones(int(taut.sum())), np.zeros(len(jc))])
+        if linprog(np.zeros(5), A_ub=a, b_ub=b, bounds=[(-1, 1)] * 5).status == 0:
+            out.append(float(np.degrees(pose.flexion)))
+    return out
+
+
+def _posteromedial(knee, poses, fibres):
+    from anatomy import Fibre
+
+    best = None
+    for fx in (-30, -20, -10, 0):
+        for fy in (-5, 5, 15):
+            for fz in (-30, -15, 0, 15, 30):
+                for tx in (-30, -15, 0, 15):
+                    for ty in (-30, -22):
+                        for tz in (-30, -15, 0, 15, 30):
+                            f, t = np.array([fx, fy, fz]) * MM, np.array([tx, ty, tz]) * MM
+                            lengths = np.array([np.linalg.norm(f - p.tibia2femur(t)) for p in poses])
+                            spread = (lengths.max() - lengths.min()) / lengths.min()
+                            if not 0.02 < lengths[0] < 0.06 or spread > 0.06:
+                                continue
+                            trial = Fibre("pm", "pm", f, t, 1000.0, 0.0, lengths.min() / (1 + TAUT_MARGIN))
+                            key = (len(escape_angles(knee, fibres + (trial,), poses[::2])), spread)
+                            if best is None or key < best[0]:
+                                best = (key, t, f)
+    return best[1], best[2]
+
+
 def construct(knee):
     """[(name, ligament, tibia point, femur point, k, eps_r)] in the computation frame [m]."""
     from planner.model.kinematics import KneeMotion
@@ -78,12 +137,24 @@ def construct(knee):
         ("capsule_medial", "capsule", np.array([-28, -22, -22]) * MM, np.array([-25, 3, -22]) * MM, 1000.0),
         ("capsule_lateral", "capsule", np.array([-28, -22, 22]) * MM, np.array([-25, 3, 22]) * MM, 1000.0),
     ]
-    out = []
-    for name, lig, t, f, k in rows:
-        lengths = np.array([np.linalg.norm(f - p.tibia2femur(t)) for p in poses])
-        eps = 0.0 if lig == "capsule" else (1.0 + TAUT_MARGIN) * float(np.linalg.norm(f - t)) / lengths.min() - 1.0
-        out.append((name, lig, t, f, k, eps))
+    out = [_row(poses, *r) for r in rows]
+    if escape_angles(knee, tuple(_fibre(r) for r in out), poses[::2]):  # only where the others do not hold the knee
+        pm_t, pm_f = _posteromedial(knee, poses, tuple(_fibre(r) for r in out))
+        out.insert(7, _row(poses, "posteromedial", "posteromedial", pm_t, pm_f, 1000.0))
     return out
+
+
+def _row(poses, name, lig, t, f, k):
+    lengths = np.array([np.linalg.norm(f - p.tibia2femur(t)) for p in poses])
+    eps = 0.0 if lig == "capsule" else (1.0 + TAUT_MARGIN) * float(np.linalg.norm(f - t)) / lengths.min() - 1.0
+    return (name, lig, t, f, k, eps)
+
+
+def _fibre(row):
+    from anatomy import Fibre
+
+    name, lig, t, f, k, eps = row
+    return Fibre(name, lig, f, t, k, eps, float(np.linalg.norm(f - t)) / (1 + eps))
 
 
 def toml_text(knee) -> str:

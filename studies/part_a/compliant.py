@@ -96,8 +96,12 @@ def table(results, exp, lax) -> str:
         if failed:
             lines.append("  default compliant knee failed at some angles: " + "; ".join(failed))
         cal = c["calibration"]
-        if isinstance(cal, Exception) or not cal.success or not np.all(np.isfinite(cal.model_att)):
+        if isinstance(cal, Exception) or not cal.success:
             lines.append(f"  calibration failed: {cal if isinstance(cal, Exception) else cal.status}")
+        elif not np.all(np.isfinite(cal.model_att)):
+            bad = [f"{math.degrees(p.flexion):g}" for p, a in zip(cal.points, cal.model_att) if not np.isfinite(a)]
+            lines.append(f"  calibration: IPOPT {cal.status}, but the fitted knee is not held by the forward model at "
+                         f"{', '.join(bad)} deg (its fibres relax until the tibia slides): no calibrated figures")
         else:
             i30 = int(np.argmin(np.abs(c["cut_degs"] - 30.0)))
             d = lax[lax["calibration"]["dataset"]]

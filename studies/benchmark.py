@@ -174,6 +174,9 @@ def main(argv=None) -> int:
         from . import benchmark_compliant
 
         benchmark_compliant.bench(figures, say, quick=args.quick)
+        from . import benchmark_studies
+
+        benchmark_studies.bench(figures, say, quick=args.quick)
         bench_processes(figures, args.quick)
     if args.json:
         print(json.dumps(figures, indent=2))

@@ -59,7 +59,7 @@ def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     from studies.insertion_map import evaluate_unit, run as run_map
     from studies.insertion_map.run import model_data
 
-    res = run_map({"points_per_region": 150, "block": 17, "workers": 2, "out": str(tmp_path)})
+    res = run_map({"points_per_region": 150, "block": 17, "scheduler": "none", "out": str(tmp_path)})
     assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "femoral_map.csv", "maps.png", "tibial_map.csv"]
     assert res["pairs"] == len(res["uv_t"]) * len(res["uv_f"])
     # the continuous optimum is at least as good as every pair of the dense grid
@@ -110,3 +110,23 @@ def test_part_a_compliant_figures_are_pinned(tmp_path):
     assert (c["cal_cut_90"][i30] - c["cal_att_90"][i30]) * 1e3 == pytest.approx(
         exp["sancisi2017_acl_deficient_increase_30deg_90N_mm"], abs=0.05)
     assert "PREDICTED" in res["compliant_table"] and "compliant_vs_experiment.png" in res["files"]
+
+
+def test_insertion_map_on_a_local_dask_cluster_equals_the_serial_run(tmp_path):
+    """A real LocalCluster with two worker processes computes exactly what the serial run does."""
+    from studies.insertion_map import run as run_map
+
+    serial = run_map({"points_per_region": 60, "block": 7, "scheduler": "none"})
+    cluster = run_map({"points_per_region": 60, "block": 7, "scheduler": "local", "workers": 2})
+    np.testing.assert_array_equal(serial["best_t"], cluster["best_t"])
+    np.testing.assert_array_equal(serial["best_f"], cluster["best_f"])
+    assert serial["best_tibial_mm"] == cluster["best_tibial_mm"]
+
+
+def test_unknown_scheduler_address_is_one_line():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "studies.insertion_map", "--points", "20", "--scheduler", "tcp://127.0.0.1:9"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "tcp://127.0.0.1:9" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -2,11 +2,11 @@
 
 The work is cut into independent units -- a block of tibial grid points against every
 femoral grid point -- each a pure function of plain numpy data (:func:`evaluate_unit`), so the
-units can go to local threads (``workers``) or, unchanged, to a cluster: with Dask,
-``client.map(evaluate_unit, [model_data] * n, blocks, [f_all] * n)`` and ``client.gather``
-(Dask is not a dependency; nothing here imports it).
+units run serially, on a local Dask cluster or on an existing one (:mod:`studies.scheduling`),
+unchanged in every case.
 
-    python -m studies.insertion_map [CASE.toml] [--points N] [--workers N] [--out DIR] [--json]
+    python -m studies.insertion_map [CASE.toml] [--points N] [--scheduler local|none|ADDRESS] [--workers N]
+                                    [--out DIR] [--json]
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import argparse
 import json
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from ..common import StudyError, load_config, main as study_main, positive_int
+from ..scheduling import client_for, map_units
 
 HERE = Path(__file__).parent
 
@@ -30,6 +30,11 @@ def model_data(model) -> dict:
     data -- all picklable and small."""
     return {"batch": model.batch, "reference": model.reference, "weights": model.weights,
             "objective": model.problem.objective}
+
+
+def unit(shared: dict, t_block: np.ndarray):
+    """One work unit: a block of tibial points against every femoral point (see :func:`evaluate_unit`)."""
+    return evaluate_unit(shared["data"], t_block, shared["f_all"])
 
 
 def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
@@ -61,6 +66,8 @@ def run(config: dict | None = None, config_file: str | None = None, progress: bo
     cfg = load_config(HERE / "config.toml", config, config_file)
     for key, cap in (("points_per_region", 100_000), ("block", 100_000), ("workers", 256)):
         positive_int(cfg, key, cap)
+    if not isinstance(cfg["scheduler"], str) or not cfg["scheduler"]:
+        raise StudyError(f"config 'scheduler' must be \"local\", \"none\" or a scheduler address (got {cfg['scheduler']!r})")
     if cfg.get("out"):
         report.check_out_dir(cfg["out"], "out")
     case = load_case(cfg["case"] or None)
@@ -72,10 +79,10 @@ def run(config: dict | None = None, config_file: str | None = None, progress: bo
     t_all, f_all = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
     data = model_data(model)
     blocks = [t_all[i:i + int(cfg["block"])] for i in range(0, len(t_all), int(cfg["block"]))]
-    t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=int(cfg["workers"])) as pool:
-        parts = list(_progress(pool.map(lambda b: evaluate_unit(data, b, f_all), blocks), len(blocks), progress))
-    elapsed = time.perf_counter() - t0
+    with client_for(cfg["scheduler"], int(cfg["workers"]) if cfg["scheduler"] == "local" else None) as client:
+        t0 = time.perf_counter()
+        parts = map_units(unit, {"data": data, "f_all": f_all}, blocks, client, progress, "insertion map")
+        elapsed = time.perf_counter() - t0
     best_t = np.concatenate([p[0] for p in parts])
     partner = np.concatenate([p[1] for p in parts])
     best_f = np.min(np.array([p[2] for p in parts]), axis=0)
@@ -118,7 +125,7 @@ def _body(args) -> int:
     import warnings
 
     cfg = {k: v for k, v in (("case", args.case), ("points_per_region", args.points), ("workers", args.workers),
-                             ("out", args.out)) if v is not None}
+                             ("out", args.out), ("scheduler", args.scheduler)) if v is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = run(cfg, args.config, progress=not args.json and sys.stderr.isatty())
@@ -138,7 +145,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m studies.insertion_map", description=__doc__.splitlines()[0])
     parser.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
     parser.add_argument("--points", type=int, default=None, help="grid points per region (default 1000: 1M pairs)")
-    parser.add_argument("--workers", type=int, default=None, help="local threads (default 1)")
+    parser.add_argument("--scheduler", default=None, help="local (a LocalCluster, the default), none (serial), "
+                                                          "or the address of a running Dask scheduler")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster (default 2)")
     parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/insertion_map/config.toml")
     parser.add_argument("--out", default=None, help="folder for the maps (CSV, PNG; replaced whole)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON document")

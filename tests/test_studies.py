@@ -130,3 +130,57 @@ def test_unknown_scheduler_address_is_one_line():
     r = subprocess.run([sys.executable, "-m", "studies.insertion_map", "--points", "20", "--scheduler", "tcp://127.0.0.1:9"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "tcp://127.0.0.1:9" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_sensitivity_cluster_equals_serial_and_zero_sigma_is_the_nominal_plan(tmp_path):
+    from studies.sensitivity import run as run_sens
+
+    serial = run_sens({"samples": 4, "scheduler": "none", "sigma_mm": 1.5})
+    cluster = run_sens({"samples": 4, "scheduler": "local", "workers": 2, "sigma_mm": 1.5, "out": str(tmp_path)})
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert strip(serial["rows"]) == strip(cluster["rows"])  # exactly the same numbers, whoever computed them
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "replanned.png", "samples.csv", "summary.json"]
+    zero = run_sens({"samples": 2, "scheduler": "none", "sigma_mm": 0.0})
+    from planner.app.case import load_case
+    from planner.planning.multistart import solve_plan
+
+    nominal = solve_plan(load_case().problem)
+    for r in zero["rows"]:
+        assert r["ok"] and r["j_nominal"] == pytest.approx(nominal.deviation, rel=1e-9)
+        assert r["j_best"] <= r["j_nominal"] * (1 + 1e-6)  # re-optimising cannot do worse than the plan it could keep
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--sigma-mm", "-1"], "sigma_mm"), (["--samples", "0"], "samples"), (["--out", "/proc/x"], "out /proc/x"),
+    (["--scheduler", "tcp://127.0.0.1:9", "--samples", "1"], "tcp://127.0.0.1:9"),
+])
+def test_sensitivity_bad_input(args, match):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "studies.sensitivity", *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_part_b_reproduces_its_pinned_recommendation(tmp_path):
+    import tomllib
+    from pathlib import Path
+
+    from studies.part_b import run as run_b
+
+    exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_b" / "expected.toml").read_text())
+    res = run_b({"out": str(tmp_path)})
+    s = res["summary"]
+    assert s["native_footprints"]["tibial"]["fits_tunnel"] == exp["fits_tunnel"]["tibial"]
+    assert s["native_footprints"]["femoral"]["fits_tunnel"] == exp["fits_tunnel"]["femoral"]
+    for mode in ("native", "reconstructed"):
+        assert s["recommendation"][mode]["areas"] == exp[mode]["areas"]
+        assert s["recommendation"][mode]["deviation"] == pytest.approx(exp[mode]["deviation"], rel=exp["rel_tolerance"])
+        # the recommendation is the least deviation of the table it comes from
+        assert s["recommendation"][mode]["deviation"] == min(s["deviation"][mode].values())
+    # each plan lies in its own adjacent area, outside the native footprint
+    for (mode, t, f), plan in res["plans"].items():
+        fp = res["knee"].footprints["tibial"]
+        u, v = plan.tibial_uv
+        assert (u / fp.semi_axes[0]) ** 2 + (v / fp.semi_axes[1]) ** 2 >= 1 - 1e-9
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "forces.png", "part_b.json", "part_b.txt"]

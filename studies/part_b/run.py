@@ -1,0 +1,180 @@
+"""Part B: the clinical case study, reconstructed.
+
+The method's Part B plans a patient whose ACL graft "cannot be positioned in its natural
+insertion area ... too small for a surgical procedure", so "adjacent areas are chosen".  The
+text was not available; this study rebuilds that setting and says so:
+
+* the knee: feikes2003 with native footprints of the small-percentile size (mean - 2 SD of the
+  areas in KSSTA 2015;23:3157-62: tibial 71.2 mm^2, femoral 19.8 mm^2; 2:1 ellipses);
+* the fact that they are too small is computed: a tunnel of radius r fits an ellipse of short
+  semi-axis b exactly when r <= b;
+* the adjacent areas: discs tangent to the native footprint -- tibia anterior, posterior, medial,
+  lateral; femur deep, shallow (along Blumensaat's line) and high, low (towards and away from it);
+* every tibial area with every femoral area is planned in every mode (native, reconstructed;
+  the compliant knee's plans are a later issue), and the study prints the deviation per pair of
+  areas, plots the force curves of the best plan per tibial area, and recommends the pair with
+  the least deviation.
+
+    python -m studies.part_b [--config FILE] [--out DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..common import load_config, main as study_main
+
+HERE = Path(__file__).parent
+MM = 1e-3
+
+
+def small_knee(knee, tibial_area, femoral_area):
+    """The knee with its native footprints scaled to the given areas (2:1 ellipses) [m^2]."""
+    fps = {}
+    for key, area in (("tibial", tibial_area), ("femoral", femoral_area)):
+        b = math.sqrt(area / (2 * math.pi))
+        fps[key] = replace(knee.footprints[key], semi_axes=(2 * b, b))
+    return replace(knee, footprints=fps)
+
+
+def areas(knee, which, radius):
+    """Adjacent discs tangent to the native footprint, in its plane: {name: (centre_uv, radius)} [m]."""
+    from planner.app.case import footprint_plane
+
+    fp = knee.footprints[which]
+    plane = footprint_plane(knee, which)
+    a, b = fp.semi_axes
+    if which == "tibial":
+        medial = np.array([0.0, 0.0, -1.0])  # right-knee computation frame: Z lateral
+        sv = 1.0 if plane.e_v @ medial > 0 else -1.0
+        return plane, {"anterior": (np.array([a + radius, 0.0]), radius), "posterior": (np.array([-a - radius, 0.0]), radius),
+                       "medial": (np.array([0.0, sv * (b + radius)]), radius), "lateral": (np.array([0.0, -sv * (b + radius)]), radius)}
+    lm = knee.landmarks
+    sh = 1.0 if plane.e_u @ (lm["blumensaat_shallow_femur"] - lm["blumensaat_deep_femur"]) > 0 else -1.0
+    hi = 1.0 if plane.e_v @ (lm["notch_floor_femur"] - lm["blumensaat_deep_femur"]) < 0 else -1.0
+    return plane, {"deep": (np.array([-sh * (a + radius), 0.0]), radius), "shallow": (np.array([sh * (a + radius), 0.0]), radius),
+                   "high": (np.array([0.0, hi * (b + radius)]), radius), "low": (np.array([0.0, -hi * (b + radius)]), radius)}
+
+
+def _problem(knee, cfg, mode, t_area, f_area, plane_t, plane_f):
+    from planner.app.parsing import parse_flexion
+    from planner.planning.problem import PlanProblem
+    from planner.planning.regions import Ellipse, Region
+
+    rt = Region("tibial region", "tibia", plane_t, Ellipse(t_area[0], [1.0, 0.0], (t_area[1], t_area[1])))
+    rf = Region("femoral region", "femur", plane_f, Ellipse(f_area[0], [1.0, 0.0], (f_area[1], f_area[1])))
+    return PlanProblem(knee=knee, tibial_region=rt, femoral_region=rf, mode=mode,
+                       flexion=tuple(np.radians(parse_flexion(cfg["flexion_deg"], "flexion_deg"))), robust=False,
+                       screening_points=cfg["screening_points"], max_starts=cfg["max_starts"], name="part B")
+
+
+def run(config: dict | None = None, config_file: str | None = None) -> dict:
+    from anatomy import load_knee
+    from planner.app import report
+    from planner.planning.multistart import solve_plan
+
+    cfg = load_config(HERE / "config.toml", config, config_file)
+    if cfg.get("out"):
+        report.check_out_dir(cfg["out"], "out")
+    knee = small_knee(load_knee(cfg["knee"]), cfg["tibial_area_mm2"] * MM ** 2, cfg["femoral_area_mm2"] * MM ** 2)
+    r_tunnel = 0.5 * cfg["tunnel_diameter_mm"] * MM
+    fits = {k: bool(r_tunnel <= knee.footprints[k].semi_axes[1]) for k in ("tibial", "femoral")}
+    plane_t, t_areas = areas(knee, "tibial", cfg["tibial_area_radius_mm"] * MM)
+    plane_f, f_areas = areas(knee, "femoral", cfg["femoral_area_radius_mm"] * MM)
+    plans = {}
+    for mode in cfg["modes"]:
+        for tn, ta in t_areas.items():
+            for fn, fa in f_areas.items():
+                plans[(mode, tn, fn)] = solve_plan(_problem(knee, cfg, mode, ta, fa, plane_t, plane_f))
+    res = {"knee": knee, "fits": fits, "plans": plans, "t_areas": list(t_areas), "f_areas": list(f_areas),
+           "modes": list(cfg["modes"]), "tunnel_radius": r_tunnel}
+    res["summary"] = summary(res)
+    files = {"part_b.json": report.json_text(res["summary"]), "part_b.txt": table(res), "forces.png": plot(res)}
+    if cfg.get("out"):
+        res["written"] = report.write_outputs(cfg["out"], files, "out")
+    return res
+
+
+def summary(res) -> dict:
+    out = {"native_footprints": {k: {"semi_axes_mm": [v * 1e3 for v in res["knee"].footprints[k].semi_axes],
+                                     "fits_tunnel": res["fits"][k]} for k in ("tibial", "femoral")},
+           "tunnel_diameter_mm": 2e3 * res["tunnel_radius"], "deviation": {}, "recommendation": {}}
+    for mode in res["modes"]:
+        devs = {f"{t}/{f}": res["plans"][(mode, t, f)].deviation for t in res["t_areas"] for f in res["f_areas"]}
+        best = min(devs, key=devs.get)
+        p = res["plans"][(mode,) + tuple(best.split("/"))]
+        out["deviation"][mode] = devs
+        out["recommendation"][mode] = {"areas": best, "deviation": devs[best],
+                                       "tibial_insertion_tibia_mm": (p.tibial_insertion_tibia * 1e3).round(3).tolist(),
+                                       "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist()}
+    return out
+
+
+def table(res) -> str:
+    s = res["summary"]
+    lines = [f"Part B (reconstructed setting): {res['knee'].name} with small-percentile native footprints; "
+             f"a {s['tunnel_diameter_mm']:g} mm tunnel " + ", ".join(
+                 f"{'fits' if v['fits_tunnel'] else 'does NOT fit'} the {k} footprint (short semi-axis {v['semi_axes_mm'][1]:.2f} mm)"
+                 for k, v in s["native_footprints"].items())]
+    for mode in res["modes"]:
+        lines += ["", f"deviation J, {mode} mode (rows: tibial area, columns: femoral area)",
+                  "            " + "".join(f"{f:>10}" for f in res["f_areas"])]
+        for t in res["t_areas"]:
+            lines.append(f"{t:>12}" + "".join(f"{s['deviation'][mode][f'{t}/{f}']:10.4g}" for f in res["f_areas"]))
+        r = s["recommendation"][mode]
+        lines.append(f"recommended ({mode}): {r['areas']} (J {r['deviation']:.4g}), tibial {r['tibial_insertion_tibia_mm']} mm, "
+                     f"femoral {r['femoral_insertion_femur_mm']} mm")
+    modes = res["modes"]
+    if len(modes) > 1:
+        same = len({s["recommendation"][m]["areas"] for m in modes}) == 1
+        lines.append(f"the modes {'agree' if same else 'DISAGREE'} on the areas to choose")
+    return "\n".join(lines)
+
+
+def plot(res) -> bytes:
+    from planner.app import report
+
+    plt = report.pyplot()
+    fig, axes = plt.subplots(1, len(res["modes"]), figsize=(6 * len(res["modes"]), 4.5), squeeze=False)
+    for ax, mode in zip(axes[0], res["modes"]):
+        first = None
+        for k, t in enumerate(res["t_areas"]):
+            best = min((res["plans"][(mode, t, f)] for f in res["f_areas"]), key=lambda p: p.deviation)
+            first = first or best
+            ax.plot(np.degrees(best.flexion), best.graft.force, "o-", ms=3, color=f"C{k}", label=f"tibia {t} (J {best.deviation:.3g})")
+        ax.plot(np.degrees(first.flexion), first.reference_force, "k-", lw=2, label="intact ACL")
+        ax.set_xlabel("flexion [deg]")
+        ax.set_ylabel("graft force [N]")
+        ax.set_title(f"{mode} mode: best plan per tibial area")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    return report.figure_png(fig)
+
+
+def _body(args) -> int:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run({"out": args.out} if args.out is not None else {}, args.config)
+    print(json.dumps(res["summary"], indent=2) if args.json else table(res))
+    if res.get("written"):
+        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m studies.part_b", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/part_b/config.toml")
+    parser.add_argument("--out", default=None, help="folder for part_b.json, part_b.txt and forces.png (replaced whole)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON document")
+    if argv is not None:
+        sys.argv[1:] = argv
+    return study_main("python -m studies.part_b", parser, _body)

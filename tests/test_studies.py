@@ -60,7 +60,7 @@ def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     from studies.insertion_map.run import model_data
 
     res = run_map({"points_per_region": 150, "block": 17, "scheduler": "none", "out": str(tmp_path)})
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "femoral_map.csv", "maps.png", "tibial_map.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "insertion_map.csv", "maps.png"]
     assert res["pairs"] == len(res["uv_t"]) * len(res["uv_f"])
     # the continuous optimum is at least as good as every pair of the dense grid
     plan = solve_plan(load_case().problem)

@@ -92,11 +92,10 @@ def run(config: dict | None = None, config_file: str | None = None, progress: bo
            "best_deviation": float(best_t[k]), "best_tibial_mm": (t_all[k] * 1e3).tolist(),
            "best_femoral_mm": (f_all[partner[k]] * 1e3).tolist(),
            "uv_t": uv_t, "uv_f": uv_f, "best_t": best_t, "best_f": best_f}
-    files = {
-        "tibial_map.csv": report.csv_text(["u_mm", "v_mm", "best_deviation", "partner_u_mm", "partner_v_mm"],
-                                          [[*(uv_t[i] * 1e3), best_t[i], *(uv_f[partner[i]] * 1e3)] for i in range(len(uv_t))]),
-        "femoral_map.csv": report.csv_text(["u_mm", "v_mm", "best_deviation"],
-                                           [[*(uv_f[i] * 1e3), best_f[i]] for i in range(len(uv_f))]),
+    rows = [["tibial", *(uv_t[i] * 1e3), best_t[i], *(uv_f[partner[i]] * 1e3)] for i in range(len(uv_t))]
+    rows += [["femoral", *(uv_f[i] * 1e3), best_f[i], "", ""] for i in range(len(uv_f))]
+    files = {  # one tidy table: a row per grid point of either region
+        "insertion_map.csv": report.csv_text(["bone", "u_mm", "v_mm", "best_deviation", "partner_u_mm", "partner_v_mm"], rows),
         "maps.png": _plot(res, rt, rf),
     }
     if cfg.get("out"):

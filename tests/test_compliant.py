@@ -181,3 +181,23 @@ def test_elastic_foundation_contacts(sancisi_ck):
     assert sim.ok.all()
     assert np.all(sim.contact_forces >= 0.0)
     assert sim.att[0, 0] > rigid.att[0, 0] - 1e-4
+
+
+def test_left_knee_compliant_in_its_own_frame(tmp_path, sancisi_ck):
+    """A left knee (the same knee mirrored in its file) gives the same ATT and forces; rotation
+    reads with the opposite sign in the left knee's own frame."""
+    from dataclasses import replace
+
+    from anatomy.writer import knee_toml
+
+    left = replace(sancisi_ck.knee, side="left", mirrored=True)
+    p = tmp_path / "left.toml"
+    p.write_text(knee_toml(left, ["a left knee"]))
+    lk = load_quiet(str(p))
+    assert lk.mirrored and lk.side == "left"
+    a = to_dict(drawer(CompliantKnee(lk), np.radians([0.0, 45.0]), [110.0]))
+    b = to_dict(drawer(sancisi_ck, np.radians([0.0, 45.0]), [110.0]))
+    np.testing.assert_allclose(np.array(a["att_mm"], float), np.array(b["att_mm"], float), atol=1e-8)
+    np.testing.assert_allclose(np.array(a["rotation_deg"], float), -np.array(b["rotation_deg"], float), atol=1e-7)
+    np.testing.assert_allclose(np.array(a["ligament_forces_N"]["ACL"], float), np.array(b["ligament_forces_N"]["ACL"], float),
+                               atol=1e-6)

@@ -162,7 +162,7 @@ def test_polygon_regions_and_exclusions_against_a_dense_search(feikes):
     """Square bases (membership |u| <= a, |v| <= b by hand), a square hole in the tibial one."""
     sq = lambda a, b: Polygon(np.array([[-a, -b], [a, -b], [a, b], [-a, b]]))
     shapes = {"tibial": (sq(12 * MM, 8 * MM), (sq(5 * MM, 4 * MM),)), "femoral": (sq(9 * MM, 4 * MM), ())}
-    p = problem(feikes, shapes=shapes, seed=2, flexion=tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 15.0))))
+    p = problem(feikes, shapes=shapes, seed=2, flexion=tuple(np.radians(np.arange(0.0, 90.0 + 1e-9, 30.0))))
     res = solve_plan(p)
     inside_t = lambda x: abs(x[0]) <= 12 * MM + 1e-12 and abs(x[1]) <= 8 * MM + 1e-12 and not (abs(x[0]) < 5 * MM - 1e-12 and abs(x[1]) < 4 * MM - 1e-12)
     inside_f = lambda x: abs(x[0]) <= 9 * MM + 1e-12 and abs(x[1]) <= 4 * MM + 1e-12

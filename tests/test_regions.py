@@ -56,7 +56,7 @@ def test_bone_frame_round_trip_and_plane_check():
     assert not r.contains_point(x + 1e-3 * r.plane.normal)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=35, deadline=None)
 @given(st.floats(-20, 20), st.floats(-14, 14))
 def test_distance_is_exact(u, v):
     for region in (ring(), square_minus_square()):

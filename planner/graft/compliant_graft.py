@@ -1,0 +1,96 @@
+"""A graft in the compliant knee (the exact path, one insertion pair): a fibre of its own stiffness,
+fixed with a pretension at the fixation flexion, in place of the ACL's bundles.
+
+The graft's slack length is the one that gives the pretension in the unloaded reconstructed knee
+at the fixation angle: a scalar root (scipy's brentq) of graft force minus pretension, each value
+an unloaded equilibrium of the compliant model.  Then at every flexion the unloaded equilibrium and
+the drawer, as for the intact knee: graft force and ATT, next to the intact knee's ACL force and ATT.
+Figures for the defaults (elastic_ligaments.md): most studies tension a graft with about 90 N and
+favour fixation at 30 deg (review, PMC7923495); a 4-strand hamstring construct with button
+fixation is about 171 N/mm (cadaveric construct studies).  This is the reference path on which a
+batched evaluator and the compliant planning mode will rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from anatomy import AclplanError, Fibre, KneeGeometry
+
+from ..model.compliant import CompliantKnee
+from ..model.drawer import drawer
+from ..model.kinematics import KneeMotion
+
+DEFAULT_STIFFNESS = 171e3  # [N/m], 4-strand hamstring construct
+DEFAULT_PRETENSION = 90.0  # [N]
+DEFAULT_FIXATION = math.radians(30.0)
+
+
+class CompliantGraftError(AclplanError):
+    """A graft that cannot be fixed or evaluated in the compliant knee (named)."""
+
+
+@dataclass(frozen=True)
+class CompliantGraftResult:
+    flexion: np.ndarray  # (n,) [rad]
+    graft_force: np.ndarray  # (n,) [N], NaN where the state failed
+    att: np.ndarray  # (n,) [m]
+    intact_acl_force: np.ndarray  # (n,) [N]
+    intact_att: np.ndarray  # (n,) [m]
+    ok: np.ndarray  # (n,) bool
+    status: tuple
+    slack_length: float  # [m]
+    pretension: float  # [N], achieved at fixation
+    fixation: float  # [rad]
+
+
+def _graft_knee(knee, t, f, stiffness, slack):
+    graft = Fibre("graft", "graft", np.asarray(f, float), np.asarray(t, float), stiffness * slack, 0.0, slack)
+    return replace(knee, fibres=tuple(x for x in knee.fibres if x.ligament != "ACL") + (graft,))
+
+
+def _fixation_force(knee, t, f, stiffness, slack, fixation, motion):
+    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion)
+    if not sim.ok[0, 0]:
+        raise CompliantGraftError(f"graft t={np.round(np.asarray(t) * 1e3, 2).tolist()} mm, f={np.round(np.asarray(f) * 1e3, 2).tolist()} mm: "
+                                  f"unloaded knee at fixation failed ({sim.status[0][0]})")
+    return float(sim.rest_fibre_forces[0, -1])
+
+
+def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -> float:
+    """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state."""
+    from scipy.optimize import brentq
+
+    motion = motion or KneeMotion(knee)
+    pose = motion.pose(fixation)
+    length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
+    g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion) - pretension  # noqa: E731
+    hi = length * 1.05  # slack there: no force
+    lo = length * 0.9
+    if g(hi) >= 0 or g(lo) <= 0:
+        raise CompliantGraftError(f"no slack length in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm gives {pretension:g} N at fixation")
+    return brentq(g, lo, hi, xtol=1e-10)
+
+
+def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,
+                    fixation=DEFAULT_FIXATION, load=110.0) -> CompliantGraftResult:
+    """Graft force and ATT over ``flexion`` [rad] for the graft t (tibia frame) - f (femur frame) [m]."""
+    if stiffness <= 0:
+        raise CompliantGraftError(f"graft stiffness must be positive (got {stiffness:g} N/m)")
+    if pretension < 0:
+        raise CompliantGraftError(f"graft pretension must not be negative (got {pretension:g} N)")
+    motion = KneeMotion(knee)
+    try:
+        motion.check_reachable([fixation])
+    except AclplanError as exc:
+        raise CompliantGraftError(f"fixation: {exc}") from None
+    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion)
+    flexion = np.atleast_1d(np.asarray(flexion, float))
+    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion)
+    intact = drawer(CompliantKnee(knee), flexion, [load], motion=motion)
+    return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact.ligament_forces["ACL"][:, 0],
+                                intact.att[:, 0], sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
+                                _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation)

@@ -36,9 +36,22 @@ def positive_int(cfg: dict, key: str, maximum: int | None = None) -> int:
     return v
 
 
-def main(prog: str, parser, body) -> int:
+def parser(study: str, doc: str, out_help: str, case: bool = False):
+    """The options every study takes: [CASE], --config, --out, --json (add the study's own after)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog=f"python -m studies.{study}", description=doc.splitlines()[0])
+    if case:
+        p.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
+    p.add_argument("--config", default=None, help=f"a TOML file overriding keys of studies/{study}/config.toml")
+    p.add_argument("--out", default=None, help=f"folder for {out_help} (replaced whole)")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON document")
+    return p
+
+
+def main(parser, body, argv=None) -> int:
     """Parse the arguments and run ``body(args)`` guarded like the aclplan command."""
     from planner.app.cli import guarded
 
-    args = parser.parse_args(sys.argv[1:] if parser is not None else [])
-    return guarded(body, args, prog=prog)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    return guarded(body, args, prog=parser.prog)

@@ -11,7 +11,6 @@ unchanged in every case.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import StudyError, load_config, main as study_main, positive_int
+from ..common import parser as study_parser, StudyError, load_config, main as study_main, positive_int
 from ..scheduling import client_for, map_units
 
 HERE = Path(__file__).parent
@@ -141,15 +140,9 @@ def _body(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.insertion_map", description=__doc__.splitlines()[0])
-    parser.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
+    parser = study_parser("insertion_map", __doc__, "the maps (CSV, PNG)", case=True)
     parser.add_argument("--points", type=int, default=None, help="grid points per region (default 1000: 1M pairs)")
     parser.add_argument("--scheduler", default=None, help="local (a LocalCluster, the default), none (serial), "
                                                           "or the address of a running Dask scheduler")
     parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster (default 2)")
-    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/insertion_map/config.toml")
-    parser.add_argument("--out", default=None, help="folder for the maps (CSV, PNG; replaced whole)")
-    parser.add_argument("--json", action="store_true", help="print the figures as one JSON document")
-    if argv is not None:
-        sys.argv[1:] = argv
-    return study_main("python -m studies.insertion_map", parser, _body)
+    return study_main(parser, _body, argv)

@@ -6,7 +6,6 @@ against the robotic experiment (Sakane et al. 1997), for both bundled knees.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tomllib
 from pathlib import Path
@@ -20,7 +19,7 @@ from planner.model.kinematics import KneeMotion
 from planner.model.mechanism import DrawerLoad
 from planner.model.simulate import simulate
 
-from ..common import load_config, main as study_main
+from ..common import parser as study_parser, load_config, main as study_main
 
 HERE = Path(__file__).parent
 
@@ -209,10 +208,5 @@ def _body(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.part_a", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/part_a/config.toml")
-    parser.add_argument("--out", default=None, help="folder for the CSV and PNG files (replaced whole)")
-    parser.add_argument("--json", action="store_true", help="print the figures as one JSON document")
-    if argv is not None:
-        sys.argv[1:] = argv
-    return study_main("python -m studies.part_a", parser, _body)
+    parser = study_parser("part_a", __doc__, "the CSV and PNG files")
+    return study_main(parser, _body, argv)

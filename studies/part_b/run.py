@@ -20,7 +20,6 @@ text was not available; this study rebuilds that setting and says so:
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -29,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import load_config, main as study_main
+from ..common import parser as study_parser, load_config, main as study_main
 
 HERE = Path(__file__).parent
 MM = 1e-3
@@ -171,10 +170,5 @@ def _body(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.part_b", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/part_b/config.toml")
-    parser.add_argument("--out", default=None, help="folder for part_b.json, part_b.txt and forces.png (replaced whole)")
-    parser.add_argument("--json", action="store_true", help="print the summary as one JSON document")
-    if argv is not None:
-        sys.argv[1:] = argv
-    return study_main("python -m studies.part_b", parser, _body)
+    parser = study_parser("part_b", __doc__, "part_b.json, part_b.txt and forces.png")
+    return study_main(parser, _body, argv)

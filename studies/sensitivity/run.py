@@ -15,7 +15,6 @@ issue).  The work units are pure functions of plain data, run by :mod:`studies.s
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import StudyError, load_config, main as study_main, positive_int
+from ..common import parser as study_parser, StudyError, load_config, main as study_main, positive_int
 from ..scheduling import client_for, map_units
 
 HERE = Path(__file__).parent
@@ -191,15 +190,9 @@ def _body(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m studies.sensitivity", description=__doc__.splitlines()[0])
-    parser.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
+    parser = study_parser("sensitivity", __doc__, "samples.csv, summary.json and replanned.png", case=True)
     parser.add_argument("--samples", type=int, default=None, help="perturbed knees (default 1000)")
     parser.add_argument("--sigma-mm", type=float, default=None, help="SD of every point, each coordinate [mm] (default 1.5)")
     parser.add_argument("--scheduler", default=None, help="local (default), none, or a Dask scheduler address")
     parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster (default 2)")
-    parser.add_argument("--config", default=None, help="a TOML file overriding keys of studies/sensitivity/config.toml")
-    parser.add_argument("--out", default=None, help="folder for samples.csv, summary.json and replanned.png")
-    parser.add_argument("--json", action="store_true", help="print the summary as one JSON document")
-    if argv is not None:
-        sys.argv[1:] = argv
-    return study_main("python -m studies.sensitivity", parser, _body)
+    return study_main(parser, _body, argv)

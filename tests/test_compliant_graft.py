@@ -37,3 +37,39 @@ def test_bad_graft_fields(knee, kw, match):
     t, f = native_insertions(knee)
     with pytest.raises(CompliantGraftError, match=match):
         compliant_graft(knee, t, f, [0.5], **kw)
+
+
+def test_casadi_function_equals_the_exact_path_and_its_derivatives_the_differences(knee):
+    """The compliant graft as a CasADi Function: equal to the exact path, exact derivatives (implicit
+    function theorem) equal to central finite differences in insertions, pretension, fixation, stiffness."""
+    import casadi as ca
+
+    from planner.graft.compliant_functions import build
+    from planner.graft.compliant_graft import DEFAULT_STIFFNESS, exact_states
+
+    t, f = native_insertions(knee)
+    t, f = t + np.array([1e-3, 0.0, -1e-3]), f + np.array([0.0, 1e-3, 0.0])
+    grid = np.radians([0.0, 30.0, 60.0, 90.0])
+    fn, n = build(knee, grid)
+    guess = exact_states(knee, t, f, grid)
+    z0 = np.concatenate([t, f, [90.0, math.radians(30.0), DEFAULT_STIFFNESS]])
+
+    def call(z):
+        out = fn(tibial_insertion_tibia=z[:3], femoral_insertion_femur=z[3:6], pretension=z[6], fixation=z[7],
+                 stiffness=z[8], guess=guess)
+        return np.concatenate([np.array(out["graft_force"]).ravel(), np.array(out["att"]).ravel()])
+
+    exact = compliant_graft(knee, t, f, grid)
+    np.testing.assert_allclose(call(z0)[:n], exact.graft_force, atol=1e-6)
+    np.testing.assert_allclose(call(z0)[n:], exact.att, atol=1e-9)
+    zs = ca.MX.sym("z", 9)
+    out = fn(zs[:3], zs[3:6], zs[6], zs[7], zs[8], guess)
+    jac = np.array(ca.Function("j", [zs], [ca.jacobian(ca.vertcat(out[0].T, out[1].T), zs)])(z0))
+    steps = [1e-6] * 6 + [1e-4, 1e-6, 1.0]
+    for k, h in enumerate(steps):
+        zp, zm = z0.copy(), z0.copy()
+        zp[k] += h
+        zm[k] -= h
+        fd = (call(zp) - call(zm)) / (2 * h)
+        scale = np.maximum(np.abs(fd), np.array([1.0] * n + [1e-3] * n))
+        np.testing.assert_allclose(jac[:, k] / scale, fd / scale, atol=2e-4)

@@ -94,3 +94,24 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
     return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact.ligament_forces["ACL"][:, 0],
                                 intact.att[:, 0], sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
                                 _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation)
+
+
+def exact_states(knee, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,
+                 fixation=DEFAULT_FIXATION, load=110.0) -> np.ndarray:
+    """The exact path's states packed as the CasADi Function's unknowns (a starting point for its
+    Newton): fixation state q, lambda, slack length, the passive pose at fixation, then per angle the
+    unloaded and loaded q, lambda."""
+    motion = KneeMotion(knee)
+    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion)
+    ck = CompliantKnee(_graft_knee(knee, t, f, stiffness, slack))
+    comp, point = knee.compliance.joint_compression, knee.compliance.load_point_tibia
+    pose_f = motion.pose(fixation)
+    s_fix = ck.solve(fixation, pose_f.coordinates, point=point, compression=comp, comp_direction=pose_f.R[:, 1])
+    out = [s_fix.q, s_fix.contact_forces, [slack], pose_f.coordinates]
+    for theta in np.atleast_1d(flexion):
+        pose = motion.pose(theta)
+        s0 = ck.solve(theta, pose.coordinates, point=point, compression=comp, comp_direction=pose.R[:, 1])
+        s1 = ck.solve(theta, s0.q, force=load, point=point, direction=s0.R[:, 0], compression=comp,
+                      comp_direction=pose.R[:, 1])
+        out += [s0.q, s0.contact_forces, s1.q, s1.contact_forces]
+    return np.concatenate([np.ravel(v) for v in out])

@@ -1,0 +1,105 @@
+"""The compliant graft as a CasADi Function of its insertions, pretension and fixation angle, with
+exact derivatives (the implicit function theorem through one Newton rootfinder).
+
+Unknowns: the fixation state (q, contact forces lambda) and the graft's slack length L0, and at
+every grid angle the unloaded and the loaded state (q, lambda).  Equations: the stationarity of the
+Lagrangian and closed contacts (gap = 0) at every state, and "graft force = pretension" at the
+unloaded fixation state.  The contacts are assumed closed (as at every state of the default knees
+under the drawer); a solution with a negative contact force, a slack graft at fixation or an
+unconverged Newton is not a number: the outputs are then +inf (``ok`` says which).  The guesses come
+from the exact path (:func:`planner.graft.compliant_graft.compliant_graft`), which the tests also
+check the Function against.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..model import fibres as law
+from ..model.compliant import CompliantKnee, parameters
+
+_CACHE: dict = {}
+
+
+def _key(knee, flexion, load, fixed):
+    geom = np.concatenate([np.concatenate([f.femur, f.tibia, [f.stiffness, f.slack_length]]) for f in fixed])
+    return (knee.name, geom.tobytes(), np.asarray(flexion).tobytes(), float(load), knee.compliance)
+
+
+def _state(ca, evaluate, p, q, lam):
+    out = evaluate(q=q, p=p, lam=lam)
+    return out["residual"], out["gap"], out["strain"], out["load_point"], out["R"]
+
+
+def build(knee, flexion, load=110.0):
+    """The Function (tibial_insertion_tibia[3], femoral_insertion_femur[3], pretension, fixation, guess)
+    -> (graft_force[1xn], att[1xn], ok, solution) for this knee (cached on everything baked in)."""
+    import casadi as ca
+
+    from .compliant_graft import _graft_knee
+
+    fixed = tuple(f for f in knee.fibres if f.ligament != "ACL")
+    key = _key(knee, flexion, load, fixed)
+    if key in _CACHE:
+        return _CACHE[key]
+    template = _graft_knee(knee, np.zeros(3), np.array([0.0, 0.03, 0.0]), 1.0, 0.03)
+    ck = CompliantKnee(template)
+    nf, nc, n = len(ck.fibres), len(knee.contacts), len(flexion)
+    t, f, tens, fix = ca.MX.sym("t", 3), ca.MX.sym("f", 3), ca.MX.sym("pretension"), ca.MX.sym("fixation")
+    stiff = ca.MX.sym("stiffness")  # [N/m]
+    comp, point = knee.compliance.joint_compression, np.asarray(knee.compliance.load_point_tibia)
+    x = ca.MX.sym("x", 13 + 14 * n)
+
+    def p_of(theta, force, d, c, l0):
+        base = parameters(template, ck.fibres, 0.0, force=0.0, point=point, compression=comp,
+                          contact_stiffness=knee.compliance.contact_stiffness)
+        ng = len(base) - 1 - 2 * nf - 12
+        g0 = 7 * (nf - 1)  # the graft is the last fibre: (tibia, femur, length) in the geometry
+        geom = ca.vertcat(base[1:1 + g0], t, f, 0.0, base[1 + g0 + 7:1 + ng])
+        l0s = ca.vertcat(base[1 + ng:ng + nf], l0)
+        ks = ca.vertcat(base[1 + ng + nf:ng + 2 * nf], stiff * l0)
+        return ca.vertcat(theta, geom, l0s, ks, force, point, d, comp, c, knee.compliance.contact_stiffness)
+
+    qf, lf, l0, xp = x[0:5], x[5:7], x[7], x[8:13]
+    eqs, forces, atts, lams = [], [], [], [lf]
+    from ..model import elements as el
+    from ..model.backend import casadi_ops
+    from ..model.kinematics import KneeMotion
+    from .functions import functions_for, geometry_vector
+
+    motion = KneeMotion(knee)
+    rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
+    eqs.append(rigid(xp, fix, geometry_vector(knee)))
+    c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
+    r, g, eps, _, _ = _state(ca, ck.evaluate, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf)
+    eqs += [r, g, law.force(eps[-1], stiff * l0, ca.if_else) - tens]
+    for j, theta in enumerate(flexion):
+        c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
+        o = 13 + 14 * j
+        q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 7], x[o + 7:o + 12], x[o + 12:o + 14]
+        r0, g0_, _, xp0, rot0 = _state(ca, ck.evaluate, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s)
+        d = rot0[:, 0]
+        r1, g1, eps1, xp1, _ = _state(ca, ck.evaluate, p_of(theta, load, d, c, l0), q1, l1s)
+        eqs += [r0, g0_, r1, g1]
+        forces.append(law.force(eps1[-1], stiff * l0, ca.if_else))
+        atts.append(ca.dot(d, xp1 - xp0))
+        lams += [l0s, l1s]
+    params = ca.vertcat(t, f, tens, fix, stiff)
+    residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)])
+    rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
+                                                                       "max_iter": 30})
+    guess = ca.MX.sym("guess", 13 + 14 * n)
+    sol = rf(guess, params)
+    outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,
+                                                ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))])
+    force, att, worst, least = outs(sol, params)
+    ok = (worst < 1e-6) * (least >= 0)
+    fn = ca.Function("compliant_graft", [t, f, tens, fix, stiff, guess], [force / ok, att / ok, ok, sol],
+                     ["tibial_insertion_tibia", "femoral_insertion_femur", "pretension", "fixation", "stiffness",
+                      "guess"], ["graft_force", "att", "ok", "states"])
+    _CACHE[key] = (fn, n)
+    return _CACHE[key]
+
+

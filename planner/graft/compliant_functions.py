@@ -13,8 +13,6 @@ check the Function against.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..model import fibres as law
@@ -33,9 +31,50 @@ def _state(ca, evaluate, p, q, lam):
     return out["residual"], out["gap"], out["strain"], out["load_point"], out["R"]
 
 
+def _parameters(ca, template, ck, point, comp, kc, t, f, stiff):
+    """p(theta, force, d, c, l0): the state parameters with the graft (last fibre) symbolic."""
+    nf = len(ck.fibres)
+    base = parameters(template, ck.fibres, 0.0, force=0.0, point=point, compression=comp, contact_stiffness=kc)
+    ng = len(base) - 1 - 2 * nf - 12
+    g0 = 7 * (nf - 1)  # the graft is the last fibre: (tibia, femur, length) in the geometry
+
+    def p_of(theta, force, d, c, l0):
+        geom = ca.vertcat(base[1:1 + g0], t, f, 0.0, base[1 + g0 + 7:1 + ng])
+        return ca.vertcat(theta, geom, ca.vertcat(base[1 + ng:ng + nf], l0), ca.vertcat(base[1 + ng + nf:ng + 2 * nf], stiff * l0),
+                          force, point, d, comp, c, kc)
+    return p_of
+
+
+def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
+    """(equations, graft forces, ATTs, contact forces) of the unknowns x."""
+    from ..model import elements as el
+    from ..model.backend import casadi_ops
+    from ..model.kinematics import KneeMotion
+    from .functions import functions_for, geometry_vector
+
+    qf, lf, l0, xp = x[0:5], x[5:7], x[7], x[8:13]
+    rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
+    c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
+    r, g, eps, _, _ = _state(ca, ck.evaluate, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf)
+    eqs, forces, atts, lams = [rigid(xp, fix, geometry_vector(knee)), r, g,
+                               law.force(eps[-1], stiff * l0, ca.if_else) - tens], [], [], [lf]
+    motion = KneeMotion(knee)
+    for j, theta in enumerate(flexion):
+        c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
+        o = 13 + 14 * j
+        q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 7], x[o + 7:o + 12], x[o + 12:o + 14]
+        r0, g0_, _, xp0, rot0 = _state(ca, ck.evaluate, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s)
+        r1, g1, eps1, xp1, _ = _state(ca, ck.evaluate, p_of(theta, load, rot0[:, 0], c, l0), q1, l1s)
+        eqs += [r0, g0_, r1, g1]
+        forces.append(law.force(eps1[-1], stiff * l0, ca.if_else))
+        atts.append(ca.dot(rot0[:, 0], xp1 - xp0))
+        lams += [l0s, l1s]
+    return eqs, forces, atts, lams
+
+
 def build(knee, flexion, load=110.0):
-    """The Function (tibial_insertion_tibia[3], femoral_insertion_femur[3], pretension, fixation, guess)
-    -> (graft_force[1xn], att[1xn], ok, solution) for this knee (cached on everything baked in)."""
+    """The Function (tibial_insertion_tibia[3], femoral_insertion_femur[3], pretension, fixation, stiffness,
+    guess) -> (graft_force[1xn], att[1xn], ok, states) for this knee (cached on everything baked in)."""
     import casadi as ca
 
     from .compliant_graft import _graft_knee
@@ -46,46 +85,13 @@ def build(knee, flexion, load=110.0):
         return _CACHE[key]
     template = _graft_knee(knee, np.zeros(3), np.array([0.0, 0.03, 0.0]), 1.0, 0.03)
     ck = CompliantKnee(template)
-    nf, nc, n = len(ck.fibres), len(knee.contacts), len(flexion)
-    t, f, tens, fix = ca.MX.sym("t", 3), ca.MX.sym("f", 3), ca.MX.sym("pretension"), ca.MX.sym("fixation")
-    stiff = ca.MX.sym("stiffness")  # [N/m]
-    comp, point = knee.compliance.joint_compression, np.asarray(knee.compliance.load_point_tibia)
+    n = len(flexion)
+    t, f, tens, fix, stiff = (ca.MX.sym(nm, sz) for nm, sz in (("t", 3), ("f", 3), ("pretension", 1), ("fixation", 1),
+                                                                 ("stiffness", 1)))
+    p_of = _parameters(ca, template, ck, np.asarray(knee.compliance.load_point_tibia), knee.compliance.joint_compression,
+                       knee.compliance.contact_stiffness, t, f, stiff)
     x = ca.MX.sym("x", 13 + 14 * n)
-
-    def p_of(theta, force, d, c, l0):
-        base = parameters(template, ck.fibres, 0.0, force=0.0, point=point, compression=comp,
-                          contact_stiffness=knee.compliance.contact_stiffness)
-        ng = len(base) - 1 - 2 * nf - 12
-        g0 = 7 * (nf - 1)  # the graft is the last fibre: (tibia, femur, length) in the geometry
-        geom = ca.vertcat(base[1:1 + g0], t, f, 0.0, base[1 + g0 + 7:1 + ng])
-        l0s = ca.vertcat(base[1 + ng:ng + nf], l0)
-        ks = ca.vertcat(base[1 + ng + nf:ng + 2 * nf], stiff * l0)
-        return ca.vertcat(theta, geom, l0s, ks, force, point, d, comp, c, knee.compliance.contact_stiffness)
-
-    qf, lf, l0, xp = x[0:5], x[5:7], x[7], x[8:13]
-    eqs, forces, atts, lams = [], [], [], [lf]
-    from ..model import elements as el
-    from ..model.backend import casadi_ops
-    from ..model.kinematics import KneeMotion
-    from .functions import functions_for, geometry_vector
-
-    motion = KneeMotion(knee)
-    rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
-    eqs.append(rigid(xp, fix, geometry_vector(knee)))
-    c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
-    r, g, eps, _, _ = _state(ca, ck.evaluate, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf)
-    eqs += [r, g, law.force(eps[-1], stiff * l0, ca.if_else) - tens]
-    for j, theta in enumerate(flexion):
-        c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
-        o = 13 + 14 * j
-        q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 7], x[o + 7:o + 12], x[o + 12:o + 14]
-        r0, g0_, _, xp0, rot0 = _state(ca, ck.evaluate, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s)
-        d = rot0[:, 0]
-        r1, g1, eps1, xp1, _ = _state(ca, ck.evaluate, p_of(theta, load, d, c, l0), q1, l1s)
-        eqs += [r0, g0_, r1, g1]
-        forces.append(law.force(eps1[-1], stiff * l0, ca.if_else))
-        atts.append(ca.dot(d, xp1 - xp0))
-        lams += [l0s, l1s]
+    eqs, forces, atts, lams = _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff)
     params = ca.vertcat(t, f, tens, fix, stiff)
     residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)])
     rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
@@ -101,5 +107,3 @@ def build(knee, flexion, load=110.0):
                       "guess"], ["graft_force", "att", "ok", "states"])
     _CACHE[key] = (fn, n)
     return _CACHE[key]
-
-

@@ -262,3 +262,12 @@ def test_footprint_notes_cited_by_the_knee_files_are_in_the_repository():
     for knee in data.glob("*.toml"):
         for cited in re.findall(r"([\w]+\.md)", knee.read_text()):
             assert (data / cited).exists(), f"{knee.name} cites {cited}"
+
+
+def test_plan_names_the_region_boundaries_it_lies_on():
+    """The demo plan sits on the excluded native footprint's edge (tibia) and the femoral region's
+    outline: both active constraints are named; a plan well inside its regions names none."""
+    d = json.loads(run_cli("plan", "--json").stdout)
+    on = [w for w in d["warnings"] if "lies on the boundary" in w]
+    assert any(w.startswith("tibial insertion lies on the boundary of excluded area") for w in on)
+    assert any(w.startswith("femoral insertion") for w in on)

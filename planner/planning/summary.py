@@ -57,6 +57,24 @@ def flags(curve: GraftCurve, flexion, kinds) -> list[str]:
     return out
 
 
+#: an insertion this close to a region's boundary lies on it (the constraint is active) [m]
+BOUNDARY_TOL = 1e-5
+
+
+def boundary_warnings(prob, uv_t, uv_f) -> list[str]:
+    """Name every region boundary a planned insertion lies on (an active constraint)."""
+    out = []
+    for label, region, uv in (("tibial", prob.tibial_region, uv_t), ("femoral", prob.femoral_region, uv_f)):
+        shapes = [("the allowed region's outline", region.base)] + [
+            (f"excluded area {k + 1} of {len(region.exclusions)}", e) for k, e in enumerate(region.exclusions)]
+        for name, shape in shapes:
+            d = float(np.min(np.linalg.norm(shape.critical_points(uv) - uv, axis=1)))
+            if d < BOUNDARY_TOL:
+                out.append(f"{label} insertion lies on the boundary of {name} (an active constraint: the optimum "
+                           "would go beyond it if that were allowed)")
+    return out
+
+
 def warnings_for(model: PlanModel, curve: GraftCurve, fallback: bool, candidates) -> list[str]:
     prob = model.problem
     kinds = ["ligament" if e.kind == "ligament" else "contact" for e in prob.knee.elements]
@@ -129,4 +147,5 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
                         "tension_only": prob.objective.tension_only}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(knee, t, f),
-        tuple(warnings_for(model, graft, fallback, cands)), dict(times), prob.length_change_limit)
+        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f)), dict(times),
+        prob.length_change_limit)

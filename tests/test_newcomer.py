@@ -271,3 +271,18 @@ def test_plan_names_the_region_boundaries_it_lies_on():
     on = [w for w in d["warnings"] if "lies on the boundary" in w]
     assert any(w.startswith("tibial insertion lies on the boundary of excluded area") for w in on)
     assert any(w.startswith("femoral insertion") for w in on)
+
+
+def test_tunnel_size_against_the_native_footprints(tmp_path):
+    """The demo's femoral footprint (short semi-axis 3.3 mm) cannot take a 9 mm tunnel; the tibial one
+    (4.6 mm) can; a 6 mm tunnel fits both; the field is range-checked."""
+    d = json.loads(run_cli("plan", "--json").stdout)
+    fits = d["tunnel"]["native_footprint"]
+    assert fits["femoral"]["fits"] is False and fits["tibial"]["fits"] is True
+    assert any("does not fit the native femoral footprint" in w for w in d["warnings"])
+    p = tmp_path / "c.toml"
+    p.write_text(DEMO.replace("seed = 0", "seed = 0\ntunnel_diameter_mm = 6.0"))
+    d6 = json.loads(run_cli("plan", str(p), "--json").stdout)
+    assert all(v["fits"] for v in d6["tunnel"]["native_footprint"].values())
+    p.write_text(DEMO.replace("seed = 0", "seed = 0\ntunnel_diameter_mm = 20.0"))
+    one_error(run_cli("plan", str(p)), "tunnel_diameter_mm")

@@ -28,7 +28,7 @@ SCHEMA = "aclplan-case/1"
 MM = 1e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
-       "length_change_warn_mm"}
+       "length_change_warn_mm", "tunnel_diameter_mm"}
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
 MODES = ("native", "reconstructed")
@@ -208,6 +208,7 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
         seed=top.integer("seed", 0, 0, 2 ** 32 - 1), screening_points=scr.integer("points_per_region", 48, 1, 5000),
         max_starts=scr.integer("max_starts", 64, 1, 5000), candidates=_candidates(top, knee, region_t, region_f),
         length_change_limit=top.number("length_change_warn_mm", 1.0, positive=True, scale=MM),
+        tunnel_diameter=top.number("tunnel_diameter_mm", 9.0, minimum=3.0, maximum=15.0, scale=MM),
         name=top.string("name", path.stem), **_placement(top, mode))
     return Case(problem.name, str(path), problem, str(knee_path))
 

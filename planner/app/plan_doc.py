@@ -111,6 +111,8 @@ def to_dict(result) -> dict:
            "solver": _solver(result), "native": curve_doc(result, result.native),
            "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
            "screening": _screening(result.screening), "screening_widened": result.screening.exact_fallback,
+           "tunnel": {"diameter_mm": result.tunnel.get("diameter", 0.0) * 1e3, "native_footprint": result.tunnel.get("native_fits", {}),
+                      "note": "checked against the native footprints; not yet an aperture constraint on the regions"},
            "timings_s": result.timings}
     if result.clinical:
         doc["clinical"] = result.clinical

@@ -65,6 +65,7 @@ class PlanProblem:
     max_starts: int = 64
     candidates: tuple = ()  # Candidate
     length_change_limit: float = 1e-3  # warn when the graft's length changes more than this [m]
+    tunnel_diameter: float = 9e-3  # [m]: checked against the native footprints (not yet an aperture constraint)
     name: str = "plan"
 
 

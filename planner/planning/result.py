@@ -177,3 +177,4 @@ class PlanResult(_Frozen):
     warnings: tuple = ()
     timings: dict = field(default_factory=dict)
     length_change_limit: float = 1e-3  # [m]
+    tunnel: dict = field(default_factory=dict)  # diameter [m] and whether it fits each native footprint

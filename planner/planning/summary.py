@@ -61,6 +61,19 @@ def flags(curve: GraftCurve, flexion, kinds) -> list[str]:
 BOUNDARY_TOL = 1e-5
 
 
+def tunnel_fits(knee, diameter) -> dict:
+    """Whether a tunnel of this diameter fits each native footprint: a disc of radius r fits an
+    ellipse of short semi-axis b exactly when r <= b."""
+    return {k: {"fits": bool(0.5 * diameter <= fp.semi_axes[1]), "short_semi_axis_mm": fp.semi_axes[1] * 1e3}
+            for k, fp in knee.footprints.items()}
+
+
+def tunnel_warnings(prob) -> list[str]:
+    return [f"a {prob.tunnel_diameter * 1e3:g} mm tunnel does not fit the native {k} footprint (its short semi-axis is "
+            f"{v['short_semi_axis_mm']:.2f} mm): the native area is too small" for k, v in
+            tunnel_fits(prob.knee, prob.tunnel_diameter).items() if not v["fits"]]
+
+
 def boundary_warnings(prob, uv_t, uv_f) -> list[str]:
     """Name every region boundary a planned insertion lies on (an active constraint)."""
     out = []
@@ -147,5 +160,6 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
                         "tension_only": prob.objective.tension_only}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(knee, t, f),
-        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f)), dict(times),
-        prob.length_change_limit)
+        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)),
+        dict(times),
+        prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)})

@@ -69,10 +69,13 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -
     length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
     g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion) - pretension  # noqa: E731
     hi = length * 1.05  # slack there: no force
-    lo = length * 0.9
-    if g(hi) >= 0 or g(lo) <= 0:
-        raise CompliantGraftError(f"no slack length in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm gives {pretension:g} N at fixation")
-    return brentq(g, lo, hi, xtol=1e-10)
+    if g(hi) >= 0:
+        raise CompliantGraftError(f"the graft carries force at fixation even {hi * 1e3:.1f} mm long")
+    for shrink in (0.95, 0.9, 0.8, 0.7):  # widen the bracket until the pretension is reached
+        lo = length * shrink
+        if g(lo) > 0:
+            return brentq(g, lo, hi, xtol=1e-10)
+    raise CompliantGraftError(f"no slack length in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm gives {pretension:g} N at fixation")
 
 
 def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,

@@ -11,9 +11,10 @@ text was not available; this study rebuilds that setting and says so:
 * the adjacent areas: discs tangent to the native footprint -- tibia anterior, posterior, medial,
   lateral; femur deep, shallow (along Blumensaat's line) and high, low (towards and away from it);
 * every tibial area with every femoral area is planned in every mode (native, reconstructed;
-  the compliant knee's plans are a later issue), and the study prints the deviation per pair of
-  areas, plots the force curves of the best plan per tibial area, and recommends the pair with
-  the least deviation.
+  plans optimised in the compliant knee are a later issue, but each mode's recommended plan is
+  evaluated in the compliant knee: graft force and ATT against the intact compliant knee), and the
+  study prints the deviation per pair of areas, plots the force curves of the best plan per tibial
+  area, and recommends the pair with the least deviation.
 
     python -m studies.part_b [--config FILE] [--out DIR] [--json]
 """
@@ -112,8 +113,29 @@ def summary(res) -> dict:
         out["deviation"][mode] = devs
         out["recommendation"][mode] = {"areas": best, "deviation": devs[best],
                                        "tibial_insertion_tibia_mm": (p.tibial_insertion_tibia * 1e3).round(3).tolist(),
-                                       "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist()}
+                                       "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist(),
+                                       "in_compliant_knee": in_compliant_knee(res["knee"], p)}
     return out
+
+
+def in_compliant_knee(knee, plan) -> dict:
+    """The plan evaluated in the compliant knee (a graft of the default stiffness and pretension, fixed
+    at 30 deg): graft force and ATT next to the intact compliant knee's ACL force and ATT.  Plans are
+    not optimised in the compliant knee (that mode is a later issue); this says how they perform there."""
+    from anatomy import AclplanError
+    from planner.graft.compliant_graft import compliant_graft
+
+    t, f = knee.from_file_frame(plan.tibial_insertion_tibia), knee.from_file_frame(plan.femoral_insertion_femur)
+    try:
+        r = compliant_graft(knee, t, f, plan.flexion)
+    except AclplanError as exc:
+        return {"ok": False, "message": str(exc).splitlines()[0]}
+    ok = r.ok & np.isfinite(r.intact_att)
+    if not np.any(ok):
+        return {"ok": False, "message": "no angle where both knees are held"}
+    return {"ok": True, "angles": int(ok.sum()),
+            "rms_force_difference_N": float(np.sqrt(np.mean((r.graft_force[ok] - r.intact_acl_force[ok]) ** 2))),
+            "rms_att_difference_mm": float(np.sqrt(np.mean((r.att[ok] - r.intact_att[ok]) ** 2)) * 1e3)}
 
 
 def table(res) -> str:
@@ -130,6 +152,10 @@ def table(res) -> str:
         r = s["recommendation"][mode]
         lines.append(f"recommended ({mode}): {r['areas']} (J {r['deviation']:.4g}), tibial {r['tibial_insertion_tibia_mm']} mm, "
                      f"femoral {r['femoral_insertion_femur_mm']} mm")
+        c = r["in_compliant_knee"]
+        lines.append("  in the compliant knee (graft 171 N/mm, 90 N at 30 deg; not optimised there): " + (
+            f"graft vs intact ACL force RMS {c['rms_force_difference_N']:.1f} N, ATT RMS {c['rms_att_difference_mm']:.2f} mm "
+            f"over {c['angles']} angles" if c["ok"] else f"failed: {c['message']}"))
     modes = res["modes"]
     if len(modes) > 1:
         same = len({s["recommendation"][m]["areas"] for m in modes}) == 1

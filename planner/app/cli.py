@@ -43,8 +43,7 @@ def _emit(args, doc: dict, text: str, files) -> int:
 
     sys.stdout.write(report.json_text(doc) if args.json else text + "\n")
     if files:
-        written = report.write_outputs(args.out, files)
-        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+        report.announce(report.write_outputs(args.out, files))
     return 0
 
 

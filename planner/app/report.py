@@ -126,3 +126,11 @@ def write_outputs(out_dir, files: dict[str, bytes | str], option: str = "--out")
         shutil.rmtree(stage, ignore_errors=True)
         shutil.rmtree(backup, ignore_errors=True)
     return [out_dir / name for name in files]
+
+
+def announce(written) -> None:
+    """Tell on stderr which files were written (nothing when none)."""
+    if written:
+        import sys
+
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)

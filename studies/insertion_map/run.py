@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.app.report import announce
+
 from ..common import parser as study_parser, StudyError, load_config, main as study_main, positive_int
 from ..scheduling import client_for, map_units
 
@@ -134,8 +136,7 @@ def _body(args) -> int:
         print(f"{res['pairs']:,} pairs in {res['seconds']:.2f} s ({res['pairs_per_s']:,.0f} pairs/s); best J "
               f"{res['best_deviation']:.4g} at tibial {np.round(res['best_tibial_mm'], 2).tolist()} mm, "
               f"femoral {np.round(res['best_femoral_mm'], 2).tolist()} mm")
-    if res.get("written"):
-        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    announce(res.get("written"))
     return 0
 
 

@@ -39,9 +39,11 @@ def calibrated(knee, lax):
     data = lax[cal["dataset"]]
     pts = [LaxityPoint(math.radians(d), data["load_N"], np.interp(d, data["flexion_deg"], data["intact_mm"]) * 1e-3)
            for d in cal["flexion_deg"]]
+    from anatomy import AclplanError
+
     try:
         return calibrate(knee, pts)
-    except Exception as exc:  # a knee the compliant model cannot hold: reported, not hidden
+    except AclplanError as exc:  # a knee the compliant model cannot fit: reported, not hidden
         return exc
 
 

@@ -6,7 +6,6 @@ against the robotic experiment (Sakane et al. 1997), for both bundled knees.
 
 from __future__ import annotations
 
-import sys
 import tomllib
 from pathlib import Path
 
@@ -18,6 +17,8 @@ from planner.model.convex import MinimumEnergyStatics
 from planner.model.kinematics import KneeMotion
 from planner.model.mechanism import DrawerLoad
 from planner.model.simulate import simulate
+
+from planner.app.report import announce
 
 from ..common import parser as study_parser, load_config, main as study_main
 
@@ -202,8 +203,7 @@ def _body(args) -> int:
         warnings.simplefilter("ignore")
         res = run({"out": args.out} if args.out is not None else {}, args.config)
     print(json.dumps(summary(res), indent=2) if args.json else res["table"])
-    if res.get("written"):
-        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    announce(res.get("written"))
     return 0
 
 

@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from planner.app.report import announce
 
 from ..common import parser as study_parser, load_config, main as study_main
 
@@ -190,8 +191,7 @@ def _body(args) -> int:
         warnings.simplefilter("ignore")
         res = run({"out": args.out} if args.out is not None else {}, args.config)
     print(json.dumps(res["summary"], indent=2) if args.json else table(res))
-    if res.get("written"):
-        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    announce(res.get("written"))
     return 0
 
 

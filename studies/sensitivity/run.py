@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.app.report import announce
+
 from ..common import parser as study_parser, StudyError, load_config, main as study_main, positive_int
 from ..scheduling import client_for, map_units
 
@@ -184,8 +186,7 @@ def _body(args) -> int:
               + "; femoral " + ", ".join(f"{q} {v:.2f}" for q, v in s["replanned_shift_mm"]["femoral"].items()))
         print("  P(nominal within x N of the re-optimised plan): "
               + ", ".join(f"{x} N: {p:.0%}" for x, p in s["probability_nominal_within_N"].items()))
-    if res.get("written"):
-        print("wrote " + ", ".join(str(p) for p in res["written"]), file=sys.stderr)
+    announce(res.get("written"))
     return 0
 
 

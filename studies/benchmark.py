@@ -174,6 +174,7 @@ def main(argv=None) -> int:
         from . import benchmark_compliant
 
         benchmark_compliant.bench(figures, say, quick=args.quick)
+        benchmark_compliant.bench_graft(figures, say, quick=args.quick)
         from . import benchmark_studies
 
         benchmark_studies.bench(figures, say, quick=args.quick)

@@ -66,3 +66,40 @@ def bench(figures: dict, say=print, quick: bool = False) -> None:
         figures["calibration_five_points_s"] = time.perf_counter() - t0
         say(f"calibration of sancisi2017 to five laxity points (KSSTA 2020, 90 N): {figures['calibration_five_points_s']:.1f} s "
             f"({cal.status}, residuals {np.round((cal.model_att - [p.att for p in points]) * 1e3, 2).tolist()} mm)")
+
+
+def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
+    """The compliant graft over 19 angles: the batched Newton against the exact path (IPOPT per pair
+    and state, brentq on the slack length), on pairs spread around the native insertions."""
+    import warnings
+
+    from anatomy import load_knee
+    from planner.graft.compliant_batch import CompliantBatch
+    from planner.graft.compliant_graft import compliant_graft
+    from planner.graft.exact import native_insertions
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee("sancisi2017")
+    grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
+    t0 = time.perf_counter()
+    batch = CompliantBatch(knee, grid, math.radians(30.0))
+    figures["compliant_graft_setup_s"] = time.perf_counter() - t0
+    t, f = native_insertions(knee)
+    rng = np.random.default_rng(0)
+    n = 500 if quick else 4000
+    tt, ff = t + rng.uniform(-3e-3, 3e-3, (n, 3)), f + rng.uniform(-3e-3, 3e-3, (n, 3))
+    t0 = time.perf_counter()
+    res = batch.solve(tt, ff, 171e3, 90.0)
+    figures["compliant_graft_pairs_per_s"] = n / (time.perf_counter() - t0)
+    n_base = 1 if quick else 3
+    t0 = time.perf_counter()
+    for i in range(n_base):
+        try:
+            compliant_graft(knee, tt[i], ff[i], grid)
+        except Exception:  # noqa: BLE001 -- a failing pair costs its time too
+            pass
+    figures["baseline_compliant_graft_pairs_per_s"] = n_base / (time.perf_counter() - t0)
+    say(f"compliant graft, sancisi2017, 19 angles: {figures['compliant_graft_pairs_per_s']:8,.0f} pairs/s  (batch of {n:,}, "
+        f"{100 * res.ok.mean():.0f} % held; set-up {figures['compliant_graft_setup_s']:.2f} s)   baseline, the exact path "
+        f"(IPOPT per state): {figures['baseline_compliant_graft_pairs_per_s']:.2f} pairs/s")

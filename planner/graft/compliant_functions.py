@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import fibres as law
-from ..model.compliant import CompliantKnee, parameters
+from ..model.compliant import LOAD_SIZE, CompliantKnee, parameters
 
 _CACHE: dict = {}
 
@@ -35,7 +35,7 @@ def _parameters(ca, template, ck, point, comp, kc, t, f, stiff):
     """p(theta, force, d, c, l0): the state parameters with the graft (last fibre) symbolic."""
     nf = len(ck.fibres)
     base = parameters(template, ck.fibres, 0.0, force=0.0, point=point, compression=comp, contact_stiffness=kc)
-    ng = len(base) - 1 - 2 * nf - 12
+    ng = len(base) - 1 - 2 * nf - LOAD_SIZE
     g0 = 7 * (nf - 1)  # the graft is the last fibre: (tibia, femur, length) in the geometry
 
     def p_of(theta, force, d, c, l0):

@@ -3,7 +3,7 @@ fixed with a pretension at the fixation flexion, in place of the ACL's bundles.
 
 The graft's slack length is the one that gives the pretension in the unloaded reconstructed knee
 at the fixation angle: a scalar root (scipy's brentq) of graft force minus pretension, each value
-an unloaded equilibrium of the compliant model.  Then at every flexion the unloaded equilibrium and
+an unloaded equilibrium of the compliant model, bracketed outwards from a closed-form guess.  Then at every flexion the unloaded equilibrium and
 the drawer, as for the intact knee: graft force and ATT, next to the intact knee's ACL force and ATT.
 Figures for the defaults (elastic_ligaments.md): most studies tension a graft with about 90 N and
 favour fixation at 30 deg (review, PMC7923495); a 4-strand hamstring construct with button
@@ -20,6 +20,7 @@ import numpy as np
 
 from anatomy import AclplanError, Fibre, KneeGeometry
 
+from ..model import fibres as law
 from ..model.compliant import CompliantKnee
 from ..model.drawer import drawer
 from ..model.kinematics import KneeMotion
@@ -55,27 +56,58 @@ def _graft_knee(knee, t, f, stiffness, slack):
 def _fixation_force(knee, t, f, stiffness, slack, fixation, motion):
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion)
     if not sim.ok[0, 0]:
-        raise CompliantGraftError(f"graft t={np.round(np.asarray(t) * 1e3, 2).tolist()} mm, f={np.round(np.asarray(f) * 1e3, 2).tolist()} mm: "
-                                  f"unloaded knee at fixation failed ({sim.status[0][0]})")
+        raise CompliantGraftError(f"{_pair_text(t, f)}: unloaded knee at fixation failed ({sim.status[0][0]})")
     return float(sim.rest_fibre_forces[0, -1])
 
 
+def _pair_text(t, f):
+    return (f"graft t={np.round(np.asarray(t) * 1e3, 2).tolist()} mm, "
+            f"f={np.round(np.asarray(f) * 1e3, 2).tolist()} mm")
+
+
+def slack_from_tension(length, tension, stiffness) -> float:
+    """The slack length L0 [m] at which a graft of length L [m] and stiffness S [N/m] (k = S L0)
+    carries the tension T [N]: T = S L0 phi(eps) with L0 = L / (1 + eps), phi the Blankevoort law
+    per unit k; phi(eps) / (1 + eps) increases with eps, so the root is unique (closed forms)."""
+    a = tension / (stiffness * length)  # = phi(eps) / (1 + eps)
+    el = law.EPS_L
+    eps = 2.0 * el * a + math.sqrt(4.0 * el * el * a * a + 4.0 * el * a)  # toe: eps^2 / (4 el) = a (1 + eps)
+    if eps > 2.0 * el:
+        if a >= 1.0:
+            raise CompliantGraftError(f"a pretension of {tension:g} N would stretch a {stiffness * 1e-3:g} N/mm graft "
+                                      "to twice its length")
+        eps = (a + el) / (1.0 - a)  # linear: eps - el = a (1 + eps)
+    return length / (1.0 + eps)
+
+
 def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -> float:
-    """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state."""
+    """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state.
+
+    The first guess is the slack length for the graft's length in the passive pose; the bracket of
+    the root (scipy's brentq) grows from there in steps that double, so that it never reaches far
+    into slack grafts (with which a cruciate-deficient knee may not be held at rest at all)."""
     from scipy.optimize import brentq
 
     motion = motion or KneeMotion(knee)
     pose = motion.pose(fixation)
     length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
+    guess = slack_from_tension(length, pretension, stiffness) if pretension > 0 else length
     g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion) - pretension  # noqa: E731
-    hi = length * 1.05  # slack there: no force
-    if g(hi) >= 0:
-        raise CompliantGraftError(f"the graft carries force at fixation even {hi * 1e3:.1f} mm long")
-    for shrink in (0.95, 0.9, 0.8, 0.7):  # widen the bracket until the pretension is reached
-        lo = length * shrink
-        if g(lo) > 0:
-            return brentq(g, lo, hi, xtol=1e-10)
-    raise CompliantGraftError(f"no slack length in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm gives {pretension:g} N at fixation")
+    g0 = g(guess)
+    if g0 == 0.0:
+        return guess
+    step = 1.0 if g0 > 0 else -1.0  # too much force: lengthen the graft
+    for k in range(12):
+        s = guess * (1.0 + step * min(0.002 * 2 ** k, 0.5))
+        try:
+            gs = g(s)
+        except CompliantGraftError as exc:
+            raise CompliantGraftError(f"no slack length gives {pretension:g} N at fixation: with a slack length of "
+                                      f"{s * 1e3:.2f} mm {str(exc).split(': ', 1)[1]}") from None
+        if np.sign(gs) != np.sign(g0):
+            return brentq(g, min(guess, s), max(guess, s), xtol=1e-10)
+        guess, g0 = s, gs
+    raise CompliantGraftError(f"{_pair_text(t, f)}: no slack length gives {pretension:g} N at fixation")
 
 
 def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,

@@ -19,7 +19,7 @@ import numpy as np
 
 from anatomy import AclplanError, KneeGeometry
 
-from .compliant import CompliantKnee, parameters
+from .compliant import LOAD_SIZE, CompliantKnee, parameters
 from .drawer import drawer
 from .kinematics import KneeMotion
 
@@ -77,7 +77,7 @@ def _point_problem(ca, ck, knee, pt, eps, scale, guess):
     nf, nc = len(fibres), len(knee.contacts)
     l_ref = np.array([f.slack_length * (1 + f.reference_strain) for f in fibres])
     k = np.array([f.stiffness for f in fibres])
-    ng = len(base) - 1 - 2 * nf - 12
+    ng = len(base) - 1 - 2 * nf - LOAD_SIZE
     q0, q1, l0, l1 = ca.MX.sym("q0", 5), ca.MX.sym("q1", 5), ca.MX.sym("lam0", nc), ca.MX.sym("lam1", nc)
     head = ca.vertcat(base[:1 + ng], l_ref / (1 + eps), scale * k)
     load0 = ca.DM(base[1 + ng + 2 * nf:])

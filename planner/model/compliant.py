@@ -36,6 +36,9 @@ from .backend import casadi_ops
 LENGTH_SCALE = 0.05
 #: an equilibrium whose stationarity residual exceeds this is not converged [N or N m]
 RESIDUAL_TOL = 1e-6
+#: entries of the load part of the parameter vector: force, point (3), direction (3), compression,
+#: its direction (3), contact stiffness
+LOAD_SIZE = 12
 
 
 class CompliantError(AclplanError):
@@ -60,7 +63,7 @@ def _potential(ca, topo: Topology):
     n_geom = el.geometry_size(kinds) + 1
     nf, nc = topo.n_fibres, len(topo.contact_kinds)
     q, theta = ca.SX.sym("q", 5), ca.SX.sym("flexion")
-    rest = ca.SX.sym("parameters", n_geom + 2 * nf + 12)
+    rest = ca.SX.sym("parameters", n_geom + 2 * nf + LOAD_SIZE)
     geom = rest[:n_geom]
     l0, k = rest[n_geom:n_geom + nf], rest[n_geom + nf:n_geom + 2 * nf]
     load = rest[n_geom + 2 * nf:]

@@ -60,6 +60,8 @@ class CompliantSimulation:
     rest_offset: np.ndarray  # (n, 2): unloaded state's distance [m] and rotation [rad] from the passive pose
     rest_contact_forces: np.ndarray  # (n, nc) [N]
     rest_fibre_forces: np.ndarray  # (n, nf) [N]
+    rest_q: np.ndarray  # (n, 5): the unloaded states' coordinates (beta, gamma, px, py, pz)
+    q: np.ndarray  # (n, m, 5): the loaded states' coordinates (NaN where not ok)
 
 
 def _ligament_resultants(ck, state: State) -> dict:
@@ -99,13 +101,13 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     n, m, nf, nc = len(flexion), len(loads), len(ck.fibres), len(knee.contacts)
     ligs = tuple(dict.fromkeys(f.ligament for f in ck.fibres))
     arr = {k: np.full((n, m) + s, np.nan) for k, s in (("att", ()), ("rot", ()), ("fib", (nf,)), ("con", (nc,)),
-                                                          ("mz", ()), ("res", ()), ("eig", ()))}
+                                                          ("mz", ()), ("res", ()), ("eig", ()), ("q", (5,)))}
     ligf = {lig: np.full((n, m), np.nan) for lig in ligs}
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
-    rest_off, rest_con, rest_fib = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf))
+    rest_off, rest_con, rest_fib, rest_q = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf)), np.zeros((n, 5))
     for i, (theta, pose) in enumerate(zip(flexion, motion.poses(flexion))):
         s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point)
-        rest_con[i], rest_fib[i] = s0.contact_forces, s0.fibre_forces
+        rest_con[i], rest_fib[i], rest_q[i] = s0.contact_forces, s0.fibre_forces, s0.q
         row, d, q = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q
         for j, load in enumerate(loads):
             if why != "ok":
@@ -122,7 +124,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
             ok[i, j] = True
             arr["att"][i, j] = d @ (s1.load_point - s0.load_point)
             arr["rot"][i, j] = _wrap(s1.q[1] - s0.q[1])
-            arr["fib"][i, j], arr["con"][i, j], arr["mz"][i, j] = s1.fibre_forces, s1.contact_forces, s1.mz
+            arr["fib"][i, j], arr["con"][i, j], arr["mz"][i, j], arr["q"][i, j] = s1.fibre_forces, s1.contact_forces, s1.mz, s1.q
             lift[i, j] = s1.gaps > LIFTOFF_GAP
             for lig, v in _ligament_resultants(ck, s1).items():
                 ligf[lig][i, j] = v
@@ -130,7 +132,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     return CompliantSimulation(knee.name, knee.mirrored, flexion, loads, point, comp, tuple(f.name for f in ck.fibres),
                                tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
-                               arr["res"], arr["eig"], rest_off, rest_con, rest_fib)
+                               arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"])
 
 
 def _nullable(a):

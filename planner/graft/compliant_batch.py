@@ -1,0 +1,207 @@
+"""The compliant graft for many insertion pairs at once: the exact path's equations
+(:mod:`planner.graft.compliant_graft`) solved by one batched Newton over pairs and angles.
+
+Three stages, each a set of independent small systems (:mod:`planner.model.compliant_kkt`):
+
+1. fixation: per pair the unloaded state at the fixation angle and the graft's slack length L0,
+   z = (q, lambda, L0), with "graft force = pretension" as the last equation (L0 = L when the
+   pretension is zero: the graft just taut);
+2. the unloaded state at every grid angle with that graft (z = (q, lambda));
+3. the drawer: the load along the anterior axis of the unloaded pose (a dead load).
+
+Guesses come from the intact compliant knee at the same angles.  The contacts are taken closed
+(as at every state of the bundled knees); a state whose contact force comes out negative (the
+contact would open), which does not converge, is unstable, or is not held at rest (the drawer's
+test) makes its pair fail with that reason -- never a number.  The tests check pairs against the
+exact path (IPOPT with unilateral contacts) to 1e-6 N.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import compliant_kkt as kkt
+from ..model import fibres as law
+from ..model.compliant import CompliantKnee
+from ..model.drawer import HOLD_DISTANCE, HOLD_FORCE, drawer
+from ..model.kinematics import KneeMotion
+from .compliant_graft import CompliantGraftError, slack_from_tension
+
+#: why a pair failed (index = reason code; 0 = ok)
+REASONS = ("ok", "the equilibrium did not converge", "a contact would open (negative contact force)",
+           "an equilibrium is unstable", "the knee is not held at rest", "the slack length is not positive")
+#: a contact force below this is negative (an opening contact) [N]
+LAMBDA_TOL = -1e-9
+CHUNK_PAIRS = 1000
+
+
+def _extras(out):
+    keys = ("hessian", "gap_jacobian", "fibre_forces", "R", "load_point", "extra_length")
+    return {k: out[k] for k in keys if k in out}
+
+
+@dataclass(frozen=True)
+class CompliantBatchResult:
+    graft_force: np.ndarray  # (N, n) [N], NaN where the pair failed
+    att: np.ndarray  # (N, n) [m]
+    slack_length: np.ndarray  # (N,) [m]
+    fixation_length: np.ndarray  # (N,) [m]: the graft's length in the fixation state
+    ok: np.ndarray  # (N,) bool
+    reason: np.ndarray  # (N,) int, index into REASONS
+
+    def reasons(self) -> dict:
+        """{reason: number of pairs} of the failed pairs."""
+        codes, counts = np.unique(self.reason[~self.ok], return_counts=True)
+        return {REASONS[c]: int(k) for c, k in zip(codes, counts)}
+
+
+class CompliantBatch:
+    """Graft force and ATT under the drawer over a flexion grid, for batches of insertion pairs."""
+
+    def __init__(self, knee, flexion, fixation, load=110.0, motion: KneeMotion | None = None):
+        if knee.compliance.contact_stiffness != 0.0:
+            raise CompliantGraftError("the batched compliant graft needs rigid contacts (contact_stiffness_N_per_mm = 0)")
+        self.knee, self.load = knee, float(load)
+        self.flexion = np.atleast_1d(np.asarray(flexion, float))
+        self.motion = motion or KneeMotion(knee)
+        self.fixation = float(fixation)
+        self.fixed = kkt.Fixed.of(knee, tuple(f for f in knee.fibres if f.ligament != "ACL"))
+        self.nc = len(knee.contacts)
+        grid = np.append(self.flexion, self.fixation)
+        self.intact = drawer(CompliantKnee(knee), grid, [self.load], motion=self.motion)
+        if not np.all(self.intact.ok):
+            bad = int(np.flatnonzero(~self.intact.ok[:, 0])[0])
+            raise CompliantGraftError(f"the intact compliant knee fails at {np.degrees(grid[bad]):g} deg "
+                                      f"({self.intact.status[bad][0]}): no reference to plan against")
+        poses = self.motion.poses(grid)
+        self.passive_p = np.array([p.p for p in poses])
+        self.comp_dir = np.array([p.R[:, 1] for p in poses])
+        self.rest_guess = np.hstack([self.intact.rest_q, self.intact.rest_contact_forces])
+        self.load_guess = np.hstack([self.intact.q[:, 0], self.intact.contact_forces[:, 0]])
+        self.intact_force = self.intact.ligament_forces["ACL"][:-1, 0]
+        self.intact_att = self.intact.att[:-1, 0]
+
+    # -- the three stages ------------------------------------------------------------------
+    def _fixation(self, t, f, stiffness, pretension):
+        """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states."""
+        n_pairs, nc = len(t), self.nc
+        theta = np.full(n_pairs, self.fixation)
+        c = np.broadcast_to(self.comp_dir[-1], (n_pairs, 3))
+        taut = pretension > 0
+
+        def evaluate(z, idx):
+            l0 = z[:, 5 + nc]
+            extra = kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0)
+            return kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx], extra)
+
+        def fun(z, idx):
+            out, l0, tt = evaluate(z, idx), z[:, 5 + nc], taut[idx]
+            eps, k = out["extra_length"] / l0 - 1.0, stiffness[idx] * l0
+            fg, dfde = law.force(eps, k), law.stiffness(eps, k)
+            df_dl0 = (fg - dfde * (1.0 + eps)) / l0
+            jac = np.zeros((len(idx), 6 + nc, 6 + nc))
+            jac[:, :5 + nc, :5 + nc] = out["J"]
+            jac[:, :5, 5 + nc] = df_dl0[:, None] * out["extra_grad"]
+            jac[:, 5 + nc, :5] = np.where(tt, dfde / l0, -1.0)[:, None] * out["extra_grad"]
+            jac[:, 5 + nc, 5 + nc] = np.where(tt, df_dl0, 1.0)
+            last = np.where(tt, fg - pretension[idx], l0 - out["extra_length"])
+            return np.hstack([out["r"], last[:, None]]), jac, _extras(out)
+
+        guess = np.broadcast_to(self.rest_guess[-1], (n_pairs, 5 + nc))
+        r = kkt.Rotations.of(theta[:1], guess[:1, :5], self.knee.reference_flexion).r[0]
+        lengths = np.linalg.norm(f - guess[:, 2:5] - t @ r.T, axis=1)
+        l0 = np.array([slack_from_tension(L, T, s) if T > 0 else L for L, T, s in zip(lengths, pretension, stiffness)])
+        return kkt.newton(fun, np.hstack([guess, l0[:, None]]), np.append(kkt.residual_scale(5 + nc, nc), 1.0))
+
+    def _states(self, z0, ang, t, f, l0, kg, load, direction):
+        """(z, converged, final kkt evaluation) of the states at the grid angles ``ang``."""
+        theta, c = self.flexion[ang], self.comp_dir[ang]
+        loads = np.full(len(ang), load)
+
+        def evaluate(z, idx):
+            return kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
+                           kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]))
+
+        def fun(z, idx):
+            out = evaluate(z, idx)
+            return out["r"], out["J"], _extras(out)
+        return kkt.newton(fun, z0, kkt.residual_scale(5 + self.nc, self.nc))
+
+    def _codes(self, z, conv, out, passive_p=None) -> np.ndarray:
+        """Reason codes of the states (0 = ok); with passive_p also the drawer's 'held at rest' test."""
+        lam = z[:, 5:5 + self.nc]
+        code = np.where(conv, 0, 1)
+        code = np.where((code == 0) & np.any(lam < LAMBDA_TOL, axis=1), 2, code)
+        finite = code == 0
+        eig = np.full(len(z), np.inf)
+        if np.any(finite):
+            eig[finite] = kkt.reduced_min_eigenvalues(out["hessian"][finite], out["gap_jacobian"][finite])
+        code = np.where((code == 0) & ~(eig > 0.0), 3, code)
+        if passive_p is not None:
+            loose = (np.linalg.norm(z[:, 2:5] - passive_p, axis=1) > HOLD_DISTANCE) | \
+                (np.max(out["fibre_forces"], axis=1) < HOLD_FORCE)
+            code = np.where((code == 0) & loose, 4, code)
+        return code
+
+    def _march_order(self):
+        """(angle index, parent) in the order the grid is solved: outwards from the fixation angle, each
+        angle from the nearest one already solved (parent -1: the fixation state)."""
+        order, done = np.argsort(np.abs(self.flexion - self.fixation), kind="stable"), []
+        out = []
+        for j in order:
+            near = min(done, key=lambda i: abs(self.flexion[i] - self.flexion[j]), default=None)
+            use = near is not None and abs(self.flexion[near] - self.flexion[j]) < abs(self.fixation - self.flexion[j])
+            out.append((int(j), int(near) if use else -1))
+            done.append(j)
+        return out
+
+    def _angle(self, j, parent, alive, t, f, l0, kg, z_rest, z_load):
+        """Unloaded and loaded states of the ``alive`` pairs at grid angle j, guessed from the parent
+        angle's states (the graft's effect there added to the intact knee's states here)."""
+        nc, k = self.nc, len(alive)
+        ang = np.full(k, j)
+        base, base_intact = z_rest[parent][alive], self.rest_guess[parent]
+        delta = self.load_guess[j] - self.rest_guess[j]
+        if parent >= 0:
+            delta = delta + (z_load[parent][alive] - z_rest[parent][alive]) - (self.load_guess[parent] - self.rest_guess[parent])
+        args = (ang, t[alive], f[alive], l0[alive], kg[alive])
+        z0, c0, o0 = self._states(self.rest_guess[j] + base - base_intact, *args, 0.0, np.zeros((k, 3)))
+        d = o0["R"][:, :, 0]
+        z1, c1, o1 = self._states(z0 + delta, *args, self.load, d)
+        code = self._codes(z0, c0, o0, np.broadcast_to(self.passive_p[j], (k, 3)))
+        code = np.where(code > 0, code, self._codes(z1, c1, o1))
+        att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
+        return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
+
+    def _chunk(self, t, f, stiffness, pretension):
+        n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
+        force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
+        zf, conv, out_f = self._fixation(t, f, stiffness, pretension)
+        l0 = zf[:, nz]
+        code = self._codes(zf, conv, out_f, self.passive_p[-1])
+        code = np.where((code == 0) & ~(l0 > 0), 5, code)
+        z_rest, z_load = np.full((n + 1, n_pairs, nz), np.nan), np.full((n + 1, n_pairs, nz), np.nan)
+        z_rest[-1] = zf[:, :nz]  # index -1: the fixation state
+        for j, parent in self._march_order():
+            alive = np.flatnonzero(code == 0)
+            if not len(alive):
+                break
+            z_rest[j, alive], z_load[j, alive], c, force[alive, j], att[alive, j] = self._angle(
+                j, parent, alive, t, f, l0, stiffness * l0, z_rest, z_load)
+            code[alive] = c
+        ok = code == 0
+        force[~ok], att[~ok] = np.nan, np.nan
+        return force, att, l0, out_f["extra_length"], ok, code
+
+    def solve(self, t, f, stiffness, pretension) -> CompliantBatchResult:
+        """Graft force and ATT of the pairs t (N, 3, tibia frame), f (N, 3, femur frame) [m] for a graft
+        of ``stiffness`` [N/m] fixed with ``pretension`` [N] (scalars or one per pair)."""
+        t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
+        stiffness = np.broadcast_to(np.asarray(stiffness, float), (len(t),))
+        pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
+        parts = [self._chunk(t[i:i + CHUNK_PAIRS], f[i:i + CHUNK_PAIRS], stiffness[i:i + CHUNK_PAIRS],
+                             pretension[i:i + CHUNK_PAIRS]) for i in range(0, len(t), CHUNK_PAIRS)]
+        force, att, l0, lfix, ok, code = (np.concatenate(x) for x in zip(*parts))
+        return CompliantBatchResult(force, att, l0, lfix, ok, code)

@@ -1,0 +1,345 @@
+"""The compliant knee's equilibrium equations for many states at once (numpy): the same model as
+:mod:`planner.model.compliant` (which writes it for CasADi and IPOPT), with the first and second
+derivatives written out by hand, so that thousands of states can share one Newton iteration.
+
+A state is a held flexion theta and the unknowns z = (q, lambda): q = (beta, gamma, px, py, pz),
+lambda the contact forces of closed rigid contacts (gap = 0).  The equations are
+
+    r_q = grad Pi(q) - sum_j lambda_j grad gap_j(q) = 0,      r_lambda = gap(q) = 0,
+
+with Pi the potential of the fibres (Blankevoort law), the dead drawer force F along d at the
+tibial load point P and the joint compression C along c; the Jacobian is the KKT matrix
+[[H - sum lambda_j grad^2 gap_j, -grad gap^T], [grad gap, 0]].  The tests check every term
+against CasADi's automatic derivatives of the same model.
+
+Geometry: a tibial point x(q) = p + R(theta, beta, gamma) t, R = Rz(-(theta - theta_ref)) Rx(beta)
+Ry(gamma); a fibre's length L = |x(t) - f| has gradient u^T dx/dq and Hessian
+(dx^T (I - u u^T) dx) / L + sum_k u_k d^2 x_k (u the unit vector from f to x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import fibres as law
+
+
+def _rx_ry(beta, gamma) -> np.ndarray:
+    """A = Rx(beta) Ry(gamma) and its derivatives A_b, A_g, A_bb, A_bg, A_gg: (M, 6, 3, 3), closed forms."""
+    cb, sb, cg, sg = np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
+    a = np.zeros((len(beta), 6, 3, 3))
+    rows = (  # (row 0, row 1, row 2) of each matrix; None: a zero row
+        ((cg, 0, sg), (sb * sg, cb, -sb * cg), (-cb * sg, sb, cb * cg)),
+        (None, (cb * sg, -sb, -cb * cg), (sb * sg, cb, -sb * cg)),
+        ((-sg, 0, cg), (sb * cg, 0, sb * sg), (-cb * cg, 0, -cb * sg)),
+        (None, (-sb * sg, -cb, sb * cg), (cb * sg, -sb, -cb * cg)),
+        (None, (cb * cg, 0, cb * sg), (sb * cg, 0, sb * sg)),
+        ((-cg, 0, -sg), (-sb * sg, 0, sb * cg), (cb * sg, 0, -cb * cg)),
+    )
+    for k, mat in enumerate(rows):
+        for i, row in enumerate(mat):
+            for j, v in enumerate(row or ()):
+                if isinstance(v, np.ndarray):  # 0: stays zero
+                    a[:, k, i, j] = v
+    return a
+
+
+class Rotations:
+    """R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma) and its first and second derivatives in
+    (beta, gamma), stacked: ``mats`` (M, 6, 3, 3) = (R, R_b, R_g, R_bb, R_bg, R_gg)."""
+
+    def __init__(self, mats):
+        self.mats = mats
+        self.r, self.b, self.g, self.bb, self.bg, self.gg = (mats[:, k] for k in range(6))
+
+    @classmethod
+    def of(cls, theta, q, theta_ref):
+        ang = -(np.asarray(theta, float) - theta_ref)
+        c, s = np.cos(ang)[:, None, None], np.sin(ang)[:, None, None]
+        a = _rx_ry(q[:, 0], q[:, 1])
+        mats = np.empty_like(a)
+        mats[:, :, 0] = c * a[:, :, 0] - s * a[:, :, 1]  # Rz on the left mixes rows 0 and 1
+        mats[:, :, 1] = s * a[:, :, 0] + c * a[:, :, 1]
+        mats[:, :, 2] = a[:, :, 2]
+        return cls(mats)
+
+    def apply(self, v):
+        """(R v, R_b v, R_g v, R_bb v, R_bg v, R_gg v) for v (3,) or (M, 3)."""
+        if np.ndim(v) == 1:  # one gemm (a broadcast matmul of small matrices is several times slower)
+            out = (self.mats.reshape(-1, 3) @ np.asarray(v, float)).reshape(len(self.mats), 6, 3)
+        else:
+            out = np.einsum("mkij,mj->mki", self.mats, v)
+        return [out[:, k] for k in range(6)]
+
+
+def _angle_block(hess, w, rv):
+    """Add the second derivatives of w . x (w (M, 3)) to the (beta, gamma) block of hess."""
+    hess[:, 0, 0] += np.einsum("mi,mi->m", w, rv[3])
+    hess[:, 1, 1] += np.einsum("mi,mi->m", w, rv[5])
+    cross = np.einsum("mi,mi->m", w, rv[4])
+    hess[:, 0, 1] += cross
+    hess[:, 1, 0] += cross
+
+
+def plane_gap(rot: Rotations, p, centre, point, normal, radius):
+    """(gap, grad, hess) of a femoral sphere on a tibial plane: gap = (R n) . (c - p) - n . point - r."""
+    rn = rot.apply(normal)
+    w = centre - p
+    gap = np.einsum("mi,mi->m", rn[0], w) - float(normal @ point) - radius
+    grad = np.concatenate([np.einsum("mi,mi->m", rn[1], w)[:, None], np.einsum("mi,mi->m", rn[2], w)[:, None], -rn[0]],
+                          axis=1)
+    hess = np.zeros((len(gap), 5, 5))
+    _angle_block(hess, w, rn)
+    hess[:, 0, 2:5] = hess[:, 2:5, 0] = -rn[1]
+    hess[:, 1, 2:5] = hess[:, 2:5, 1] = -rn[2]
+    return gap, grad, hess
+
+
+@dataclass(frozen=True)
+class Fixed:
+    """The parts of the knee that every state shares: fibres (nf), contacts, load point, compression."""
+
+    femur: np.ndarray  # (nf, 3)
+    tibia: np.ndarray  # (nf, 3)
+    slack: np.ndarray  # (nf,)
+    k: np.ndarray  # (nf,) [N per unit strain]
+    contacts: tuple  # the knee's contact elements (sphere_on_plane / sphere_on_sphere)
+    load_point: np.ndarray  # tibia frame
+    compression: float
+    theta_ref: float
+
+    @classmethod
+    def of(cls, knee, fibres):
+        return cls(np.array([f.femur for f in fibres]).reshape(-1, 3), np.array([f.tibia for f in fibres]).reshape(-1, 3),
+                   np.array([f.slack_length for f in fibres]), np.array([f.stiffness for f in fibres]), tuple(knee.contacts),
+                   np.asarray(knee.compliance.load_point_tibia, float), knee.compliance.joint_compression,
+                   knee.reference_flexion)
+
+
+@dataclass
+class Extra:
+    """One more fibre per state (the graft): femoral and tibial points (M, 3), slack (M,), k (M,)."""
+
+    femur: np.ndarray
+    tibia: np.ndarray
+    slack: np.ndarray
+    k: np.ndarray
+
+
+def _links(fixed: Fixed, extra):
+    """Femoral and tibial points of every distance element: fibres, then the extra fibre, then the
+    concave-sphere contacts (a contact of that kind is a link whose 'force' is its multiplier)."""
+    spheres = [c for c in fixed.contacts if c.kind == "sphere_on_sphere"]
+    fem = [fixed.femur] + [np.array([c.sphere_centre_femur for c in spheres]).reshape(-1, 3)]
+    tib = [fixed.tibia] + [np.array([c.tibial_centre_tibia for c in spheres]).reshape(-1, 3)]
+    return np.concatenate(fem), np.concatenate(tib), spheres
+
+
+def _stacked_points(rot: Rotations, tib_fixed, extra):
+    """(M, 6, 3, F): R t and its derivatives for every tibial point (the extra one first when given)."""
+    mats = rot.mats
+    m = len(mats)
+    out = (mats.reshape(-1, 3) @ tib_fixed.T).reshape(m, 6, 3, len(tib_fixed))  # one gemm: (M, 6, 3, F)
+    if extra is not None:
+        out = np.concatenate([np.einsum("mkij,mj->mki", mats, extra.tibia)[..., None], out], axis=3)
+    return out
+
+
+def _distance_terms(rv, p, fem, force, stiff_of):
+    """Gradient (M, 5) and Hessian (M, 5, 5) of sum_i U_i(L_i) for F distance elements whose dU/dL is
+    force(L) and d2U/dL2 stiff_of(L); rv (M, 6, 3, F), fem (M, 3, F).  Returns (grad, hess, L, dL/dq).
+    (Contractions by einsum: summing over a short middle axis is several times slower in numpy.)"""
+    d = p[:, :, None] + rv[:, 0] - fem
+    length = np.sqrt(np.einsum("mkf,mkf->mf", d, d))  # (M, F)
+    u = d / length[:, None, :]
+    a, b = rv[:, 1], rv[:, 2]
+    g = np.concatenate([np.einsum("mkf,mkf->mf", u, a)[:, None], np.einsum("mkf,mkf->mf", u, b)[:, None], u], axis=1)
+    f, s = force(length), stiff_of(length)
+    w = f / length
+    hess = (g * (s - w)[:, None, :]) @ np.swapaxes(g, 1, 2)  # (M, 5, 5)
+    wa, wb, fu = a * w[:, None, :], b * w[:, None, :], u * f[:, None, :]
+    hess[:, 0, 0] += np.einsum("mkf,mkf->m", wa, a) + np.einsum("mkf,mkf->m", fu, rv[:, 3])
+    hess[:, 1, 1] += np.einsum("mkf,mkf->m", wb, b) + np.einsum("mkf,mkf->m", fu, rv[:, 5])
+    cross = np.einsum("mkf,mkf->m", wa, b) + np.einsum("mkf,mkf->m", fu, rv[:, 4])
+    hess[:, 0, 1] += cross
+    hess[:, 1, 0] += cross
+    sa, sb = wa.sum(axis=2), wb.sum(axis=2)
+    hess[:, 0, 2:5] += sa
+    hess[:, 2:5, 0] += sa
+    hess[:, 1, 2:5] += sb
+    hess[:, 2:5, 1] += sb
+    hess[:, 2:5, 2:5] += w.sum(axis=1)[:, None, None] * np.eye(3)
+    return np.einsum("mif,mf->mi", g, f), hess, length, g
+
+
+def _plane_contacts(fixed: Fixed, rot, p, lam, grad, hess):
+    """Add -lambda_j (grad, hess) of every plane contact; return {contact index: (gap, grad)}."""
+    out = {}
+    for j, c in enumerate(fixed.contacts):
+        if c.kind == "sphere_on_plane":
+            gap, g, h = plane_gap(rot, p, c.sphere_centre_femur, c.plane_point_tibia, c.plane_normal_tibia, c.radius)
+            grad -= lam[:, j:j + 1] * g
+            hess -= lam[:, j, None, None] * h
+            out[j] = (gap, g)
+    return out
+
+
+def _laws(fixed: Fixed, extra, lam, m):
+    """(force(L), dforce/dL(L)) of the stacked distance elements: the extra fibre first, the knee's
+    fibres, then the concave-sphere contacts, whose 'force' on the distance is their multiplier."""
+    slack, k = fixed.slack[None, :], fixed.k[None, :]
+    if extra is not None:
+        slack = np.concatenate([extra.slack[:, None], np.broadcast_to(slack, (m, slack.shape[1]))], axis=1)
+        k = np.concatenate([extra.k[:, None], np.broadcast_to(k, (m, k.shape[1]))], axis=1)
+    nfib = slack.shape[1]
+    lam_s = lam[:, [j for j, c in enumerate(fixed.contacts) if c.kind == "sphere_on_sphere"]]
+
+    def force(length):
+        return np.concatenate([law.force(length[:, :nfib] / slack - 1.0, k), lam_s], axis=1)
+
+    def stiff(length):
+        return np.concatenate([law.stiffness(length[:, :nfib] / slack - 1.0, k) / slack, 0.0 * lam_s], axis=1)
+    return force, stiff, slack
+
+
+def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Extra | None = None) -> dict:
+    """Residual r (M, 5 + nc) and KKT Jacobian J (M, 5 + nc, 5 + nc) of M states under the drawer
+    force ``load`` (M,) along ``direction`` (M, 3), and what they are made of: the Lagrangian's
+    Hessian in q, the gaps and their gradients, the load point and R, the fibre strains (the extra
+    fibre first) and the extra fibre's length and gradient."""
+    m, nc = len(q), len(fixed.contacts)
+    rot = Rotations.of(theta, q, fixed.theta_ref)
+    p = q[:, 2:5]
+    spheres = [j for j, c in enumerate(fixed.contacts) if c.kind == "sphere_on_sphere"]
+    fem = np.concatenate([fixed.femur] + [np.array([fixed.contacts[j].sphere_centre_femur for j in spheres]).reshape(-1, 3)])
+    tib = np.concatenate([fixed.tibia] + [np.array([fixed.contacts[j].tibial_centre_tibia for j in spheres]).reshape(-1, 3)])
+    rv = _stacked_points(rot, tib, extra)
+    fem = np.broadcast_to(fem.T[None], (m, 3, len(fem)))
+    if extra is not None:
+        fem = np.concatenate([extra.femur[:, :, None], fem], axis=2)
+    force, stiff, slack = _laws(fixed, extra, lam, m)
+    grad, hess, length, g = _distance_terms(rv, p, fem, force, stiff)
+    planes = _plane_contacts(fixed, rot, p, lam, grad, hess)
+    rp = rot.apply(fixed.load_point)
+    fd = np.asarray(load, float).reshape(-1, 1) * direction
+    grad[:, 0] -= np.einsum("mi,mi->m", fd, rp[1])
+    grad[:, 1] -= np.einsum("mi,mi->m", fd, rp[2])
+    grad[:, 2:5] -= fd + fixed.compression * comp_direction
+    _angle_block(hess, -fd, rp)
+    nfib = slack.shape[1]
+    gap, jac_g = np.zeros((m, nc)), np.zeros((m, nc, 5))
+    for j in range(nc):
+        if j in planes:
+            gap[:, j], jac_g[:, j] = planes[j]
+        else:
+            i = nfib + spheres.index(j)
+            gap[:, j], jac_g[:, j] = fixed.contacts[j].centre_distance - length[:, i], -g[:, :, i]
+    big = np.zeros((m, 5 + nc, 5 + nc))
+    big[:, :5, :5] = hess
+    big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
+    big[:, 5:, :5] = jac_g
+    out = dict(r=np.concatenate([grad, gap], axis=1), J=big, hessian=hess, gap=gap, gap_jacobian=jac_g,
+               load_point=p + rp[0], R=rot.r, strain=length[:, :nfib] / slack - 1.0,
+               fibre_forces=force(length)[:, :nfib])
+    if extra is not None:
+        out["extra_length"], out["extra_grad"] = length[:, 0], g[:, :, 0]
+    return out
+
+
+#: residual scales: moments [N m] over LENGTH (the compliant model's 50 mm) weigh like forces [N];
+#: a gap [m] times GAP_STIFFNESS [N/m] is a force
+GAP_STIFFNESS = 1e5
+#: a batched state has converged when every scaled residual is below this [N] (a force error of about
+#: 1e-7 N / 1e5 N/m = 1e-12 m of displacement)
+NEWTON_TOL = 1e-7
+NEWTON_MAX_ITER = 40
+LINE_SEARCH_STEPS = 12
+
+
+def residual_scale(nz: int, nc: int) -> np.ndarray:
+    """Weights that make every residual of z = (q, lambda, extra...) a force [N]."""
+    from .compliant import LENGTH_SCALE
+
+    s = np.ones(nz)
+    s[:2] = 1.0 / LENGTH_SCALE
+    s[5:5 + nc] = GAP_STIFFNESS
+    return s
+
+
+def _solve_steps(jac, r):
+    """Newton steps (k, nz); NaN rows where the Jacobian is singular."""
+    try:
+        return np.linalg.solve(jac, -r[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full(r.shape, np.nan)
+        for i in range(len(r)):
+            try:
+                out[i] = np.linalg.solve(jac[i], -r[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def _merit(r, scale):
+    m = np.sum((r * scale) ** 2, axis=1)
+    return np.where(np.isfinite(m), m, np.inf)
+
+
+def _keep(store, idx, extras, take):
+    for key, val in extras.items():
+        if key not in store:
+            store[key] = np.full((store["size"],) + val.shape[1:], np.nan)
+        store[key][idx] = val[take]
+
+
+def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
+    """Damped Newton on many independent systems: fun(z (k, nz), idx (k,)) -> (r (k, nz), J (k, nz, nz),
+    extras: dict of (k, ...) arrays) for the states idx.  Backtracking on the scaled residual norm.
+    Returns (z, converged (M,), the extras at the returned z)."""
+    z = np.array(z0, dtype=float)
+    done = np.zeros(len(z), bool)
+    active = np.arange(len(z))
+    r, jac, extras = fun(z, active)
+    store = {"size": len(z)}
+    _keep(store, active, extras, slice(None))
+    for _ in range(max_iter):
+        conv = np.all(np.abs(r * scale) < tol, axis=1)
+        done[active[conv]] = True
+        active, r, jac = active[~conv], r[~conv], jac[~conv]
+        if not len(active):
+            break
+        dz = _solve_steps(jac, r)
+        alive = np.all(np.isfinite(dz), axis=1)
+        active, r, jac, dz = active[alive], r[alive], jac[alive], dz[alive]
+        m0, pending = _merit(r, scale), np.arange(len(active))
+        for k in range(LINE_SEARCH_STEPS):  # halve the step until the scaled residual drops
+            alpha = 0.5 ** k
+            trial = z[active[pending]] + alpha * dz[pending]
+            rt, jt, ext = fun(trial, active[pending])
+            take = _merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[pending]
+            if k == LINE_SEARCH_STEPS - 1:
+                take[:] = True  # the smallest step is taken anyway: the next iteration may recover
+            z[active[pending[take]]], r[pending[take]], jac[pending[take]] = trial[take], rt[take], jt[take]
+            _keep(store, active[pending[take]], ext, take)
+            pending = pending[~take]
+            if not len(pending):
+                break
+    del store["size"]
+    return z, done, store
+
+
+def reduced_min_eigenvalues(hessian, gap_jacobian) -> np.ndarray:
+    """The smallest eigenvalue of the Lagrangian's Hessian on the tangent space of the (closed)
+    contacts, coordinates scaled as :func:`planner.model.compliant._reduced_min_eigenvalue` scales them."""
+    from .compliant import LENGTH_SCALE
+
+    s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    h = hessian * s[None, :, None] * s[None, None, :]
+    nc = gap_jacobian.shape[1]
+    if nc == 0:
+        return np.linalg.eigvalsh(h)[:, 0]
+    _, _, vt = np.linalg.svd(gap_jacobian * s[None, None, :])
+    z = np.swapaxes(vt[:, nc:, :], 1, 2)  # (M, 5, 5 - nc)
+    return np.linalg.eigvalsh(np.swapaxes(z, 1, 2) @ h @ z)[:, 0]

@@ -1,0 +1,125 @@
+"""The batched compliant graft: its hand-written derivatives against CasADi's automatic ones and
+against finite differences, and its results against the exact path (IPOPT, unilateral contacts)."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import load_quiet
+from planner.graft.compliant_batch import REASONS, CompliantBatch
+from planner.graft.compliant_graft import _graft_knee, compliant_graft, slack_from_tension
+from planner.graft.exact import native_insertions
+from planner.model import compliant_kkt as kkt
+from planner.model import fibres as law
+from planner.model.compliant import CompliantKnee, parameters
+
+
+def _random_states(rng, m):
+    q = rng.normal(0.0, 0.08, (m, 5))
+    q[:, 2:] *= 0.05
+    return (rng.uniform(-0.2, 1.6, m), q, rng.uniform(0.0, 150.0, (m, 2)), rng.uniform(0.0, 150.0, m),
+            rng.normal(size=(m, 3)), rng.normal(size=(m, 3)))
+
+
+@pytest.mark.parametrize("name", ["feikes2003", "sancisi2017"])
+def test_kkt_terms_equal_casadi_automatic_derivatives(name):
+    """Residual, Hessian of the Lagrangian, gaps, their Jacobian and strains of random states (a
+    reference flexion that is not zero, a graft as the extra fibre) equal the CasADi model's."""
+    knee = replace(load_quiet(name), reference_flexion=0.2)
+    gk = _graft_knee(knee, np.array([1e-3, -0.015, 2e-3]), np.array([-0.027, 0.012, 4e-3]), 171e3, 0.035)
+    ck = CompliantKnee(gk)
+    graft = ck.fibres[-1]
+    rng = np.random.default_rng(7)
+    theta, q, lam, load, d, c = _random_states(rng, 6)
+    m = len(q)
+    extra = kkt.Extra(np.tile(graft.femur, (m, 1)), np.tile(graft.tibia, (m, 1)), np.full(m, graft.slack_length),
+                      np.full(m, graft.stiffness))
+    out = kkt.kkt(kkt.Fixed.of(gk, ck.fibres[:-1]), theta, q, lam, load, d, c, extra)
+    for i in range(m):
+        p = parameters(gk, ck.fibres, theta[i], force=load[i], point=gk.compliance.load_point_tibia, direction=d[i],
+                       compression=gk.compliance.joint_compression, comp_direction=c[i])
+        ref = ck.evaluate(q=q[i], p=p, lam=lam[i])
+        hess = np.array(ref["hessian"])
+        assert np.allclose(out["r"][i, :5], np.array(ref["residual"]).ravel(), rtol=1e-12, atol=1e-9)
+        assert np.allclose(out["hessian"][i], hess, rtol=1e-12, atol=1e-12 * np.abs(hess).max())
+        assert np.allclose(out["gap"][i], np.array(ref["gap"]).ravel(), atol=1e-15)
+        assert np.allclose(out["gap_jacobian"][i], np.array(ref["gap_jacobian"]), atol=1e-14)
+        assert np.allclose(np.roll(out["strain"][i], -1), np.array(ref["strain"]).ravel(), atol=1e-14)  # graft first
+        assert np.allclose(out["load_point"][i], np.array(ref["load_point"]).ravel(), atol=1e-15)
+
+
+def test_kkt_jacobian_equals_central_differences_of_the_residual():
+    knee = load_quiet("sancisi2017")
+    fixed = kkt.Fixed.of(knee, tuple(f for f in knee.fibres if f.ligament != "ACL"))
+    rng = np.random.default_rng(3)
+    theta, q, lam, load, d, c = _random_states(rng, 3)
+    z = np.hstack([q, lam])
+    jac = kkt.kkt(fixed, theta, q, lam, load, d, c)["J"]
+    h = 1e-7
+    for k in range(7):
+        zp, zm = z.copy(), z.copy()
+        zp[:, k] += h
+        zm[:, k] -= h
+        fd = (kkt.kkt(fixed, theta, zp[:, :5], zp[:, 5:], load, d, c)["r"]
+              - kkt.kkt(fixed, theta, zm[:, :5], zm[:, 5:], load, d, c)["r"]) / (2 * h)
+        assert np.allclose(jac[:, :, k], fd, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("tension", [0.5, 20.0, 90.0, 400.0])
+def test_slack_from_tension_inverts_the_force_law(tension):
+    length, stiffness = 0.035, 171e3
+    l0 = slack_from_tension(length, tension, stiffness)
+    assert law.force(length / l0 - 1.0, stiffness * l0) == pytest.approx(tension, rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def sancisi():
+    knee = load_quiet("sancisi2017")
+    grid = np.radians([0.0, 45.0, 90.0])
+    return knee, grid, CompliantBatch(knee, grid, math.radians(30.0))
+
+
+def test_batch_equals_the_exact_path(sancisi):
+    """Graft force, ATT and slack length of the batch equal the exact path's (IPOPT with unilateral
+    contacts, brentq on the slack length) to the exact path's own tolerance."""
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    t2, f2 = t + np.array([1.5e-3, 0.0, -1e-3]), f + np.array([0.0, 1e-3, 1e-3])
+    res = batch.solve(np.array([t, t2]), np.array([f, f2]), 171e3, 90.0)
+    assert res.ok.all(), res.reasons()
+    for i, (ti, fi) in enumerate(((t, f), (t2, f2))):
+        ex = compliant_graft(knee, ti, fi, grid)
+        assert ex.ok.all()
+        assert np.allclose(res.graft_force[i], ex.graft_force, atol=1e-5)
+        assert np.allclose(res.att[i], ex.att, atol=1e-9)
+        assert res.slack_length[i] == pytest.approx(ex.slack_length, abs=1e-10)
+    assert np.allclose(batch.intact_force, ex.intact_acl_force) and np.allclose(batch.intact_att, ex.intact_att)
+
+
+def test_batch_pretension_and_stiffness_per_pair(sancisi):
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    res = batch.solve(np.array([t, t, t]), np.array([f, f, f]), [171e3, 171e3, 300e3], [30.0, 90.0, 90.0])
+    assert res.ok.all()
+    assert np.all(res.att[0] > res.att[1]) and np.all(res.att[1] > res.att[2])  # tighter, stiffer: less laxity
+    assert np.all(res.graft_force[1] < res.graft_force[2] + 1e-9) or np.all(res.att[2] < res.att[1])
+
+
+@pytest.mark.slow
+def test_a_pair_the_batch_rejects_fails_the_exact_path_too(sancisi):
+    """A femoral insertion 6 mm anterior of the native one pulls the unloaded knee off its passive
+    motion: both paths name the failure instead of returning a number."""
+    knee, grid, batch = sancisi
+    t, bad_f = native_insertions(knee)
+    bad_f = bad_f + np.array([6e-3, 0.0, 0.0])
+    res = batch.solve(t[None], bad_f[None], 171e3, 90.0)
+    assert not res.ok[0] and np.all(np.isnan(res.graft_force[0]))
+    assert REASONS[res.reason[0]] in res.reasons()
+    try:
+        ex = compliant_graft(knee, t, bad_f, grid)
+    except Exception as exc:  # the exact path fails at fixation
+        assert "not held" in str(exc) or "failed" in str(exc)
+    else:
+        assert not ex.ok.all()

@@ -9,7 +9,7 @@ import pytest
 
 from conftest import load_quiet
 from planner.graft.compliant_batch import REASONS, CompliantBatch
-from planner.graft.compliant_graft import _graft_knee, compliant_graft, slack_from_tension
+from planner.graft.compliant_graft import CompliantGraftError, _graft_knee, compliant_graft, slack_from_tension
 from planner.graft.exact import native_insertions
 from planner.model import compliant_kkt as kkt
 from planner.model import fibres as law
@@ -107,19 +107,16 @@ def test_batch_pretension_and_stiffness_per_pair(sancisi):
     assert np.all(res.graft_force[1] < res.graft_force[2] + 1e-9) or np.all(res.att[2] < res.att[1])
 
 
-@pytest.mark.slow
-def test_a_pair_the_batch_rejects_fails_the_exact_path_too(sancisi):
-    """A femoral insertion 6 mm anterior of the native one pulls the unloaded knee off its passive
-    motion: both paths name the failure instead of returning a number."""
-    knee, grid, batch = sancisi
-    t, bad_f = native_insertions(knee)
-    bad_f = bad_f + np.array([6e-3, 0.0, 0.0])
-    res = batch.solve(t[None], bad_f[None], 171e3, 90.0)
-    assert not res.ok[0] and np.all(np.isnan(res.graft_force[0]))
+def test_a_knee_that_cannot_hold_the_graft_fails_in_both_paths():
+    """feikes2003's compliant knee, with one graft in place of its two ACL bundles, cannot carry a
+    90 N pretension at 30 deg: the batch and the exact path both name the failure, neither returns
+    a number."""
+    knee = load_quiet("feikes2003")
+    grid = np.radians([0.0, 45.0, 90.0])
+    batch = CompliantBatch(knee, grid, math.radians(30.0))
+    t, f = native_insertions(knee)
+    res = batch.solve(t[None], f[None], 171e3, 90.0)
+    assert not res.ok[0] and np.all(np.isnan(res.graft_force[0])) and np.all(np.isnan(res.att[0]))
     assert REASONS[res.reason[0]] in res.reasons()
-    try:
-        ex = compliant_graft(knee, t, bad_f, grid)
-    except Exception as exc:  # the exact path fails at fixation
-        assert "not held" in str(exc) or "failed" in str(exc)
-    else:
-        assert not ex.ok.all()
+    with pytest.raises(CompliantGraftError, match="at fixation"):
+        compliant_graft(knee, t, f, grid)

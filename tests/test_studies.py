@@ -184,3 +184,19 @@ def test_part_b_reproduces_its_pinned_recommendation(tmp_path):
         u, v = plan.tibial_uv
         assert (u / fp.semi_axes[0]) ** 2 + (v / fp.semi_axes[1]) ** 2 >= 1 - 1e-9
     assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "forces.png", "part_b.json", "part_b.txt"]
+
+
+@pytest.mark.slow
+def test_three_modes_study(tmp_path):
+    """Each mode's plan evaluated in the compliant knee: the compliant-mode plan, optimised there, is
+    the best of the three there, and its exact-path J equals its own plan's J; a knee whose compliant
+    model cannot hold a graft is reported as a failure, not a number."""
+    from studies.three_modes.run import run, table
+
+    res = run({"cases": ["demo_compliant"], "modes": ["native", "compliant"], "out": str(tmp_path / "tm")})
+    modes = res["cases"][0]["modes"]
+    comp, nat = modes["compliant"], modes["native"]
+    assert comp["in_compliant_knee"]["ok"] and nat["in_compliant_knee"]["ok"]
+    assert comp["in_compliant_knee"]["deviation"] == pytest.approx(comp["deviation_own_mode"], rel=1e-6)
+    assert comp["in_compliant_knee"]["deviation"] < nat["in_compliant_knee"]["deviation"]
+    assert "compliant" in table(res) and (tmp_path / "tm" / "three_modes.png").is_file()

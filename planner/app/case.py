@@ -20,7 +20,8 @@ from anatomy.fields import Fields, read_toml
 from anatomy.io import resolve_knee
 
 from ..model.mechanism import DrawerLoad
-from ..planning.problem import MAX_ANGLES, Candidate, ObjectiveSpec, PlanProblem
+from ..graft.compliant_graft import DEFAULT_PRETENSION, DEFAULT_STIFFNESS
+from ..planning.problem import MAX_ANGLES, Candidate, GraftSpec, ObjectiveSpec, PlanProblem
 from ..planning.regions import Ellipse, Plane, Polygon, Region, RegionError
 from .parsing import UsageError, check_grid, parse_flexion
 
@@ -28,10 +29,11 @@ SCHEMA = "aclplan-case/1"
 MM = 1e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
-       "length_change_warn_mm", "tunnel_diameter_mm"}
+       "length_change_warn_mm", "tunnel_diameter_mm", "graft"}
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
-MODES = ("native", "reconstructed")
+MODES = ("native", "reconstructed", "compliant")
+GRAFT_KEYS = {"stiffness_N_per_mm", "pretension_N", "pretension_bounds_N", "fixation_bounds_deg", "source"}
 
 
 class CaseError(AclplanError):
@@ -141,14 +143,14 @@ def _reference(top: Fields, grid):
 
 
 def _objective(top: Fields, n) -> ObjectiveSpec:
-    f = top.table_of("objective", allowed={"kind", "weights", "isometry_weight", "tension_only"})
+    f = top.table_of("objective", allowed={"kind", "weights", "isometry_weight", "tension_only", "att_weight"})
     weights = f.vector("weights", n)
     if weights is not None and (np.any(weights < 0) or not np.any(weights > 0)):
         f.fail("field 'weights' must be non-negative and not all zero")
     return ObjectiveSpec(f.string("kind", "least_squares", choices=("least_squares", "minimax")),
                          None if weights is None else tuple(weights), f.number("isometry_weight", 0.0, minimum=0.0,
                                                                                maximum=1e12),
-                         f.boolean("tension_only"))
+                         f.boolean("tension_only"), f.number("att_weight", 0.0, minimum=0.0, maximum=1e12))
 
 
 def _candidates(top: Fields, knee, region_t, region_f) -> tuple:
@@ -167,6 +169,34 @@ def _candidates(top: Fields, knee, region_t, region_f) -> tuple:
     return tuple(out)
 
 
+def _bounds(f: Fields, key, scale, minimum, maximum):
+    if key not in f.table:
+        return None
+    b = f.numbers(key, required=True, min_length=2)
+    if len(b) != 2:
+        f.fail(f"field '{key}' must be [lower, upper]")
+    if not b[0] <= b[1]:
+        f.fail(f"field '{key}': the bounds [{b[0]:g}, {b[1]:g}] are empty (lower > upper)")
+    if b[0] < minimum or b[1] > maximum:
+        f.fail(f"field '{key}' must lie within [{minimum:g}, {maximum:g}]")
+    return (b[0] * scale, b[1] * scale)
+
+
+def _graft(top: Fields, fixation_deg) -> GraftSpec:
+    """[graft]: the graft's mechanics for compliant mode (defaults: planner.graft.compliant_graft)."""
+    f = top.table_of("graft", allowed=GRAFT_KEYS)
+    spec = GraftSpec(f.number("stiffness_N_per_mm", DEFAULT_STIFFNESS * MM, positive=True, minimum=0.0, maximum=1e5,
+                              scale=1.0 / MM),
+                     f.number("pretension_N", DEFAULT_PRETENSION, minimum=0.0, maximum=2000.0),
+                     _bounds(f, "pretension_bounds_N", 1.0, 0.0, 2000.0),
+                     _bounds(f, "fixation_bounds_deg", math.pi / 180.0, -90.0, 180.0))
+    if spec.pretension_bounds and not spec.pretension_bounds[0] <= spec.pretension <= spec.pretension_bounds[1]:
+        f.fail(f"field 'pretension_N' = {spec.pretension:g} lies outside pretension_bounds_N")
+    if spec.fixation_bounds and not spec.fixation_bounds[0] - 1e-12 <= math.radians(fixation_deg) <= spec.fixation_bounds[1] + 1e-12:
+        f.fail(f"fixation_deg = {fixation_deg:g} lies outside fixation_bounds_deg")
+    return spec
+
+
 def _knee(top: Fields, path: Path) -> tuple[KneeGeometry, Path]:
     ref = top.string("knee", "feikes2003")
     resolved = resolve_knee(ref, path.parent)
@@ -181,6 +211,11 @@ def _placement(top: Fields, mode):
     return {"placement_radius": f.number("radius_mm", 2.0, positive=True, scale=MM), "placement_samples": samples,
             "robust": f.boolean("robust", True),
             "robust_samples": f.integer("robust_samples", samples if mode == "native" else 3, 1, 400)}
+
+
+#: multistart starts by default: every piece pair in the fast modes, the best few in compliant mode (an
+#: IPOPT search there solves the compliant knee at every iterate)
+DEFAULT_STARTS = {"native": 64, "reconstructed": 64, "compliant": 6}
 
 
 def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
@@ -199,16 +234,19 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
     region_t = parse_region(top.table_of("tibial_region"), knee, "tibial")
     region_f = parse_region(top.table_of("femoral_region"), knee, "femoral")
     scr = top.table_of("screening", allowed={"points_per_region", "max_starts"})
+    fixation = math.radians(top.number("fixation_deg", 30.0, minimum=-90.0, maximum=180.0))
     load = DrawerLoad(force=top.number("load_N", 110.0),
                       point_tibia=tuple(knee.from_file_frame(top.vector("load_point_mm", 3, np.zeros(3)) * MM)))
     problem = PlanProblem(
         knee=knee, tibial_region=region_t, femoral_region=region_f, mode=mode, flexion=tuple(np.radians(grid)),
-        fixation=math.radians(top.number("fixation_deg", 30.0, minimum=-90.0, maximum=180.0)), load=load,
+        fixation=fixation, load=load,
         reference=reference, reference_label=ref_label, objective=_objective(top, len(grid)),
         seed=top.integer("seed", 0, 0, 2 ** 32 - 1), screening_points=scr.integer("points_per_region", 48, 1, 5000),
-        max_starts=scr.integer("max_starts", 64, 1, 5000), candidates=_candidates(top, knee, region_t, region_f),
+        max_starts=scr.integer("max_starts", DEFAULT_STARTS[mode], 1, 5000),
+        candidates=_candidates(top, knee, region_t, region_f),
         length_change_limit=top.number("length_change_warn_mm", 1.0, positive=True, scale=MM),
         tunnel_diameter=top.number("tunnel_diameter_mm", 9.0, minimum=3.0, maximum=15.0, scale=MM),
+        graft=_graft(top, math.degrees(fixation)),
         name=top.string("name", path.stem), **_placement(top, mode))
     return Case(problem.name, str(path), problem, str(knee_path))
 

@@ -144,9 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
     plan = sub.add_parser("plan", help="graft insertion points whose force best matches the intact ACL")
     plan.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
-    plan.add_argument("--mode", choices=["native", "reconstructed"], default=None,
-                      help="graft model: native (intact motion, the original method) or reconstructed "
-                           "(the graft is the fifth constraint); default: the case file's")
+    plan.add_argument("--mode", choices=["native", "reconstructed", "compliant"], default=None,
+                      help="graft model: native (intact motion, the original method), reconstructed "
+                           "(the graft is the fifth constraint) or compliant (the graft a spring fixed with a "
+                           "pretension in the compliant knee); default: the case file's")
     plan.add_argument("--out", default=None, help="folder for JSON, CSV, PNG and report.html (replaced whole)")
     plan.add_argument("--json", action="store_true", help="print one JSON document instead of the report")
     plan.set_defaults(func=cmd_plan)

@@ -47,9 +47,26 @@ def curve_doc(result, c) -> dict:
          "tibial_insertion_tibia_mm": mm(c.tibial_insertion_tibia), "femoral_insertion_femur_mm": mm(c.femoral_insertion_femur),
          "deviation": c.deviation}
     if c.force is not None:
-        d.update({"graft_force_N": c.force.tolist(), "graft_length_change_mm": (c.length_change * 1e3).tolist(),
+        d.update({"graft_force_N": c.force.tolist(),
+                  "graft_length_change_mm": None if c.length_change is None else (c.length_change * 1e3).tolist(),
                   "rms_force_error_N": rms_force_error(result, c.force)})
+    if c.att is not None:
+        d.update({"att_mm": (c.att * 1e3).tolist(), "slack_length_mm": c.slack_length * 1e3})
     return d
+
+
+def _compliant(result) -> dict:
+    """Compliant mode: the graft's mechanics and the laxity it restores, intact vs graft."""
+    m, g = result.graft_mechanics, result.graft
+    return {"graft_stiffness_N_per_mm": m["stiffness"] * 1e-3, "pretension_N": m["pretension"],
+            "fixation_deg": math.degrees(m["fixation"]), "decided_by_optimiser": m["decided"],
+            "pretension_bounds_N": None if m["pretension_bounds"] is None else list(m["pretension_bounds"]),
+            "fixation_bounds_deg": None if m["fixation_bounds"] is None else [math.degrees(b) for b in m["fixation_bounds"]],
+            "intact_att_mm": (result.intact_att * 1e3).tolist(),
+            "graft_att_mm": None if g.att is None else (g.att * 1e3).tolist(),
+            "graft_slack_length_mm": None if g.slack_length is None else g.slack_length * 1e3,
+            "screening_failures": dict(result.screening_failures),
+            "reference": "the intact compliant knee under the same drawer (ACL: the resultant of its bundles)"}
 
 
 def _pe(pe) -> dict:
@@ -116,6 +133,8 @@ def to_dict(result) -> dict:
            "timings_s": result.timings}
     if result.clinical:
         doc["clinical"] = result.clinical
+    if result.mode == "compliant":
+        doc["compliant"] = _compliant(result)
     return doc
 
 

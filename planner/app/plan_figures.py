@@ -12,23 +12,38 @@ from . import report
 from .plan_text import text
 
 
-def force_plot(result, doc) -> bytes:
-    plt = report.pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    degs = doc["flexion_deg"]
-    ax.plot(degs, doc["reference_force_N"], "k-", lw=2, label=f"reference: {result.reference_label}")
-    if result.graft.force is not None:
-        ax.plot(degs, result.graft.force, "o-", color="C0", label="graft at the plan")
-    if result.native.force is not None:
-        ax.plot(degs, result.native.force, "--", color="C2", label="graft at the native insertions")
+def _curves(ax, degs, result, attr, scale=1.0):
+    for c, style, color, label in ((result.graft, "o-", "C0", "graft at the plan"),
+                                   (result.native, "--", "C2", "graft at the native insertions")):
+        if getattr(c, attr) is not None:
+            ax.plot(degs, getattr(c, attr) * scale, style, color=color, label=label)
     for i, c in enumerate(result.candidates):
-        if c.force is not None:
-            ax.plot(degs, c.force, ":", color=f"C{3 + i % 6}", label=f"candidate {c.name}")
+        if getattr(c, attr) is not None:
+            ax.plot(degs, getattr(c, attr) * scale, ":", color=f"C{3 + i % 6}", label=f"candidate {c.name}")
+
+
+def force_plot(result, doc) -> bytes:
+    """Graft force vs the reference over flexion (and, in compliant mode, ATT intact vs graft)."""
+    plt = report.pyplot()
+    compliant = result.intact_att is not None
+    fig, axes = plt.subplots(1, 2 if compliant else 1, figsize=(12 if compliant else 7, 4.5), squeeze=False)
+    ax, degs = axes[0, 0], doc["flexion_deg"]
+    ax.plot(degs, doc["reference_force_N"], "k-", lw=2, label=f"reference: {result.reference_label}")
+    _curves(ax, degs, result, "force")
     ax.set_xlabel("flexion [deg]")
     ax.set_ylabel("force [N] (tension +)")
     ax.set_title(f"{result.knee}, {result.mode} mode: J = {doc['deviation']:.3g}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
+    if compliant:
+        ax = axes[0, 1]
+        ax.plot(degs, result.intact_att * 1e3, "k-", lw=2, label="intact knee")
+        _curves(ax, degs, result, "att", 1e3)
+        ax.set_xlabel("flexion [deg]")
+        ax.set_ylabel(f"anterior tibial translation [mm] under {result.load_force:g} N")
+        ax.set_title("laxity: intact vs graft")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
     return report.figure_png(fig)
 
 

@@ -36,9 +36,27 @@ def _insertions(doc) -> list[str]:
 def _table(doc) -> str:
     n = len(doc["flexion_deg"])
     forces = doc["graft_force_N"] or [float("nan")] * n
+    if doc["mode"] == "compliant":
+        c = doc["compliant"]
+        att = c["graft_att_mm"] or [float("nan")] * n
+        rows = [[d, a, b, a - b, x, y] for d, a, b, x, y in zip(doc["flexion_deg"], forces, doc["reference_force_N"], att,
+                                                                 c["intact_att_mm"])]
+        return report.format_table(["flexion_deg", "graft_N", "reference_N", "difference_N", "graft_ATT_mm",
+                                    "intact_ATT_mm"], rows)
     dls = doc["graft_length_change_mm"] or [float("nan")] * n
     rows = [[d, a, b, a - b, dl] for d, a, b, dl in zip(doc["flexion_deg"], forces, doc["reference_force_N"], dls)]
     return report.format_table(["flexion_deg", "graft_N", "reference_N", "difference_N", "graft_dL_mm"], rows)
+
+
+def how(doc) -> str:
+    if doc["mode"] == "native":
+        return "intact motion, graft in the ACL's place in the statics"
+    if doc["mode"] == "reconstructed":
+        return f"graft is the fifth constraint, length set at {doc['fixation_deg']:g} deg"
+    c = doc["compliant"]
+    chosen = " (chosen by the optimiser)" if c["decided_by_optimiser"] else ""
+    return (f"compliant knee, graft {c['graft_stiffness_N_per_mm']:g} N/mm fixed with {c['pretension_N']:.1f} N at "
+            f"{c['fixation_deg']:.1f} deg{chosen}")
 
 
 def _evidence(doc) -> list[str]:
@@ -66,9 +84,7 @@ def _evidence(doc) -> list[str]:
 
 def text(doc) -> str:
     degs = doc["flexion_deg"]
-    how = ("intact motion, graft in the ACL's place in the statics" if doc["mode"] == "native"
-           else f"graft is the fifth constraint, length set at {doc['fixation_deg']:g} deg")
-    lines = [f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} ({how}), "
+    lines = [f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} ({how(doc)}), "
              f"drawer {doc['load_N']:g} N", f"reference: {doc['reference']}; objective {doc['objective']['kind']} over "
              f"{degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]
     lines += _insertions(doc) + ["", _table(doc), ""]

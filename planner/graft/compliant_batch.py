@@ -25,7 +25,7 @@ import numpy as np
 from ..model import compliant_kkt as kkt
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import HOLD_DISTANCE, HOLD_FORCE, drawer
+from ..model.drawer import GRAFT_HOLD_DISTANCE, HOLD_FORCE, drawer
 from ..model.kinematics import KneeMotion
 from .compliant_graft import CompliantGraftError, slack_from_tension
 
@@ -50,6 +50,7 @@ class CompliantBatchResult:
     fixation_length: np.ndarray  # (N,) [m]: the graft's length in the fixation state
     ok: np.ndarray  # (N,) bool
     reason: np.ndarray  # (N,) int, index into REASONS
+    states: np.ndarray  # (N, 13 + 14 n): the unknowns of planner.graft.compliant_functions (a guess for its Newton)
 
     def reasons(self) -> dict:
         """{reason: number of pairs} of the failed pairs."""
@@ -76,6 +77,7 @@ class CompliantBatch:
             raise CompliantGraftError(f"the intact compliant knee fails at {np.degrees(grid[bad]):g} deg "
                                       f"({self.intact.status[bad][0]}): no reference to plan against")
         poses = self.motion.poses(grid)
+        self.fix_coordinates = poses[-1].coordinates
         self.passive_p = np.array([p.p for p in poses])
         self.comp_dir = np.array([p.R[:, 1] for p in poses])
         self.rest_guess = np.hstack([self.intact.rest_q, self.intact.rest_contact_forces])
@@ -140,7 +142,7 @@ class CompliantBatch:
             eig[finite] = kkt.reduced_min_eigenvalues(out["hessian"][finite], out["gap_jacobian"][finite])
         code = np.where((code == 0) & ~(eig > 0.0), 3, code)
         if passive_p is not None:
-            loose = (np.linalg.norm(z[:, 2:5] - passive_p, axis=1) > HOLD_DISTANCE) | \
+            loose = (np.linalg.norm(z[:, 2:5] - passive_p, axis=1) > GRAFT_HOLD_DISTANCE) | \
                 (np.max(out["fibre_forces"], axis=1) < HOLD_FORCE)
             code = np.where((code == 0) & loose, 4, code)
         return code
@@ -193,7 +195,10 @@ class CompliantBatch:
             code[alive] = c
         ok = code == 0
         force[~ok], att[~ok] = np.nan, np.nan
-        return force, att, l0, out_f["extra_length"], ok, code
+        xp = np.broadcast_to(self.fix_coordinates, (n_pairs, 5))
+        per_angle = np.concatenate([z_rest[:n], z_load[:n]], axis=2).transpose(1, 0, 2).reshape(n_pairs, -1)
+        states = np.hstack([zf, xp, per_angle])
+        return force, att, l0, out_f["extra_length"], ok, code, states
 
     def solve(self, t, f, stiffness, pretension) -> CompliantBatchResult:
         """Graft force and ATT of the pairs t (N, 3, tibia frame), f (N, 3, femur frame) [m] for a graft
@@ -203,5 +208,5 @@ class CompliantBatch:
         pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
         parts = [self._chunk(t[i:i + CHUNK_PAIRS], f[i:i + CHUNK_PAIRS], stiffness[i:i + CHUNK_PAIRS],
                              pretension[i:i + CHUNK_PAIRS]) for i in range(0, len(t), CHUNK_PAIRS)]
-        force, att, l0, lfix, ok, code = (np.concatenate(x) for x in zip(*parts))
-        return CompliantBatchResult(force, att, l0, lfix, ok, code)
+        force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
+        return CompliantBatchResult(force, att, l0, lfix, ok, code, states)

@@ -93,9 +93,11 @@ def build(knee, flexion, load=110.0):
     x = ca.MX.sym("x", 13 + 14 * n)
     eqs, forces, atts, lams = _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff)
     params = ca.vertcat(t, f, tens, fix, stiff)
-    residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)])
+    # one SX graph (expanded from the calls of the state Functions): its Jacobian is several times
+    # cheaper to evaluate than the MX graph's
+    residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)]).expand()
     rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
-                                                                       "max_iter": 30})
+                                                                       "max_iter": 30, "show_eval_warnings": False})
     guess = ca.MX.sym("guess", 13 + 14 * n)
     sol = rf(guess, params)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,

@@ -22,7 +22,7 @@ from anatomy import AclplanError, Fibre, KneeGeometry
 
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import drawer
+from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer
 from ..model.kinematics import KneeMotion
 
 DEFAULT_STIFFNESS = 171e3  # [N/m], 4-strand hamstring construct
@@ -54,7 +54,8 @@ def _graft_knee(knee, t, f, stiffness, slack):
 
 
 def _fixation_force(knee, t, f, stiffness, slack, fixation, motion):
-    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion)
+    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion,
+                 hold_distance=GRAFT_HOLD_DISTANCE)
     if not sim.ok[0, 0]:
         raise CompliantGraftError(f"{_pair_text(t, f)}: unloaded knee at fixation failed ({sim.status[0][0]})")
     return float(sim.rest_fibre_forces[0, -1])
@@ -111,8 +112,9 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -
 
 
 def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,
-                    fixation=DEFAULT_FIXATION, load=110.0) -> CompliantGraftResult:
-    """Graft force and ATT over ``flexion`` [rad] for the graft t (tibia frame) - f (femur frame) [m]."""
+                    fixation=DEFAULT_FIXATION, load=110.0, intact=None) -> CompliantGraftResult:
+    """Graft force and ATT over ``flexion`` [rad] for the graft t (tibia frame) - f (femur frame) [m]
+    (``intact``: the intact knee's (ACL force, ATT) over the same grid and load, when already computed)."""
     if stiffness <= 0:
         raise CompliantGraftError(f"graft stiffness must be positive (got {stiffness:g} N/m)")
     if pretension < 0:
@@ -124,10 +126,13 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
         raise CompliantGraftError(f"fixation: {exc}") from None
     slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion)
     flexion = np.atleast_1d(np.asarray(flexion, float))
-    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion)
-    intact = drawer(CompliantKnee(knee), flexion, [load], motion=motion)
-    return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact.ligament_forces["ACL"][:, 0],
-                                intact.att[:, 0], sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
+    sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion,
+                 hold_distance=GRAFT_HOLD_DISTANCE)
+    if intact is None:
+        sim_i = drawer(CompliantKnee(knee), flexion, [load], motion=motion)
+        intact = sim_i.ligament_forces["ACL"][:, 0], sim_i.att[:, 0]
+    return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact[0], intact[1],
+                                sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
                                 _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation)
 
 

@@ -23,6 +23,10 @@ from .kinematics import KneeMotion
 #: at rest the compliant knee must stay this close to the rigid passive motion [m], and some fibre must
 #: carry at least HOLD_FORCE: otherwise its fibres do not hold it (it slid to where they are all slack)
 HOLD_DISTANCE, HOLD_FORCE = 6e-3, 1.0
+#: a reconstructed knee's graft moves its rest state (a pretensioned graft pulls the tibia back): it is
+#: held while it stays within this of the passive motion [m] (the screened grafts of the bundled cases
+#: stay within 8.5 mm; the failures the 6 mm test was made for slide 9 mm or more, rotating 15-35 deg)
+GRAFT_HOLD_DISTANCE = 10e-3
 #: a contact whose gap exceeds this has lifted off [m]
 LIFTOFF_GAP = 1e-6
 
@@ -76,7 +80,7 @@ def _ligament_resultants(ck, state: State) -> dict:
     return out
 
 
-def _rest(ck, theta, pose, compression, point):
+def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE):
     c = pose.R @ np.array([0.0, 1.0, 0.0])
     s0 = ck.solve(theta, pose.coordinates, point=point, compression=compression, comp_direction=c)
     offset = (float(np.linalg.norm(s0.q[2:5] - pose.p)), float(np.max(np.abs(s0.q[:2] - pose.coordinates[:2]))))
@@ -84,13 +88,18 @@ def _rest(ck, theta, pose, compression, point):
         return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
     if not s0.stable:
         return s0, c, offset, f"unloaded equilibrium unstable (smallest stiffness eigenvalue {s0.min_eigenvalue:.3g})"
-    if offset[0] > HOLD_DISTANCE or np.max(s0.fibre_forces, initial=0.0) < HOLD_FORCE:
+    if np.max(s0.fibre_forces, initial=0.0) < HOLD_FORCE:
+        return s0, c, offset, (f"not held at rest: the tibia slides {offset[0] * 1e3:.1f} mm / "
+                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where every fibre is slack")
+    if offset[0] > hold_distance:
         return s0, c, offset, (f"not held at rest: the fibres let the tibia slide {offset[0] * 1e3:.1f} mm / "
-                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where they are slack")
+                               f"{math.degrees(offset[1]):.1f} deg off the passive motion (more than "
+                               f"{hold_distance * 1e3:g} mm)")
     return s0, c, offset, "ok"
 
 
-def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None) -> CompliantSimulation:
+def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,
+           hold_distance=HOLD_DISTANCE) -> CompliantSimulation:
     """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other)."""
     knee = ck.knee
     motion = motion or KneeMotion(knee)
@@ -106,7 +115,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
     rest_off, rest_con, rest_fib, rest_q = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf)), np.zeros((n, 5))
     for i, (theta, pose) in enumerate(zip(flexion, motion.poses(flexion))):
-        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point)
+        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point, hold_distance)
         rest_con[i], rest_fib[i], rest_q[i] = s0.contact_forces, s0.fibre_forces, s0.q
         row, d, q = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q
         for j, load in enumerate(loads):

@@ -13,16 +13,22 @@ from ..graft.native import NativeBatch
 from ..graft.reconstructed import ReconstructedBatch
 from ..graft.widen import WideResolver
 from ..model.kinematics import KinematicsError, KneeMotion
+from .compliant_eval import CompliantEvaluator, check_graft_spec
 from .objective import deviation_values
 from .problem import MAX_ANGLES, PlanError, PlanProblem
+
+MODES = ("native", "reconstructed", "compliant")
 
 
 def _check(problem: PlanProblem, flexion: np.ndarray, intact: KneeMotion):
     knee = problem.knee
     if REPLACED not in knee.element_names:
         raise PlanError(f"knee '{knee.name}' has no ACL element to replace")
-    if problem.mode not in ("native", "reconstructed"):
-        raise PlanError(f"mode must be native or reconstructed (got {problem.mode!r})")
+    if problem.mode not in MODES:
+        raise PlanError(f"mode must be one of {', '.join(MODES)} (got {problem.mode!r})")
+    if problem.mode == "compliant" and not knee.fibres:
+        raise PlanError(f"mode compliant: knee '{knee.name}' has no [[fibre]] tables (the compliant model needs its "
+                        "elastic fibres)")
     if len(flexion) > MAX_ANGLES:
         raise PlanError(f"flexion_deg: {len(flexion)} angles is too many for planning (at most {MAX_ANGLES})")
     lo, hi = intact.reachable_range
@@ -46,8 +52,15 @@ class PlanModel:
         _check(problem, self.flexion, self.intact)
         self.poses = self.intact.poses(self.flexion)
         self.fix_pose = self.intact.pose(problem.fixation)
-        forces, _ = davies_forces(knee, self.poses, problem.load)
-        self.intact_force = forces[:, knee.element_names.index(REPLACED)]
+        if problem.mode == "compliant":
+            check_graft_spec(problem, self.intact.reachable_range)
+            self.compliant = CompliantEvaluator(problem, self.intact)
+            self.intact_force, self.intact_att = self.compliant.intact_force, self.compliant.intact_att
+            self.att_reference, self.last_failures = self.intact_att, {}
+        else:
+            forces, _ = davies_forces(knee, self.poses, problem.load)
+            self.intact_force = forces[:, knee.element_names.index(REPLACED)]
+            self.intact_att = self.att_reference = None
         self.reference = self.intact_force if problem.reference is None else np.asarray(problem.reference, dtype=float)
         w = np.ones_like(self.flexion) if problem.objective.weights is None else np.asarray(problem.objective.weights, dtype=float)
         if w.shape != self.flexion.shape or np.any(w < 0) or not np.any(w > 0):
@@ -58,7 +71,7 @@ class PlanModel:
                             "the deviation J is undefined (is the load zero?)")
         if problem.mode == "native":
             self.batch = NativeBatch(knee, self.poses, problem.load, self.fix_pose)
-        else:
+        elif problem.mode == "reconstructed":
             self.batch = ReconstructedBatch(knee, self.poses, self.fix_pose, problem.load)
             self.wide = WideResolver(knee, self.poses, self.fix_pose, problem.load)
         self._native_fn = None
@@ -81,26 +94,35 @@ class PlanModel:
         except (GraftError, KinematicsError):
             return None
 
-    def forces(self, t, f):
-        """(graft force (N, n), graft length change (N, n) [m], fixation length (N,), pairs widened).
+    def forces(self, t, f, pretension=None, fixation=None):
+        """(graft force (N, n), graft length change (N, n) [m], fixation length (N,), pairs widened,
+        ATT (N, n) [m] or None).
 
         Reconstructed mode: pairs the batch cannot follow past its traced span are resolved on a
         wider curve and made exact there (:mod:`planner.graft.widen`); a pair that cannot close at
-        some angle has NaN force there."""
+        some angle has NaN force there.  Compliant mode: the graft as a spring fixed with its
+        pretension (or the given one, and at the given fixation); a pair whose reconstructed knee
+        fails at some angle has NaN force (the reasons are kept in ``last_failures``)."""
         if self.problem.mode == "native":
             force, length, lfix = self.batch.evaluate(t, f)
-            return force, length - lfix[:, None], lfix, 0
+            return force, length - lfix[:, None], lfix, 0, None
         t, f = np.atleast_2d(t), np.atleast_2d(f)
+        if self.problem.mode == "compliant":
+            res = self.compliant.evaluate(t, f, pretension, fixation)
+            self.last_failures = res.reasons()
+            return res.graft_force, np.zeros_like(res.graft_force), res.fixation_length, 0, res.att
         force, z, lfix = self.batch.solve(t, f)
         force, n_wide = self.wide.resolve(t, f, lfix, force, z)
-        return force, np.zeros_like(force), lfix, n_wide
+        return force, np.zeros_like(force), lfix, n_wide, None
 
-    def objective(self, force, dl, lfix) -> np.ndarray:
+    def objective(self, force, dl, lfix, att=None) -> np.ndarray:
         """J for each pair; inf where the pair is infeasible (no closure, or slack when tension-only)."""
-        return deviation_values(force, dl, lfix, self.weights, self.reference, self.problem.objective)
+        return deviation_values(force, dl, lfix, self.weights, self.reference, self.problem.objective, att,
+                                self.att_reference)
 
-    def deviation(self, t, f) -> np.ndarray:
-        return self.objective(*self.forces(t, f)[:3])
+    def deviation(self, t, f, pretension=None, fixation=None) -> np.ndarray:
+        force, dl, lfix, _, att = self.forces(t, f, pretension, fixation)
+        return self.objective(force, dl, lfix, att)
 
     # -- CasADi expressions ----------------------------------------------------------------
     def force_expressions(self, t, f):

@@ -32,9 +32,10 @@ def screen(model: PlanModel) -> dict:
     it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(uv_t)), np.arange(len(uv_f)), indexing="ij"))
     t = prob.tibial_region.plane.to_bone(uv_t)[it]
     f = prob.femoral_region.plane.to_bone(uv_f)[jf]
-    force, dl, lfix, n_exact = model.forces(t, f)
+    force, dl, lfix, n_exact, att = model.forces(t, f)
     return {"uv_t": uv_t, "uv_f": uv_f, "pair_t": it, "pair_f": jf, "tibial": t, "femoral": f,
-            "deviation": model.objective(force, dl, lfix), "exact_fallback": n_exact}
+            "deviation": model.objective(force, dl, lfix, att), "exact_fallback": n_exact,
+            "failures": dict(getattr(model, "last_failures", {}))}
 
 
 def _assign(points, pieces):
@@ -86,8 +87,11 @@ def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOp
         u_t, u_f = x[:2] * MM, x[2:] * MM
         if not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):  # IPOPT's interior tolerance
             u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
-        dev = finite_or_none(model.deviation(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None])[0])
-        optima.append(LocalOptimum(u_t, u_f, dev, bool(ok and dev is not None), status, nit, d0))
+        g = nlps[key].last_graft
+        dev = finite_or_none(model.deviation(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None],
+                                             g.get("pretension"), g.get("fixation"))[0])
+        optima.append(LocalOptimum(u_t, u_f, dev, bool(ok and dev is not None), status, nit, d0, g.get("pretension"),
+                                   g.get("fixation")))
     return optima
 
 
@@ -97,6 +101,15 @@ def _progress(items, enabled, label):
     from tqdm import tqdm
 
     return tqdm(items, desc=label, unit="start", leave=False)
+
+
+def decided_model(model: PlanModel, best: LocalOptimum) -> PlanModel:
+    """The model of the problem with the pretension and fixation angle the local search chose."""
+    from dataclasses import replace
+
+    prob = model.problem
+    graft = replace(prob.graft, pretension=prob.graft.pretension if best.pretension is None else best.pretension)
+    return PlanModel(replace(prob, graft=graft, fixation=prob.fixation if best.fixation is None else best.fixation))
 
 
 def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: bool = False):
@@ -111,6 +124,10 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
     scr = screen(model)
     times["screening_s"] = time.perf_counter() - t1
     if not np.any(np.isfinite(scr["deviation"])):
+        if scr.get("failures"):
+            raise PlanError(f"no screened insertion pair is feasible: every graft fails in knee '{problem.knee.name}''s "
+                            "compliant model (" + "; ".join(f"{k}: {v} pairs" for k, v in scr["failures"].items()) +
+                            "); a knee whose fibres hold a single-bundle graft is needed (see the README, 'Compliant mode')")
         raise PlanError("no screened insertion pair is feasible (every graft fails to close or goes slack)")
     t2 = time.perf_counter()
     optima = local_searches(model, starts(model, scr, np.random.default_rng(problem.seed)), progress)
@@ -123,6 +140,8 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
         uv_t, uv_f = scr["uv_t"][scr["pair_t"][k_scr]], scr["uv_f"][scr["pair_f"][k_scr]]
     else:
         uv_t, uv_f = best.tibial_uv, best.femoral_uv
+    if not fallback and problem.graft.decided:  # the surgeon's other choices: placement and robust plan use them
+        model = decided_model(model, best)
     t3 = time.perf_counter()
     pe = placement_error(model, uv_t, uv_f)
     times["placement_s"] = time.perf_counter() - t3

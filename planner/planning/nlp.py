@@ -14,9 +14,12 @@ MM = 1e-3
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                  "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-8, "show_eval_warnings": False,
                  "ipopt.bound_relax_factor": 0.0}  # optima inside the exact regions: no snapping back needed
-#: reconstructed mode: second derivatives through the rootfinders cost more than the iterations
-#: L-BFGS adds (measured on the demo: same optima, 3.5 times faster)
+#: reconstructed and compliant modes: second derivatives through the rootfinders cost more than the
+#: iterations L-BFGS adds (measured on the demo: same optima, 3.5 times faster)
 RECONSTRUCTED_OPTIONS = {"ipopt.hessian_approximation": "limited-memory"}
+#: compliant mode: IPOPT runs in rounds of at most COMPLIANT_ITER iterations, each round's Newton guesses
+#: refreshed from the batch at its start point (a rootfinder far from its guess costs many iterations)
+COMPLIANT_ROUNDS, COMPLIANT_ITER = 5, 25
 
 
 def ellipse_level(e: Ellipse, uv):
@@ -51,38 +54,105 @@ def _points(plane, uv, offsets):
         ca.DM(np.column_stack([plane.e_u, plane.e_v])), ca.mtimes(uv, one) + ca.DM(offsets))
 
 
-class PlanNLP:
-    """min J (mean over K offset pairs: the nominal plan K = 1, the robust plan a disc) s.t. regions."""
+def _graft_variables(prob, decide):
+    """(pretension [N], fixation [rad], extra variables, their lower and upper bounds): symbolic where
+    the case makes them decision variables (scaled to units of 100 N and 10 deg), else numbers."""
+    g, pret, fix, ys, lb, ub = prob.graft, prob.graft.pretension, prob.fixation, [], [], []
+    if prob.mode == "compliant" and decide and g.pretension_bounds is not None:
+        y = ca.MX.sym("pretension_100N")
+        pret = 100.0 * y
+        ys.append(y), lb.append(g.pretension_bounds[0] / 100.0), ub.append(g.pretension_bounds[1] / 100.0)
+    if prob.mode == "compliant" and decide and g.fixation_bounds is not None:
+        y = ca.MX.sym("fixation_10deg")
+        fix = np.radians(10.0) * y
+        ys.append(y), lb.append(np.degrees(g.fixation_bounds[0]) / 10.0), ub.append(np.degrees(g.fixation_bounds[1]) / 10.0)
+    return pret, fix, ys, lb, ub
 
-    def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None):
+
+class PlanNLP:
+    """min J (mean over K offset pairs: the nominal plan K = 1, the robust plan a disc) s.t. regions.
+    Compliant mode: the graft's pretension and fixation angle are variables too when the case gives
+    their bounds (``decide``); each pair's Newton starts from the batch's states at the start point."""
+
+    def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None, decide=True):
         prob = model.problem
+        self.model, self.compliant = model, prob.mode == "compliant"
         x = ca.MX.sym("x", 4)
         uv_t, uv_f = x[0:2] * MM, x[2:4] * MM
         offsets = [(np.zeros(2), np.zeros(2))] if offsets is None else offsets
-        d_t = np.array([o[0] for o in offsets]).T
-        d_f = np.array([o[1] for o in offsets]).T
-        k = d_t.shape[1]
-        t = _points(prob.tibial_region.plane, uv_t, d_t)
-        f = _points(prob.femoral_region.plane, uv_f, d_f)
-        force, length = model.force_expressions(t, f)
+        self.d_t = np.array([o[0] for o in offsets]).T
+        self.d_f = np.array([o[1] for o in offsets]).T
+        k = self.d_t.shape[1]
+        t = _points(prob.tibial_region.plane, uv_t, self.d_t)
+        f = _points(prob.femoral_region.plane, uv_f, self.d_f)
+        pret, fix, ys, lb, ub = _graft_variables(prob, decide)
+        self.n_y, p = len(ys), ca.MX.sym("guess", 0)
+        if self.compliant:
+            self.n_states = 13 + 14 * len(model.flexion)
+            p = ca.MX.sym("guess", self.n_states * k)
+            guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
+            force, att = model.compliant.expressions(t, f, pret, fix, guesses)
+            length = ca.MX.zeros(len(model.flexion), k)
+        else:
+            (force, length), att = model.force_expressions(t, f), None
         p_fix = model.fix_pose
         d_fix = f - ca.mtimes(ca.DM(p_fix.p[:, None]), np.ones((1, k))) - ca.mtimes(ca.DM(p_fix.R), t)
         lfix = ca.sqrt(ca.sum1(d_fix ** 2))
         obj, g, z = expressions(ca, prob.objective, force, length, lfix, model.weights, model.reference, k,
-                                prob.mode == "native")
+                                prob.mode == "native", att, model.att_reference)
         g += region_constraints(prob.tibial_region, uv_t, piece_t)
         g += region_constraints(prob.femoral_region, uv_f, piece_f)
         self.n_z = 0 if z is None else k
-        x_all = x if z is None else ca.vertcat(x, z)
-        opts = dict(IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode == "reconstructed" else {}), **(options or {}))
-        self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*g)}, opts)
+        x_all = ca.vertcat(x, *ys, *([] if z is None else [z]))
+        self.lbx = np.concatenate([np.full(4, -np.inf), lb, np.full(self.n_z, -np.inf)])
+        self.ubx = np.concatenate([np.full(4, np.inf), ub, np.full(self.n_z, np.inf)])
+        opts = dict(IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode != "native" else {}),
+                    **({"ipopt.max_iter": COMPLIANT_ITER} if self.compliant else {}), **(options or {}))
+        self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*g), "p": p}, opts)
+        self.last_graft = {}
 
-    def solve(self, x0_mm):
-        """(x [mm] (4,), IPOPT return status, success, iterations)."""
-        x0 = list(x0_mm) + [1.0] * self.n_z
-        sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0)
-        stats = self.solver.stats()
-        if stats["return_status"] == "User_Requested_Stop":  # IPOPT swallowed a Ctrl-C
-            raise KeyboardInterrupt
-        x = np.array(sol["x"]).ravel()[:4]
-        return x, stats["return_status"], bool(stats["success"]), int(stats.get("iter_count", 0))
+    def _guesses(self, x0_mm, graft0):
+        """The batch's states at the start point (one row per offset pair), or None if a pair fails there."""
+        prob = self.model.problem
+        t = prob.tibial_region.plane.to_bone((np.asarray(x0_mm[:2]) * MM)[None] + self.d_t.T)
+        f = prob.femoral_region.plane.to_bone((np.asarray(x0_mm[2:4]) * MM)[None] + self.d_f.T)
+        res = self.model.compliant.evaluate(t, f, graft0.get("pretension"), graft0.get("fixation"))
+        return res.states.ravel() if res.ok.all() else None
+
+    def solve(self, x0_mm, graft0=None):
+        """(x [mm] (4,), IPOPT return status, success, iterations); the graft's decided pretension [N]
+        and fixation [rad] (compliant mode) in ``last_graft``."""
+        prob, graft0 = self.model.problem, dict(graft0 or {})
+        y0 = []
+        if self.n_y:
+            g = prob.graft
+            if g.pretension_bounds is not None:
+                y0.append(graft0.get("pretension", g.pretension) / 100.0)
+            if g.fixation_bounds is not None:
+                y0.append(np.degrees(graft0.get("fixation", prob.fixation)) / 10.0)
+        x0 = np.array(list(x0_mm) + y0 + [1.0] * self.n_z, dtype=float)
+        nit = 0
+        for _ in range(COMPLIANT_ROUNDS if self.compliant else 1):
+            params = []
+            if self.compliant:  # each pair's Newton starts from the batch's states at this round's start
+                self.last_graft = self._decided(x0[4:4 + self.n_y])
+                params = self._guesses(x0[:4], self.last_graft if self.n_y else graft0)
+                if params is None:
+                    return x0[:4], "start pair fails in the compliant knee", False, nit
+            sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0, lbx=self.lbx, ubx=self.ubx, p=params)
+            stats = self.solver.stats()
+            if stats["return_status"] == "User_Requested_Stop":  # IPOPT swallowed a Ctrl-C
+                raise KeyboardInterrupt
+            x0, nit = np.array(sol["x"]).ravel(), nit + int(stats.get("iter_count", 0))
+            if stats["return_status"] != "Maximum_Iterations_Exceeded":
+                break
+        self.last_graft = self._decided(x0[4:4 + self.n_y])
+        return x0[:4], stats["return_status"], bool(stats["success"]), nit
+
+    def _decided(self, y) -> dict:
+        g, out, i = self.model.problem.graft, {}, 0
+        if self.n_y and g.pretension_bounds is not None:
+            out["pretension"], i = float(np.clip(100.0 * y[i], *g.pretension_bounds)), i + 1
+        if self.n_y and g.fixation_bounds is not None:
+            out["fixation"] = float(np.clip(np.radians(10.0 * y[i]), *g.fixation_bounds))
+        return out

@@ -23,14 +23,31 @@ class PlanError(AclplanError):
 @dataclass(frozen=True)
 class ObjectiveSpec:
     """J = sum w (F - F_ref)^2 / sum w F_ref^2 (``least_squares``) or max w |F - F_ref| / max w |F_ref|
-    (``minimax``); plus mu sum w ((L - L_fix)/L_fix)^2 / sum w (``isometry_weight`` mu); optionally
+    (``minimax``); plus mu sum w ((L - L_fix)/L_fix)^2 / sum w (``isometry_weight`` mu, native mode);
+    plus a sum w (ATT - ATT_ref)^2 / sum w ATT_ref^2 (``att_weight`` a, compliant mode); optionally
     F >= 0 at every angle (``tension_only``)."""
 
     kind: str = "least_squares"
     weights: tuple | None = None  # per grid angle; default uniform
     isometry_weight: float = 0.0
     tension_only: bool = False
+    att_weight: float = 0.0  # compliant mode: + a sum w (ATT - ATT_ref)^2 / sum w ATT_ref^2 (restored laxity)
 
+
+@dataclass(frozen=True)
+class GraftSpec:
+    """The graft's mechanics (compliant mode): a spring of ``stiffness`` [N/m] fixed with ``pretension``
+    [N] at the problem's fixation angle; with bounds, pretension [N] and fixation [rad] are decision
+    variables of the local searches as well (the surgeon chooses them too)."""
+
+    stiffness: float = 171e3
+    pretension: float = 90.0
+    pretension_bounds: tuple | None = None
+    fixation_bounds: tuple | None = None
+
+    @property
+    def decided(self) -> bool:
+        return self.pretension_bounds is not None or self.fixation_bounds is not None
 
 @dataclass(frozen=True)
 class Candidate:
@@ -66,6 +83,7 @@ class PlanProblem:
     candidates: tuple = ()  # Candidate
     length_change_limit: float = 1e-3  # warn when the graft's length changes more than this [m]
     tunnel_diameter: float = 9e-3  # [m]: checked against the native footprints (not yet an aperture constraint)
+    graft: GraftSpec = GraftSpec()
     name: str = "plan"
 
 

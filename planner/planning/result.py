@@ -52,6 +52,8 @@ class GraftCurve(_Frozen):
     element_forces: np.ndarray = None  # (n, 5) [N], the graft in the ACL's column
     element_names: tuple = ()
     moment: np.ndarray = None  # (n,) Mz [N m]
+    att: np.ndarray = None  # (n,) anterior tibial translation under the drawer [m] (compliant mode)
+    slack_length: float | None = None  # [m] (compliant mode)
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ class LocalOptimum(_Frozen):
     status: str
     nit: int
     start_deviation: float
+    pretension: float | None = None  # [N], compliant mode when it is a decision variable
+    fixation: float | None = None  # [rad], likewise
 
 
 @dataclass(frozen=True)
@@ -178,3 +182,6 @@ class PlanResult(_Frozen):
     timings: dict = field(default_factory=dict)
     length_change_limit: float = 1e-3  # [m]
     tunnel: dict = field(default_factory=dict)  # diameter [m] and whether it fits each native footprint
+    intact_att: np.ndarray = None  # (n,) the intact knee's ATT [m] (compliant mode)
+    graft_mechanics: dict = field(default_factory=dict)  # compliant mode: stiffness [N/m], pretension [N], decided
+    screening_failures: dict = field(default_factory=dict)  # compliant mode: {reason: screened pairs}

@@ -41,7 +41,7 @@ def robust_plan(model: PlanModel, uv_t, uv_f, pe_nominal: PlacementError) -> dic
     ``improved`` is False) when the optimum does not lower the mean over the disc."""
     prob = model.problem
     disc = vogel_disc(prob.robust_samples, prob.placement_radius)
-    nlp = PlanNLP(model, offsets=[(a, b) for a in disc for b in disc])
+    nlp = PlanNLP(model, offsets=[(a, b) for a in disc for b in disc], decide=False)
     x, status, ok, nit = nlp.solve(np.concatenate([uv_t, uv_f]) / MM)
     u_t, u_f = x[:2] * MM, x[2:] * MM
     rt, rf = prob.tibial_region, prob.femoral_region

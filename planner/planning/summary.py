@@ -16,10 +16,22 @@ from .result import GraftCurve, PlanResult, RegionPicture, RobustPlan, Screening
 from .regions import Ellipse
 
 
+def _compliant_curve(model: PlanModel, name: str, t, f, tf, ff) -> GraftCurve:
+    res, why = model.compliant.exact(t, f)
+    if res is None:
+        return GraftCurve(name, tf, ff, False, f"{name}: {why}")
+    n = len(res.graft_force)
+    dev = finite_or_none(model.objective(res.graft_force[None], np.zeros((1, n)), np.ones(1), res.att[None])[0])
+    return GraftCurve(name, tf, ff, dev is not None, "ok" if dev is not None else f"{name}: infeasible for the objective",
+                      dev, res.graft_force, att=res.att, slack_length=res.slack_length)
+
+
 def graft_curve(model: PlanModel, name: str, t, f) -> GraftCurve:
     """The exact path for one pair, in the file frame; a graft that cannot close is a named failure."""
     knee = model.problem.knee
     tf, ff = knee.to_file_frame(t), knee.to_file_frame(f)
+    if model.problem.mode == "compliant":
+        return _compliant_curve(model, name, t, f, tf, ff)
     res = model.exact(t, f)
     if res is None:
         return GraftCurve(name, tf, ff, False, f"{name}: the reconstructed knee does not assemble over the grid "
@@ -157,9 +169,28 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         knee.to_file_frame(t), knee.to_file_frame(f), uv_t, uv_f, dev, model.flexion, prob.fixation, prob.load.force,
         knee.to_file_frame(np.asarray(prob.load.point_tibia)), model.reference, prob.reference_label, model.intact_force,
         model.weights, {"kind": prob.objective.kind, "isometry_weight": prob.objective.isometry_weight,
-                        "tension_only": prob.objective.tension_only}, graft, native, cands, _screening(knee, scr), pe,
+                        "tension_only": prob.objective.tension_only, "att_weight": prob.objective.att_weight}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(knee, t, f),
-        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)),
+        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
+              + screening_warnings(scr)),
         dict(times),
-        prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)})
+        prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)},
+        model.intact_att, _mechanics(prob), dict(scr.get("failures", {})))
+
+
+def screening_warnings(scr) -> list[str]:
+    fails = scr.get("failures") or {}
+    if not fails:
+        return []
+    n = len(scr["deviation"])
+    return [f"{sum(fails.values())} of {n} screened pairs fail in the compliant knee and are infeasible ("
+            + "; ".join(f"{k}: {v}" for k, v in fails.items()) + ")"]
+
+
+def _mechanics(prob) -> dict:
+    if prob.mode != "compliant":
+        return {}
+    g = prob.graft
+    return {"stiffness": g.stiffness, "pretension": g.pretension, "fixation": prob.fixation,
+            "pretension_bounds": g.pretension_bounds, "fixation_bounds": g.fixation_bounds, "decided": g.decided}

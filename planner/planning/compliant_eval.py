@@ -1,0 +1,94 @@
+"""The compliant mode of the planner: the graft as a spring fixed with a pretension at the fixation
+angle, in the compliant knee (:mod:`planner.graft.compliant_batch` for batches,
+:mod:`planner.graft.compliant_functions` for IPOPT, :mod:`planner.graft.compliant_graft` for the
+exact path of the plan).  The reference is the intact compliant knee under the same drawer: its
+ACL force (the resultant of its bundles) and its anterior tibial translation (ATT)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from anatomy import AclplanError
+
+from ..graft.compliant_batch import CompliantBatch
+from ..graft.compliant_functions import build
+from ..graft.compliant_graft import compliant_graft
+from .problem import PlanError, PlanProblem
+
+
+def check_graft_spec(problem: PlanProblem, reachable) -> None:
+    """One-line errors naming the field of a graft specification that cannot be used."""
+    g, lo, hi = problem.graft, reachable[0], reachable[1]
+    if not g.stiffness > 0:
+        raise PlanError(f"graft stiffness must be positive (got {g.stiffness * 1e-3:g} N/mm)")
+    if not g.pretension >= 0:
+        raise PlanError(f"graft pretension must not be negative (got {g.pretension:g} N)")
+    for name, bounds, value, unit, scale in (("pretension_bounds_N", g.pretension_bounds, g.pretension, "N", 1.0),
+                                             ("fixation_bounds_deg", g.fixation_bounds, problem.fixation, "deg",
+                                              180.0 / math.pi)):
+        if bounds is None:
+            continue
+        b0, b1 = bounds
+        if not b0 <= b1:
+            raise PlanError(f"graft {name}: the bounds [{b0 * scale:g}, {b1 * scale:g}] {unit} are empty")
+        if not b0 <= value <= b1:
+            raise PlanError(f"graft {name}: the start value {value * scale:g} {unit} lies outside "
+                            f"[{b0 * scale:g}, {b1 * scale:g}] {unit}")
+    if g.pretension_bounds is not None and g.pretension_bounds[0] < 0:
+        raise PlanError("graft pretension_bounds_N: a pretension must not be negative")
+    if g.fixation_bounds is not None and not (lo - 1e-12 <= g.fixation_bounds[0] and g.fixation_bounds[1] <= hi + 1e-12):
+        raise PlanError(f"graft fixation_bounds_deg: the knee reaches {math.degrees(lo):.2f}-{math.degrees(hi):.2f} deg only")
+
+
+class CompliantEvaluator:
+    """Batches, CasADi expressions and the exact path of grafts in one problem's compliant knee."""
+
+    def __init__(self, problem: PlanProblem, motion):
+        knee = problem.knee
+        self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
+        self.problem, self.motion = problem, motion
+        self.flexion = np.asarray(problem.flexion, float)
+        self._batches = {}
+        batch = self.batch(problem.fixation)
+        self.intact_force, self.intact_att = batch.intact_force, batch.intact_att
+
+    def batch(self, fixation) -> CompliantBatch:
+        key = round(float(fixation), 12)
+        if key not in self._batches:
+            try:
+                self._batches[key] = CompliantBatch(self.knee, self.flexion, fixation, self.problem.load.force, self.motion)
+            except AclplanError as exc:
+                raise PlanError(f"mode compliant: {exc}") from None
+        return self._batches[key]
+
+    def evaluate(self, t, f, pretension=None, fixation=None):
+        g = self.problem.graft
+        fixation = self.problem.fixation if fixation is None else fixation
+        return self.batch(fixation).solve(t, f, g.stiffness, g.pretension if pretension is None else pretension)
+
+    def exact(self, t, f, pretension=None, fixation=None):
+        """(CompliantGraftResult, "") or (None, why it failed) for one pair."""
+        g = self.problem.graft
+        try:
+            res = compliant_graft(self.knee, t, f, self.flexion, g.stiffness, g.pretension if pretension is None else pretension,
+                                  self.problem.fixation if fixation is None else fixation, self.problem.load.force,
+                                  intact=(self.intact_force, self.intact_att))
+        except AclplanError as exc:
+            return None, str(exc)
+        if not res.ok.all():
+            j = int(np.flatnonzero(~res.ok)[0])
+            return None, f"the reconstructed compliant knee fails at {math.degrees(self.flexion[j]):g} deg ({res.status[j]})"
+        return res, ""
+
+    def expressions(self, t, f, pretension, fixation, guesses):
+        """Graft force and ATT (n x K MX) of K symbolic pairs (columns of t, f), exact derivatives;
+        ``guesses`` (K x states) start each pair's Newton (from a batch at the start point)."""
+        import casadi as ca
+
+        fn, _ = build(self.knee, self.flexion, self.problem.load.force)
+        outs = [fn(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k])
+                for k in range(t.shape[1])]
+        return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs])

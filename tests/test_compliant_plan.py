@@ -1,0 +1,147 @@
+"""Planning in the compliant knee (``mode = "compliant"``): case fields, the CasADi objective against
+the numpy batch and its differences, and small whole plans."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from anatomy import AclplanError
+from planner.app.case import CaseError, load_case
+from planner.planning.model import PlanModel
+from planner.planning.problem import ObjectiveSpec, PlanError
+
+from conftest import run_cli
+
+DEMO_PATH = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+DEMO = DEMO_PATH.read_text()
+
+
+def write(tmp_path, text):
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    return p
+
+
+def test_demo_compliant_case_loads_with_the_cited_defaults():
+    p = load_case(DEMO_PATH).problem
+    assert p.mode == "compliant" and p.knee.name == "sancisi2017"
+    assert p.graft.stiffness == pytest.approx(171e3) and p.graft.pretension == 90.0 and not p.graft.decided
+    assert p.fixation == pytest.approx(math.radians(30.0)) and p.max_starts == 6
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda t: t.replace("stiffness_N_per_mm = 171.0", "stiffness_N_per_mm = 0.0"), "stiffness_N_per_mm"),
+    (lambda t: t.replace("stiffness_N_per_mm = 171.0", "stiffness_N_per_mm = -5.0"), "stiffness_N_per_mm"),
+    (lambda t: t.replace("pretension_N = 90.0", "pretension_N = -1.0"), "pretension_N"),
+    (lambda t: t.replace("# pretension_bounds_N = [40.0, 120.0]", "pretension_bounds_N = [120.0, 40.0]"), "empty"),
+    (lambda t: t.replace("# pretension_bounds_N = [40.0, 120.0]", "pretension_bounds_N = [100.0, 120.0]"),
+     "outside pretension_bounds_N"),
+    (lambda t: t.replace("# fixation_bounds_deg = [0.0, 45.0]", "fixation_bounds_deg = [40.0, 10.0]"), "empty"),
+    (lambda t: t.replace("# fixation_bounds_deg = [0.0, 45.0]", "fixation_bounds_deg = [0.0, 20.0]"),
+     "outside fixation_bounds_deg"),
+    (lambda t: t.replace("# fixation_bounds_deg = [0.0, 45.0]", "fixation_bounds_deg = [0.0]"), "fixation_bounds_deg"),
+    (lambda t: t.replace("att_weight = 0.0", "att_weight = -1.0"), "att_weight"),
+    (lambda t: t.replace("[graft]", "[graft]\ndiameter_mm = 9.0"), "unknown field"),
+])
+def test_bad_graft_fields_name_the_field(tmp_path, edit, match):
+    with pytest.raises(CaseError, match=match) as info:
+        load_case(write(tmp_path, edit(DEMO)))
+    assert "\n" not in str(info.value)
+
+
+def test_fixation_bounds_past_the_knees_range_and_a_knee_without_fibres():
+    prob = load_case(DEMO_PATH).problem
+    bad = replace(prob, graft=replace(prob.graft, fixation_bounds=(0.0, math.radians(150.0))))
+    with pytest.raises(PlanError, match="fixation_bounds_deg: the knee reaches"):
+        PlanModel(bad)
+    with pytest.raises(PlanError, match="has no \\[\\[fibre\\]\\] tables"):
+        PlanModel(replace(prob, knee=replace(prob.knee, fibres=())))
+
+
+def test_cli_bad_graft_field_is_one_line_exit_2_and_no_output(tmp_path):
+    case = write(tmp_path, DEMO.replace("stiffness_N_per_mm = 171.0", "stiffness_N_per_mm = 0.0"))
+    out = tmp_path / "out"
+    r = run_cli("plan", str(case), "--out", str(out))
+    assert r.returncode == 2 and "stiffness_N_per_mm" in r.stderr and "Traceback" not in r.stderr
+    assert len([ln for ln in r.stderr.splitlines() if "error" in ln]) == 1 and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def small():
+    prob = load_case(DEMO_PATH).problem
+    prob = replace(prob, flexion=tuple(np.radians([0.0, 30.0, 60.0, 90.0])),
+                   objective=ObjectiveSpec(att_weight=0.5), screening_points=5, max_starts=2, robust=False,
+                   placement_samples=3)
+    return prob, PlanModel(prob)
+
+
+def test_casadi_objective_equals_the_batch_and_its_gradient_the_differences(small):
+    """J of the IPOPT problem (CasADi Function, Newton from the batch's states) equals J of the numpy
+    batch at the same insertions, and its exact gradient equals central differences of the batch's J
+    (insertions in mm; the ATT term is on)."""
+    from planner.planning.nlp import PlanNLP
+
+    prob, model = small
+    nlp = PlanNLP(model)
+    x = np.array([-9.5, 1.0, 1.0, 3.5])  # (u_t, v_t, u_f, v_f) mm, inside both regions
+    guess = nlp._guesses(x, {})
+    assert guess is not None
+    f_fn, g_fn = nlp.solver.get_function("nlp_f"), nlp.solver.get_function("nlp_grad_f")
+
+    def batch_j(xx):
+        t = prob.tibial_region.plane.to_bone(xx[:2] * 1e-3)
+        f = prob.femoral_region.plane.to_bone(xx[2:] * 1e-3)
+        return float(model.deviation(t[None], f[None])[0])
+
+    j = float(f_fn(x, guess)[0])
+    assert j == pytest.approx(batch_j(x), rel=1e-7)
+    grad = np.array(g_fn(x, guess)[1]).ravel()
+    h = 1e-3
+    fd = [(batch_j(x + h * e) - batch_j(x - h * e)) / (2 * h) for e in np.eye(4)]
+    assert np.allclose(grad, fd, rtol=2e-3, atol=1e-7 * max(1.0, np.abs(fd).max()))
+
+
+@pytest.mark.slow
+def test_small_compliant_plan(small):
+    """A whole plan: in the regions, no worse than the best screened pair, the exact path's force and
+    ATT at the plan, the reference the intact compliant knee's."""
+    from planner.app.plan_doc import to_dict
+    from planner.planning.multistart import solve_plan
+
+    prob, model = small
+    res = solve_plan(prob, model)
+    assert res.success, res.message
+    assert prob.tibial_region.contains(res.tibial_uv, tol=1e-9) and prob.femoral_region.contains(res.femoral_uv, tol=1e-9)
+    assert res.deviation <= res.solver.best_screened + 1e-12
+    assert res.graft.att is not None and np.all(res.graft.att > 0)
+    assert np.allclose(res.reference_force, model.intact_force) and np.allclose(res.intact_att, model.intact_att)
+    doc = to_dict(res)
+    assert doc["compliant"]["pretension_N"] == 90.0 and len(doc["compliant"]["graft_att_mm"]) == 4
+
+
+@pytest.mark.slow
+def test_pretension_and_fixation_as_decision_variables(small):
+    from planner.planning.multistart import solve_plan
+
+    prob, _ = small
+    prob = replace(prob, graft=replace(prob.graft, pretension_bounds=(40.0, 120.0),
+                                       fixation_bounds=(0.0, math.radians(45.0))), max_starts=1)
+    res = solve_plan(prob)
+    m = res.graft_mechanics
+    assert m["decided"] and 40.0 <= m["pretension"] <= 120.0 and 0.0 <= m["fixation"] <= math.radians(45.0) + 1e-12
+    # the exact path at the decided values reproduces the plan's J
+    assert res.graft.deviation == pytest.approx(res.deviation, rel=1e-6)
+    fixed = solve_plan(replace(prob, graft=replace(prob.graft, pretension_bounds=None, fixation_bounds=None)))
+    assert res.deviation <= fixed.deviation * (1 + 1e-6)  # more freedom never does worse
+
+
+def test_a_knee_that_cannot_hold_a_graft_is_a_named_failure():
+    prob = load_case(DEMO_PATH).problem
+    feikes = load_case(None, "compliant").problem  # the feikes2003 demo in compliant mode
+    feikes = replace(feikes, screening_points=4, flexion=prob.flexion[::6])
+    from planner.planning.multistart import solve_plan
+
+    with pytest.raises(AclplanError, match="every graft fails in knee 'feikes2003''s compliant model"):
+        solve_plan(feikes)

@@ -53,7 +53,7 @@ def plan(case_or_problem, mode: str | None = None, progress: bool = False):
     ----------
     case_or_problem : Case, PlanProblem, str or path
         A loaded case (:func:`load_case`), a problem, or a case file path.
-    mode : {"native", "reconstructed"}, optional
+    mode : {"native", "reconstructed", "compliant"}, optional
         Override the case's mode (case files only).
     progress : bool
         Show a progress bar (tqdm) over the local searches.

@@ -88,6 +88,27 @@ def bench_plans(figures, say, quick):
     if not quick:
         figures["plan_reconstructed_s"] = _timed(lambda: solve_plan(load_case(mode="reconstructed").problem))
         say(f"whole plan of the demo case in reconstructed mode: {figures['plan_reconstructed_s']:.2f} s")
+        bench_compliant_plan(figures, say)
+
+
+def bench_compliant_plan(figures, say):
+    """The whole compliant plan of demo_compliant.toml, next to what screening alone would cost by the
+    exact path (one pair timed, times the screened pairs)."""
+    from planner.app.case import demo_case_path, load_case
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+
+    case = load_case(demo_case_path().parent / "demo_compliant.toml")
+    res = {}
+    figures["plan_compliant_s"] = _timed(lambda: res.setdefault("plan", solve_plan(case.problem)))
+    model = PlanModel(case.problem)
+    t, f = res["plan"].tibial_insertion_tibia, res["plan"].femoral_insertion_femur
+    one = _timed(lambda: model.compliant.exact(t, f))
+    n = len(res["plan"].screening.deviation)
+    figures["baseline_compliant_screening_exact_s"] = one * n
+    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s   baseline, screening its "
+        f"{n:,} pairs by the exact path alone: {figures['baseline_compliant_screening_exact_s']:.0f} s "
+        f"({one:.2f} s per pair)")
 
 
 def bench(figures: dict, say=print, quick: bool = False) -> None:

@@ -173,6 +173,7 @@ class KneeGeometry:
     footprints: dict = field(default_factory=dict)  # optional native footprints: "tibial", "femoral"
     fibres: tuple = ()  # optional elastic fibres of the compliant knee (Fibre)
     compliance: Compliance = Compliance()
+    scan: dict | None = None  # where the file frame sits in the scan it was built from (see anatomy.io._scan)
 
     def to_file_frame(self, x):
         """Points or directions (..., 3) from the computation frame to the data file's own frame."""
@@ -212,4 +213,5 @@ class KneeGeometry:
         ligs = tuple(element if e.name == element.name else e for e in self.ligaments)
         cons = tuple(element if e.name == element.name else e for e in self.contacts)
         return KneeGeometry(self.name, self.side, self.reference_flexion, ligs, cons,
-                            self.source, self.mirrored, self.landmarks, self.footprints, self.fibres, self.compliance)
+                            self.source, self.mirrored, self.landmarks, self.footprints, self.fibres, self.compliance,
+                            self.scan)

@@ -66,7 +66,7 @@ def load_knee(name_or_path: str | Path = "feikes2003") -> KneeGeometry:
 
 
 TOP_KEYS = {"schema", "name", "side", "length_unit", "reference_flexion_deg", "ligament",
-            "contact", "landmarks", "footprint", "source", "fibre", "compliance"}
+            "contact", "landmarks", "footprint", "source", "fibre", "compliance", "scan"}
 FIBRE_KEYS = {"name", "ligament", "femur", "tibia", "stiffness_N", "reference_strain", "slack_length", "source"}
 FOOTPRINT_FRAMES = {"tibial": "tibia", "femoral": "femur"}
 
@@ -227,6 +227,25 @@ def _compliance(rd: _Reader, top: Fields) -> Compliance:
                       f.string("source", ""))
 
 
+def _scan(top: Fields) -> dict | None:
+    """[scan]: where the knee file's frame sits in the scan it was built from (``aclplan knee build``):
+    x_scan = origin + axes^T x_file, in the scan's coordinate system and units."""
+    if "scan" not in top:
+        return None
+    f = top.table_of("scan", allowed={"coordinate_system", "units", "origin", "axes", "source"})
+    system = f.string("coordinate_system", "LPS", choices=("LPS", "RAS"))
+    units = f.string("units", "mm", choices=("mm", "um"))
+    origin = f.vector("origin", 3, required=True)
+    try:
+        axes = np.array(f.table.get("axes", []), dtype=float) if isinstance(f.table.get("axes"), list) else None
+    except (TypeError, ValueError):
+        axes = None
+    if axes is None or axes.shape != (3, 3) or not np.all(np.isfinite(axes)) or axes.shape != (3, 3) or not np.allclose(axes @ axes.T, np.eye(3), atol=1e-6) \
+            or np.linalg.det(axes) < 0:
+        f.fail("field 'axes' must be three orthonormal rows (the file frame's X, Y, Z in scan coordinates), right-handed")
+    return {"system": system, "units": units, "origin": origin, "axes": axes}
+
+
 def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
     """Validate a parsed knee/1 document and return it in SI units."""
     top = Fields(data, where, KneeDataError, TOP_KEYS)
@@ -246,4 +265,4 @@ def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
     source = top.string("source", "") if data.get("source", "") != "" else ""
     fibres = tuple(_fibre(rd, t, i) for i, t in enumerate(top.tables("fibre")))
     return KneeGeometry(name, side, ref, ligaments, contacts, source, rd.mirrored, _landmarks(rd, top),
-                        _footprints(rd, top), fibres, _compliance(rd, top))
+                        _footprints(rd, top), fibres, _compliance(rd, top), _scan(top))

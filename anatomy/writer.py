@@ -54,4 +54,14 @@ def knee_toml(knee: KneeGeometry, comments: list[str] = ()) -> str:
                                            'length_unit = "mm"', f"reference_flexion_deg = {math.degrees(knee.reference_flexion):.9g}"]
     if knee.source:
         head.append(f"source = {knee.source!r}".replace("'", '"'))
-    return "\n".join(head + [""] + _elements(knee) + _extras(knee))
+    return "\n".join(head + [""] + _elements(knee) + _extras(knee) + _scan(knee))
+
+
+def _scan(knee) -> list[str]:
+    sc = knee.scan
+    if not sc:
+        return []
+    rows = ", ".join("[" + ", ".join(f"{v:.15g}" for v in row) + "]" for row in sc["axes"])
+    return ["# where this file's frame sits in the scan: x_scan = origin + axes^T x_file (scan system and units)",
+            "[scan]", f'coordinate_system = "{sc["system"]}"', f'units = "{sc["units"]}"',
+            "origin = [" + ", ".join(f"{v:.12g}" for v in sc["origin"]) + "]", f"axes = [{rows}]", ""]

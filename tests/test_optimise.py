@@ -136,8 +136,10 @@ def in_ellipse(c, a, b, tol=1e-9):
     return lambda x: ((x[0] - c[0]) / a) ** 2 + ((x[1] - c[1]) / b) ** 2 <= 1.0 + tol
 
 
-SPECS = [ObjectiveSpec(), ObjectiveSpec(kind="minimax"), ObjectiveSpec(isometry_weight=30.0),
-         ObjectiveSpec(tension_only=True), ObjectiveSpec(weights=tuple([0.0] * 5 + [1.0] * 5))]
+SPECS = [ObjectiveSpec(), ObjectiveSpec(kind="minimax"),
+         pytest.param(ObjectiveSpec(isometry_weight=30.0), marks=pytest.mark.slow),
+         pytest.param(ObjectiveSpec(tension_only=True), marks=pytest.mark.slow),
+         pytest.param(ObjectiveSpec(weights=tuple([0.0] * 5 + [1.0] * 5)), marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=["least_squares", "minimax", "isometry", "tension_only", "weights"])

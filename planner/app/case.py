@@ -29,8 +29,8 @@ SCHEMA = "aclplan-case/1"
 MM = 1e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
-       "length_change_warn_mm", "tunnel_diameter_mm", "graft"}
-SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale"}
+       "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups"}
+SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale", "curve"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
 MODES = ("native", "reconstructed", "compliant")
 GRAFT_KEYS = {"stiffness_N_per_mm", "pretension_N", "pretension_bounds_N", "fixation_bounds_deg", "source"}
@@ -85,9 +85,37 @@ def native_footprint_shape(knee: KneeGeometry, which: str, plane: Plane, scale: 
     return Ellipse(plane.to_plane(fp.centre), axis, (fp.semi_axes[0] * scale, fp.semi_axes[1] * scale))
 
 
-def _shape(f: Fields, knee, which, plane):
-    kind = f.string("shape", required=True, choices=("ellipse", "polygon", "native"))
+def _curve(f: Fields, knee, plane, curves) -> Polygon:
+    """A closed curve of the case's markups file, projected onto the region's plane (a convex polygon)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from .plan_markups import from_scan
+
+    name = f.string("curve", required=True)
+    if curves is None:
+        f.fail("shape = \"curve\" needs the case's top-level 'markups' field (the markups file with the curves)")
+    if knee.scan is None:
+        f.fail(f"shape = \"curve\": knee '{knee.name}' has no [scan] table (build it with aclplan knee build)")
+    key = name.lower()
+    if key not in curves:
+        f.fail(f"no closed curve named '{name}' in the markups file (it has: {', '.join(sorted(curves)) or 'none'})")
+    uv = plane.to_plane(knee.from_file_frame(from_scan(knee.scan, curves[key])))
     try:
+        hull = ConvexHull(uv)
+    except (QhullError, ValueError):
+        f.fail(f"curve '{name}': its points do not span an area in the region's plane")
+    x, y = uv[:, 0], uv[:, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if hull.volume > 1.02 * area:
+        f.fail(f"curve '{name}' is not convex in the region's plane (regions are convex polygons; split it)")
+    return Polygon(uv[hull.vertices])
+
+
+def _shape(f: Fields, knee, which, plane, curves=None):
+    kind = f.string("shape", required=True, choices=("ellipse", "polygon", "native", "curve"))
+    try:
+        if kind == "curve":
+            return _curve(f, knee, plane, curves)
         if kind == "ellipse":
             semi = f.vector("semi_axes_mm", 2, required=True)
             if np.any(semi <= 0):
@@ -117,14 +145,14 @@ def _plane(f: Fields, knee, which) -> Plane:
         f.fail(str(exc))
 
 
-def parse_region(f: Fields, knee: KneeGeometry, which: str) -> Region:
+def parse_region(f: Fields, knee: KneeGeometry, which: str, curves=None) -> Region:
     f.check_keys(REGION_KEYS)
     plane = _plane(f, knee, which)
     exclusions = [native_footprint_shape(knee, which, plane)] if f.boolean("exclude_native") else []
     for i, sub in enumerate(f.tables("exclude")):
-        exclusions.append(_shape(Fields(sub, f"{f.where}.exclude[{i}]", CaseError, SHAPE_KEYS), knee, which, plane))
-    region = Region(f"{which} region", "tibia" if which == "tibial" else "femur", plane, _shape(f, knee, which, plane),
-                    tuple(exclusions))
+        exclusions.append(_shape(Fields(sub, f"{f.where}.exclude[{i}]", CaseError, SHAPE_KEYS), knee, which, plane, curves))
+    region = Region(f"{which} region", "tibia" if which == "tibial" else "femur", plane,
+                    _shape(f, knee, which, plane, curves), tuple(exclusions))
     if len(region.grid(200)) == 0:
         f.fail("the region is empty (the exclusions cover the whole base shape)")
     return region
@@ -197,6 +225,15 @@ def _graft(top: Fields, fixation_deg) -> GraftSpec:
     return spec
 
 
+def _curves(top: Fields, path: Path):
+    """The closed curves of the case's markups file (name -> LPS points), or None without one."""
+    if "markups" not in top:
+        return None
+    from anatomy.markups import read_markups
+
+    return read_markups(path.parent / top.string("markups")).curves()
+
+
 def _knee(top: Fields, path: Path) -> tuple[KneeGeometry, Path]:
     ref = top.string("knee", "feikes2003")
     resolved = resolve_knee(ref, path.parent)
@@ -231,8 +268,9 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
     for key in ("tibial_region", "femoral_region"):
         if key not in top:
             top.fail(f"missing table [{key}]")
-    region_t = parse_region(top.table_of("tibial_region"), knee, "tibial")
-    region_f = parse_region(top.table_of("femoral_region"), knee, "femoral")
+    curves = _curves(top, path)
+    region_t = parse_region(top.table_of("tibial_region"), knee, "tibial", curves)
+    region_f = parse_region(top.table_of("femoral_region"), knee, "femoral", curves)
     scr = top.table_of("screening", allowed={"points_per_region", "max_starts"})
     fixation = math.radians(top.number("fixation_deg", 30.0, minimum=-90.0, maximum=180.0))
     load = DrawerLoad(force=top.number("load_N", 110.0),

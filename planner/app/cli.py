@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--out", required=True, help="the calibrated knee/1 file to write")
     cal.add_argument("--json", action="store_true", help="print one JSON document instead of the tables")
     cal.set_defaults(func=cmd_calibrate)
+    from .knee_cli import add_parser
+
+    add_parser(sub)
     return parser
 
 

@@ -112,6 +112,8 @@ def html_page(doc, pngs: dict[str, bytes]) -> str:
 def plan_files(result, doc) -> dict:
     """Every output file of ``aclplan plan --out``, rendered before anything is written."""
     from .plan_doc import csv_files
+    from .plan_markups import plan_markups
 
     pngs = {"forces.png": force_plot(result, doc), "regions.png": region_plot(result, doc)}
-    return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": html_page(doc, pngs)}
+    return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": html_page(doc, pngs),
+            "plan.mrk.json": plan_markups(result)}

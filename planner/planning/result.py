@@ -185,3 +185,4 @@ class PlanResult(_Frozen):
     intact_att: np.ndarray = None  # (n,) the intact knee's ATT [m] (compliant mode)
     graft_mechanics: dict = field(default_factory=dict)  # compliant mode: stiffness [N/m], pretension [N], decided
     screening_failures: dict = field(default_factory=dict)  # compliant mode: {reason: screened pairs}
+    scan: dict | None = None  # where the knee file's frame sits in the scan it was built from (KneeGeometry.scan)

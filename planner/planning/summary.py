@@ -176,7 +176,7 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
               + screening_warnings(scr)),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)},
-        model.intact_att, _mechanics(prob), dict(scr.get("failures", {})))
+        model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan)
 
 
 def screening_warnings(scr) -> list[str]:

@@ -1,0 +1,117 @@
+"""``aclplan knee build``: a patient's knee/1 file from 3D Slicer landmarks (or a label,x,y,z CSV).
+
+Reads the markups, builds the knee (:mod:`anatomy.patient`), writes it to text, reads that text
+back with the knee/1 loader, checks that it assembles over 0-90 deg, and only then writes the file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from anatomy import AclplanError, load_knee
+from anatomy.io import parse_knee, resolve_knee
+from anatomy.markups import read_csv, read_markups
+from anatomy.patient import build_knee
+from anatomy.writer import knee_toml
+
+from .parsing import UsageError
+
+#: the built knee must assemble over at least this range [deg]
+CHECK_DEG = (0.0, 90.0)
+
+
+class AssemblyError(AclplanError):
+    """A built knee that does not move through the checked range; names the elements to check."""
+
+
+def _blocking_elements(knee, theta) -> str:
+    """The elements whose constraints become dependent at a turning point (the smallest singular
+    vector of the closure Jacobian in the five free coordinates), largest share first."""
+    from planner.model.closure import closure
+    from planner.model.kinematics import KneeMotion
+
+    x = KneeMotion(knee).pose(theta).coordinates
+    _, jac = closure(knee, theta, x)
+    u = np.linalg.svd(jac[:, 1:] * np.array([1.0, 1.0, 20.0, 20.0, 20.0]))[0][:, -1]
+    order = np.argsort(-np.abs(u))
+    return ", ".join(f"'{knee.elements[i].name}'" for i in order[:2] if abs(u[i]) > 0.3)
+
+
+def check_assembly(knee) -> tuple[float, float]:
+    """The reachable range [rad]; an AssemblyError if it does not cover CHECK_DEG."""
+    from planner.model.kinematics import KinematicsError, KneeMotion
+
+    try:
+        motion = KneeMotion(knee)
+        lo, hi = motion.reachable_range
+    except KinematicsError as exc:
+        raise AssemblyError(f"the built knee does not assemble: {exc}; check that each surface point lies on its own "
+                            "condyle or plateau and that no two labels are swapped") from None
+    want = [math.radians(d) for d in CHECK_DEG]
+    if lo > want[0] + 1e-9 or hi < want[1] - 1e-9:
+        at = hi if hi < want[1] else lo
+        who = _blocking_elements(knee, at)
+        raise AssemblyError(f"the built knee moves only over {math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg, not "
+                            f"{CHECK_DEG[0]:g}-{CHECK_DEG[1]:g} deg: it locks at {math.degrees(at):.1f} deg"
+                            + (f" where {who} become dependent" if who else "")
+                            + "; check those landmarks (a point on the wrong condyle, swapped femur/tibia labels)")
+    return lo, hi
+
+
+def _read(args):
+    path = Path(args.markups)
+    if path.suffix.lower() == ".csv":
+        return read_csv(path, args.csv_system, args.csv_units)
+    return read_markups(path)
+
+
+def _out_path(out) -> Path:
+    p = Path(out)
+    if p.is_dir():
+        raise UsageError(f"--out {out}: is a folder; give the knee/1 file to write")
+    if not p.parent.exists():
+        raise UsageError(f"--out {out}: the folder {p.parent} does not exist")
+    return p
+
+
+def cmd_knee_build(args) -> int:
+    out = _out_path(args.out)
+    template = load_knee(resolve_knee(args.template)) if args.template else None
+    built = build_knee(_read(args), template, args.side, args.plateau, args.name or Path(args.markups).name.split(".")[0])
+    text = knee_toml(built.knee, built.provenance)
+    knee = parse_knee(tomllib.loads(text), str(out))  # the file as the loader will read it
+    lo, hi = check_assembly(knee)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, out)
+    lines = [f"knee '{knee.name}': {built.side_detected} knee, scan flexion {math.degrees(built.scan_flexion):.2f} deg "
+             f"(the reference flexion), reachable {math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg",
+             "fits (RMS): " + ", ".join(f"{k} {v * 1e3:.2f} mm" for k, v in built.fits.items())]
+    if built.from_template:
+        lines.append(f"from the template {template.name}: " + ", ".join(built.from_template))
+    if built.unknown_labels:
+        lines.append("ignored labels (not in the vocabulary): " + ", ".join(built.unknown_labels))
+    lines.append(f"wrote {out}")
+    print("\n".join(lines))
+    return 0
+
+
+def add_parser(sub) -> None:
+    knee = sub.add_parser("knee", help="patient-specific knees")
+    ksub = knee.add_subparsers(dest="knee_command", required=True)
+    b = ksub.add_parser("build", help="a knee/1 file from 3D Slicer landmarks (.mrk.json) or a label,x,y,z CSV")
+    b.add_argument("markups", help="Slicer markups file (.mrk.json) or CSV (label,x,y,z)")
+    b.add_argument("--out", required=True, help="the knee/1 file to write")
+    b.add_argument("--template", default=None, help="bundled knee or knee/1 file that fills missing elements")
+    b.add_argument("--side", choices=["left", "right"], default=None, help="checked against the landmarks")
+    b.add_argument("--plateau", choices=["plane", "sphere"], default="plane",
+                   help="plateau surface points fit a plane (default) or a concave sphere")
+    b.add_argument("--name", default=None, help="the knee's name (default: the markups file's)")
+    b.add_argument("--csv-system", choices=["LPS", "RAS"], default="LPS", help="CSV coordinates (default LPS)")
+    b.add_argument("--csv-units", choices=["mm", "um"], default="mm", help="CSV units (default mm)")
+    b.set_defaults(func=cmd_knee_build)

@@ -1,0 +1,5 @@
+import sys
+
+from .make import main
+
+sys.exit(main())

@@ -86,10 +86,14 @@ def scan_flexion(points, plateaus, e) -> float:
     return math.atan2(yt[0], yt[1])
 
 
-def check_complete(points, groups, template):
-    """Every required label present (all missing ones listed at once), unless a template fills them."""
+def check_complete(points, groups, template, undefined=frozenset()):
+    """Every required label present (all missing ones listed at once), unless a template fills them; a
+    required label present only as a point that is not 'defined' is named as such."""
     have = set(points) | {k for k, v in groups.items()}
     missing = [k for k in REQUIRED if k not in have] + ["/".join(pair) for pair in EITHER if not set(pair) & have]
+    for m in missing:
+        if set(m.split("/")) & set(undefined):
+            raise BuildError(f"landmark '{m}' is not 'defined' in the markups (positionStatus): place it in Slicer first")
     if missing and template is None:
         raise BuildError(f"missing landmarks: {', '.join(missing)} (give them, or fill them from a template knee "
                          "with --template)")

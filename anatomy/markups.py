@@ -71,7 +71,10 @@ class Markups:
         out = {}
         for m in self.items:
             if m.type == "Fiducial":
-                out.update(zip(m.labels, m.points))
+                for label, x in zip(m.labels, m.points):
+                    if label in out:
+                        raise MarkupsError(f"{self.path}: label '{label}' is used twice: labels must be unique")
+                    out[label] = x
         return out
 
     def curves(self) -> dict:

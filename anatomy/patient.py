@@ -10,7 +10,7 @@ import numpy as np
 from .build import BuildError, Built, check_complete, check_insertions, femur_frame, fit_surfaces, scan_flexion, side_of
 from .fits import fit_outline
 from .geometry import MIRROR, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
-from .landmarks import classify, normal_label
+from .landmarks import _POINTS, classify, normal_label
 from .markups import RAS_FROM_LPS, UNITS, Markups
 
 FEMORAL_LANDMARKS = ("blumensaat_deep", "blumensaat_shallow", "notch_floor")
@@ -58,12 +58,8 @@ class _Assembly:
     def __init__(self, markups: Markups, side, plateau, template):
         fid, curves = markups.fiducials(), markups.curves()
         points, groups, outlines, unknown, self.others = classify(markups.path, fid, curves)
-        undefined = {normal_label(lab) for lab in markups.undefined()}
-        self.missing = check_complete(points, groups, template)
-        for m in self.missing:
-            if any(normal_label(x) in undefined for x in m.split("/")):
-                raise BuildError(f"{markups.path}: landmark '{m}' is not 'defined' in the markups (positionStatus); "
-                                 "place it in Slicer first")
+        undefined = {_POINTS.get(normal_label(lab), normal_label(lab)) for lab in markups.undefined()}
+        self.missing = check_complete(points, groups, template, undefined)
         for need in ("medial_epicondyle", "lateral_epicondyle"):
             if need in self.missing:
                 raise BuildError(f"missing landmark '{need}': the femur frame is built from the patient's own "

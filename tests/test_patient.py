@@ -1,0 +1,282 @@
+"""Patient-specific knees from scan landmarks (``aclplan knee build``) and plans back to the scan."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from anatomy.build import BuildError
+from anatomy.fits import FitError, fit_outline, fit_plane, fit_sphere
+from anatomy.markups import MarkupsError, read_markups
+from anatomy.patient import build_knee, similarity
+from anatomy.synthetic import SUPINE, markups_document
+from conftest import load_quiet, run_cli
+from planner.app.plan_markups import from_scan, to_scan
+from planner.model.simulate import simulate
+
+GRID = np.radians(np.arange(0.0, 91.0, 15.0))
+
+
+def random_rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q @ np.diag(np.sign(np.diag(r)))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def write(tmp_path, doc, name="p.mrk.json"):
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    return p
+
+
+@pytest.fixture(scope="module")
+def feikes():
+    return load_quiet("feikes2003")
+
+
+# -- fits ------------------------------------------------------------------------------------
+def test_sphere_plane_and_outline_fits_recover_known_shapes():
+    rng = np.random.default_rng(0)
+    c, r = np.array([0.01, -0.02, 0.03]), 0.021
+    d = rng.normal(size=(30, 3))
+    d[:, 1] = -np.abs(d[:, 1])  # a cap, as picked on a condyle
+    pts = c + r * d / np.linalg.norm(d, axis=1)[:, None]
+    s = fit_sphere(pts)
+    assert np.allclose(s.centre, c, atol=1e-12) and s.radius == pytest.approx(r, abs=1e-12) and s.rms < 1e-12
+    noisy = fit_sphere(pts + 2e-4 * rng.normal(size=pts.shape))
+    assert np.linalg.norm(noisy.centre - c) < 1e-3 and abs(noisy.radius - r) < 1e-3 and 1e-4 < noisy.rms < 3e-4
+    n = np.array([0.1, 1.0, 0.2]) / np.linalg.norm([0.1, 1.0, 0.2])
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    plane = c + rng.normal(size=(8, 1)) * u + rng.normal(size=(8, 1)) * v
+    p = fit_plane(plane)
+    assert abs(abs(p.normal @ n) - 1) < 1e-12 and p.rms < 1e-12
+    phi = 2 * math.pi * np.arange(24) / 24
+    e = fit_outline(c + 9e-3 * np.cos(phi)[:, None] * u + 4e-3 * np.sin(phi)[:, None] * v)
+    assert e.semi_axes == pytest.approx((9e-3, 4e-3), rel=1e-12) and abs(abs(e.axis_long @ u) - 1) < 1e-12
+
+
+@pytest.mark.parametrize("fit, pts, match", [
+    (fit_sphere, np.eye(3), "at least 4"), (fit_plane, np.eye(3)[:2], "at least 3"),
+    (fit_plane, np.outer(np.arange(5.0), [1.0, 2.0, 3.0]), "collinear"),
+    (fit_sphere, np.column_stack([np.random.default_rng(1).normal(size=(6, 2)), np.zeros(6)]), "coplanar")])
+def test_fits_refuse_points_that_do_not_determine_the_shape(fit, pts, match):
+    with pytest.raises(FitError, match=match):
+        fit(pts)
+
+
+def test_similarity_transform_is_exact_on_a_similar_copy():
+    rng = np.random.default_rng(2)
+    src = rng.normal(size=(6, 3))
+    rot, t = random_rotation(rng), rng.normal(size=3)
+    s, r, tt = similarity(src, 1.3 * src @ rot.T + t)
+    assert s == pytest.approx(1.3, rel=1e-12) and np.allclose(r, rot, atol=1e-12) and np.allclose(tt, t, atol=1e-12)
+
+
+# -- frame invariance -------------------------------------------------------------------------
+@pytest.mark.parametrize("seed, side, system, units", [(0, "right", "LPS", "mm"), (1, "left", "RAS", "mm"),
+                                                         (2, "right", "RAS", "um"), (3, "left", "LPS", "um")])
+def test_knee_from_exact_landmarks_is_the_same_knee(tmp_path, feikes, seed, side, system, units):
+    """Any rigid placement in the scanner, LPS or RAS, mm or um, right or mirrored left: the built knee
+    has the original's forces to 1e-6 relative (the original mirrored for a left knee: same numbers)."""
+    rng = np.random.default_rng(seed)
+    doc = markups_document(feikes, random_rotation(rng), rng.normal(0, 0.2, 3), side, system, units)
+    built = build_knee(read_markups(write(tmp_path, doc)))
+    assert built.side_detected == side and built.knee.side == side
+    assert built.scan_flexion == pytest.approx(feikes.reference_flexion, abs=1e-9)
+    a, b = simulate(feikes, GRID), simulate(built.knee, GRID)
+    assert np.allclose(b.forces, a.forces, rtol=1e-6, atol=1e-6 * np.abs(a.forces).max())
+    for w, fp in feikes.footprints.items():
+        got = built.knee.footprints[w]
+        assert np.allclose(got.centre, fp.centre, atol=1e-9) and np.allclose(got.axis_long, fp.axis_long, atol=1e-9)
+        assert np.allclose(got.semi_axes, fp.semi_axes, rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_plan_on_a_built_knee_is_the_plan_on_the_original(tmp_path, feikes):
+    from planner.app.case import load_case
+    from planner.planning.multistart import solve_plan
+
+    rng = np.random.default_rng(5)
+    doc = markups_document(feikes, random_rotation(rng), rng.normal(0, 0.2, 3), "left", "RAS", "mm")
+    knee = build_knee(read_markups(write(tmp_path, doc))).knee
+    prob = load_case().problem
+    built_prob = replace(prob, knee=knee)
+    a, b = solve_plan(prob), solve_plan(built_prob)
+    assert b.deviation == pytest.approx(a.deviation, rel=1e-6)
+    # the left knee's file frame is the right one's mirror image
+    assert np.allclose(b.tibial_insertion_tibia * [1, 1, -1], a.tibial_insertion_tibia, atol=1e-8)
+    assert np.allclose(b.femoral_insertion_femur * [1, 1, -1], a.femoral_insertion_femur, atol=1e-8)
+
+
+def test_noisy_landmarks_give_a_nearby_knee(tmp_path, feikes):
+    """0.5 mm of noise on every landmark: insertions within 2 mm, the ACL force within 15 N (measured
+    worst of five seeds: 7.5 N of 151 N; the rigid model is that sensitive, see studies.sensitivity)."""
+    doc = markups_document(feikes, SUPINE, np.zeros(3), "right", noise=0.5e-3, rng=np.random.default_rng(11))
+    knee = build_knee(read_markups(write(tmp_path, doc))).knee
+    for lig, orig in zip(knee.ligaments, feikes.ligaments):
+        assert np.linalg.norm(lig.femur - orig.femur) < 2e-3 and np.linalg.norm(lig.tibia - orig.tibia) < 2e-3
+    a, b = simulate(feikes, GRID), simulate(knee, GRID)
+    assert np.max(np.abs(a.forces[:, 0] - b.forces[:, 0])) < 15.0
+
+
+def test_scan_flexion_is_measured_and_becomes_the_reference(tmp_path, feikes):
+    from planner.model.kinematics import KneeMotion
+
+    pose = KneeMotion(feikes).pose(math.radians(20.0))
+    doc = markups_document(feikes, SUPINE, np.zeros(3), "right", pose=(pose.R, pose.p))
+    built = build_knee(read_markups(write(tmp_path, doc)))
+    assert math.degrees(built.scan_flexion) == pytest.approx(20.0, abs=1e-6)
+
+
+# -- template, markups back ---------------------------------------------------------------------
+def test_template_fills_missing_landmarks_and_says_so(tmp_path, feikes):
+    doc = markups_document(feikes, SUPINE, np.zeros(3), "left")
+    cps = doc["markups"][0]["controlPoints"]
+    doc["markups"][0]["controlPoints"] = [c for c in cps if c["label"] not in ("MCL_femur", "MCL_tibia", "PCL_tibia")]
+    with pytest.raises(BuildError, match="missing landmarks: pcl_tibia, mcl_femur, mcl_tibia"):
+        build_knee(read_markups(write(tmp_path, doc)), side="left")
+    built = build_knee(read_markups(write(tmp_path, doc)), template=feikes, side="left")
+    assert set(built.from_template) >= {"mcl_femur", "mcl_tibia", "pcl_tibia"}
+    assert any("FROM THE TEMPLATE" in line and "mcl_femur" in line for line in built.provenance)
+    a, b = simulate(feikes, GRID), simulate(built.knee, GRID)  # the template is the same knee: exact
+    assert np.allclose(b.forces, a.forces, rtol=1e-6, atol=1e-6 * np.abs(a.forces).max())
+    assert len(built.knee.fibres) == len(feikes.fibres)
+
+
+@pytest.mark.parametrize("system, units", [("LPS", "mm"), ("RAS", "um")])
+def test_plan_markups_round_trip_to_the_scan_frame(tmp_path, feikes, system, units):
+    from anatomy.markups import ScanFrame, fiducials_document
+
+    rng = np.random.default_rng(4)
+    doc = markups_document(feikes, random_rotation(rng), rng.normal(0, 0.1, 3), "left", system, units)
+    built = build_knee(read_markups(write(tmp_path, doc)))
+    scan = built.knee.scan
+    x = rng.normal(0, 0.02, (5, 3))
+    assert np.allclose(from_scan(scan, to_scan(scan, x)), x, atol=1e-12)
+    # the ACL's femoral insertion goes back to where it was picked
+    picked = read_markups(write(tmp_path, doc)).fiducials()["ACL_femur"]
+    acl = built.knee.to_file_frame(built.knee.ligaments[0].femur)
+    assert np.allclose(to_scan(scan, acl)[0], picked, atol=1e-12)
+    out = write(tmp_path, fiducials_document({"p": to_scan(scan, acl)[0]}, ScanFrame(system, units), "plan"), "plan.mrk.json")
+    back = read_markups(out)
+    assert back.frame == ScanFrame(system, units) and np.allclose(back.fiducials()["p"], picked, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_example_patient_end_to_end(tmp_path):
+    """The shipped example is what its script makes; build -> plan -> plan.mrk.json in the scan frame."""
+    from studies.example_patient.make import HERE, make
+
+    files = make(tmp_path)
+    for f in files:
+        assert f.read_text() == (HERE / "data" / f.name).read_text()
+    r = run_cli("knee", "build", str(tmp_path / "patient.mrk.json"), "--out", str(tmp_path / "patient.toml"))
+    assert r.returncode == 0, r.stderr
+    assert "left knee" in r.stdout and "scan flexion 5.0" in r.stdout
+    r = run_cli("plan", str(tmp_path / "case.toml"), "--out", str(tmp_path / "plan"))
+    assert r.returncode == 0, r.stderr
+    plan = json.loads((tmp_path / "plan" / "plan.json").read_text())
+    mk = read_markups(tmp_path / "plan" / "plan.mrk.json")
+    assert mk.frame.system == "LPS" and mk.frame.units == "mm"
+    from anatomy import load_knee
+
+    knee = load_knee(tmp_path / "patient.toml")
+    got = from_scan(knee.scan, mk.fiducials()["plan tibial insertion"])[0] * 1e3
+    assert np.allclose(got, plan["tibial_insertion_tibia_mm"], atol=1e-6)
+
+
+# -- bad input ------------------------------------------------------------------------------------
+def _doc(feikes):
+    return markups_document(feikes, SUPINE, np.zeros(3), "right")
+
+
+def _edit_label(doc, old, new=None, **fields):
+    for c in doc["markups"][0]["controlPoints"]:
+        if c["label"] == old:
+            c["label"] = new or old
+            c.update(fields)
+    return doc
+
+
+def _shift(doc, label, dx_mm, dy_mm=0.0):
+    """Move a point in the scanner (SUPINE: scanner -y is the knee's anterior)."""
+    for c in doc["markups"][0]["controlPoints"]:
+        if c["label"] == label:
+            c["position"] = [c["position"][0] + dx_mm, c["position"][1] + dy_mm, c["position"][2]]
+    return doc
+
+
+def _collinear_plateau(doc):
+    pts = [c for c in doc["markups"][0]["controlPoints"] if c["label"].startswith("medial_plateau")]
+    for i, c in enumerate(pts):
+        c["position"] = [10.0 + i, 20.0 + 2 * i, 30.0 + 3 * i]
+    return doc
+
+
+BAD = [
+    (lambda d: "{not json", "malformed JSON"),
+    (lambda d: {"markups": [{"type": "ClosedCurve", "controlPoints": []}]}, "no point list"),
+    (lambda d: {"markups": [dict(d["markups"][0], coordinateSystem="XYZ")]}, "unknown coordinateSystem"),
+    (lambda d: _edit_label(d, "PCL_tibia", "ACL_tibia"), "used twice"),
+    (lambda d: {"markups": [dict(d["markups"][0], controlPoints=[c for c in d["markups"][0]["controlPoints"]
+                                                              if c["label"] not in ("medial_condyle_1", "medial_condyle_2",
+                                                                                     "medial_condyle_3", "medial_condyle_4",
+                                                                                     "medial_condyle_5", "medial_condyle_6",
+                                                                                     "medial_condyle_7", "medial_condyle_8",
+                                                                                     "medial_condyle_9", "medial_condyle_10",
+                                                                                     "medial_condyle_11", "medial_condyle_12",
+                                                                                     "medial_condyle_13", "medial_condyle_14",
+                                                                                     "medial_condyle_15", "medial_condyle_16",
+                                                                                     "medial_condyle_17")])]},
+     "'medial_condyle': 3 surface points; at least 4"),
+    (_collinear_plateau, "medial_plateau: the points are collinear"),
+    (lambda d: _edit_label(d, "ACL_tibia", positionStatus="preview"), "'acl_tibia' is not 'defined'"),
+    (lambda d: _shift(d, "ACL_tibia", 90.0), "'acl_tibia' lies"),
+    (lambda d: _shift(d, "MCL_femur", 0.0, -25.0), "locks at 14.1 deg where 'medial', 'MCL' become dependent"),
+]
+
+
+@pytest.mark.parametrize("edit, match", BAD, ids=["json", "no-list", "system", "duplicate", "few-points", "collinear",
+                                                  "undefined", "far", "locks"])
+def test_bad_markups_are_one_line_exit_2_no_output(tmp_path, feikes, edit, match):
+    doc = edit(_doc(feikes))
+    src = tmp_path / "bad.mrk.json"
+    src.write_text(doc if isinstance(doc, str) else json.dumps(doc))
+    out = tmp_path / "knee.toml"
+    r = run_cli("knee", "build", str(src), "--out", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("aclplan: error")]
+    assert len(errors) == 1 and match in errors[0], r.stderr
+    assert not out.exists()
+
+
+def test_side_that_contradicts_the_landmarks(tmp_path, feikes):
+    src = write(tmp_path, _doc(feikes))
+    with pytest.raises(BuildError, match="--side left contradicts the landmarks: they describe a right knee"):
+        build_knee(read_markups(src), side="left")
+    with pytest.raises(MarkupsError, match="unknown coordinateUnits"):
+        bad = _doc(feikes)
+        bad["markups"][0]["coordinateUnits"] = "cm"
+        read_markups(write(tmp_path, bad))
+
+
+def test_csv_landmarks_build_the_same_knee(tmp_path, feikes):
+    """A label,x,y,z table (RAS, um here) builds the same knee as the markups (no curves in a CSV: no
+    footprints)."""
+    doc = markups_document(feikes, SUPINE, np.array([0.05, 0.0, -0.3]), "right", "RAS", "um")
+    rows = ["label,x,y,z"] + [f"{c['label']},{c['position'][0]},{c['position'][1]},{c['position'][2]}"
+                              for c in doc["markups"][0]["controlPoints"]]
+    src = tmp_path / "points.csv"
+    src.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "knee.toml"
+    r = run_cli("knee", "build", str(src), "--out", str(out), "--csv-system", "RAS", "--csv-units", "um")
+    assert r.returncode == 0, r.stderr
+    from anatomy import load_knee
+
+    knee = load_knee(out)
+    a, b = simulate(feikes, GRID), simulate(knee, GRID)
+    assert np.allclose(b.forces, a.forces, rtol=1e-6, atol=1e-6 * np.abs(a.forces).max()) and not knee.footprints

@@ -114,7 +114,14 @@ def bench_processes(figures, quick=False):
     figures["process_import_numpy_scipy_s"] = _process_time([sys.executable, "-c", "import numpy, scipy"], n)
     figures["process_simulate_s"] = _process_time([exe, "simulate"], n)
     figures["process_plan_s"] = _process_time([exe, "plan"], n)
-    say(f"whole process: aclplan simulate {figures['process_simulate_s']:.2f} s, aclplan plan {figures['process_plan_s']:.2f} s; "
+    import tempfile
+
+    example = Path(__file__).parent / "example_patient" / "data" / "patient.mrk.json"
+    with tempfile.TemporaryDirectory() as tmp:
+        figures["process_knee_build_s"] = _process_time([exe, "knee", "build", str(example), "--out",
+                                                         str(Path(tmp) / "patient.toml")], n)
+    say(f"whole process: aclplan simulate {figures['process_simulate_s']:.2f} s, aclplan plan {figures['process_plan_s']:.2f} s, "
+        f"aclplan knee build (example patient: fits + assembly check 0-90 deg) {figures['process_knee_build_s']:.2f} s; "
         f"baseline python -c 'import numpy, scipy' {figures['process_import_numpy_scipy_s']:.2f} s")
 
 

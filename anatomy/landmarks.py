@@ -1,6 +1,7 @@
 """The landmark vocabulary of ``aclplan knee build``: labels (case-insensitive; spaces, hyphens and
 dots count as underscores) and their synonyms.  A surface-point label is a name followed by a
-number (``medial_condyle_1``, ``Medial condyle-2``); a footprint is a closed curve named so."""
+number (``medial_condyle_1``, ``Medial condyle-2``); a footprint is a closed curve named so, or
+numbered points of a point list labelled so (``acl_tibial_footprint_1``, ... in order)."""
 
 from __future__ import annotations
 
@@ -68,7 +69,7 @@ def classify(path, fiducials: dict, curves: dict):
     other curves {name: (k, 3)}).  A label used twice is an error naming it."""
     import numpy as np
 
-    points, groups, unknown, seen = {}, {}, [], {}
+    points, groups, unknown, seen, listed = {}, {}, [], {}, {}
     for label, x in fiducials.items():
         key = normal_label(label)
         if key in seen:
@@ -83,9 +84,11 @@ def classify(path, fiducials: dict, curves: dict):
         m = _SUFFIX.match(key)
         if m and m.group(1) in _GROUPS:
             groups.setdefault(_GROUPS[m.group(1)], []).append(x)
+        elif m and m.group(1) in _CURVES:  # an outline given as numbered points of a point list
+            listed.setdefault(_CURVES[m.group(1)], []).append((int(m.group(2)), x))
         else:
             unknown.append(label)
-    outlines, others = {}, {}
+    outlines, others = {k: np.array([x for _, x in sorted(v, key=lambda e: e[0])]) for k, v in listed.items()}, {}
     for name, pts in curves.items():
         key = normal_label(name)
         (outlines if key in _CURVES else others)[_CURVES.get(key, key)] = pts

@@ -77,8 +77,9 @@ def test_similarity_transform_is_exact_on_a_similar_copy():
 
 
 # -- frame invariance -------------------------------------------------------------------------
-@pytest.mark.parametrize("seed, side, system, units", [(0, "right", "LPS", "mm"), (1, "left", "RAS", "mm"),
-                                                         (2, "right", "RAS", "um"), (3, "left", "LPS", "um")])
+@pytest.mark.parametrize("seed, side, system, units", [(0, "right", "LPS", "mm"), (1, "left", "RAS", "um"),
+                                                         pytest.param(2, "right", "RAS", "um", marks=pytest.mark.slow),
+                                                         pytest.param(3, "left", "LPS", "mm", marks=pytest.mark.slow)])
 def test_knee_from_exact_landmarks_is_the_same_knee(tmp_path, feikes, seed, side, system, units):
     """Any rigid placement in the scanner, LPS or RAS, mm or um, right or mirrored left: the built knee
     has the original's forces to 1e-6 relative (the original mirrored for a left knee: same numbers)."""
@@ -242,15 +243,18 @@ BAD = [
 
 @pytest.mark.parametrize("edit, match", BAD, ids=["json", "no-list", "system", "duplicate", "few-points", "collinear",
                                                   "undefined", "far", "locks"])
-def test_bad_markups_are_one_line_exit_2_no_output(tmp_path, feikes, edit, match):
+def test_bad_markups_are_one_line_exit_2_no_output(tmp_path, capsys, feikes, edit, match):
     doc = edit(_doc(feikes))
     src = tmp_path / "bad.mrk.json"
     src.write_text(doc if isinstance(doc, str) else json.dumps(doc))
     out = tmp_path / "knee.toml"
-    r = run_cli("knee", "build", str(src), "--out", str(out))
-    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("aclplan: error")]
-    assert len(errors) == 1 and match in errors[0], r.stderr
+    from planner.app.cli import main  # in process (the subprocess path is tested by the CSV and example tests)
+
+    code = main(["knee", "build", str(src), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err, err
+    errors = [ln for ln in err.splitlines() if ln.startswith("aclplan: error")]
+    assert len(errors) == 1 and match in errors[0], err
     assert not out.exists()
 
 
@@ -280,3 +284,14 @@ def test_csv_landmarks_build_the_same_knee(tmp_path, feikes):
     knee = load_knee(out)
     a, b = simulate(feikes, GRID), simulate(knee, GRID)
     assert np.allclose(b.forces, a.forces, rtol=1e-6, atol=1e-6 * np.abs(a.forces).max()) and not knee.footprints
+
+
+def test_a_footprint_outline_may_be_numbered_points_of_the_point_list(tmp_path, feikes):
+    doc = markups_document(feikes, SUPINE, np.zeros(3), "right")
+    curve = next(m for m in doc["markups"] if m["name"] == "ACL_tibial_footprint")
+    doc["markups"].remove(curve)
+    doc["markups"][0]["controlPoints"] += [dict(c, label=f"acl_tibial_footprint_{i + 1}")
+                                          for i, c in enumerate(curve["controlPoints"])]
+    fp = build_knee(read_markups(write(tmp_path, doc))).knee.footprints["tibial"]
+    ref = feikes.footprints["tibial"]
+    assert np.allclose(fp.centre, ref.centre, atol=1e-9) and np.allclose(fp.semi_axes, ref.semi_axes, rtol=1e-9)

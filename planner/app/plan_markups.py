@@ -35,6 +35,8 @@ def plan_points(result) -> dict:
         pts["robust femoral insertion"] = result.robust.femoral_insertion_femur
     pts["native tibial insertion"] = result.native.tibial_insertion_tibia
     pts["native femoral insertion"] = result.native.femoral_insertion_femur
+    for which, centre in (result.footprint_centres or {}).items():
+        pts[f"native {which} footprint centre"] = centre
     return pts
 
 

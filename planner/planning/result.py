@@ -186,3 +186,4 @@ class PlanResult(_Frozen):
     graft_mechanics: dict = field(default_factory=dict)  # compliant mode: stiffness [N/m], pretension [N], decided
     screening_failures: dict = field(default_factory=dict)  # compliant mode: {reason: screened pairs}
     scan: dict | None = None  # where the knee file's frame sits in the scan it was built from (KneeGeometry.scan)
+    footprint_centres: dict = field(default_factory=dict)  # native footprint centres, file frame [m]

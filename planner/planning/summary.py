@@ -176,7 +176,8 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
               + screening_warnings(scr)),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)},
-        model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan)
+        model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan,
+        {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()})
 
 
 def screening_warnings(scr) -> list[str]:

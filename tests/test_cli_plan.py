@@ -56,12 +56,17 @@ def test_plan_text_and_out(tmp_path):
     r = run_cli("plan", str(demo_case_path()), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "Recommended insertions" in r.stdout and "placement error" in r.stdout and "% AP depth" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "plan.json", "plan_forces.csv", "regions.png",
+    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "plan.json", "plan.mrk.json",
+                                                     "plan_forces.csv", "regions.png",
                                                      "report.html", "screening.csv"]
     page = (out / "report.html").read_text()
     assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 2
     assert "Recommended insertions" in page
     assert 'src="http' not in page and "<link" not in page and "<script" not in page  # self-contained
+    mk = json.loads((out / "plan.mrk.json").read_text())["markups"][0]  # a bundled knee: the knee frame, said so
+    assert "not a scan frame" in mk["name"] and mk["controlPoints"][0]["label"] == "plan tibial insertion"
+    plan = json.loads((out / "plan.json").read_text())
+    assert mk["controlPoints"][0]["position"] == pytest.approx(plan["tibial_insertion_tibia_mm"], abs=1e-6)
 
 
 def test_reconstructed_mode_small_case(tmp_path):

@@ -29,7 +29,7 @@ SCHEMA = "aclplan-case/1"
 MM = 1e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
-       "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups"}
+       "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups", "roof_clearance_mm"}
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale", "curve"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
 MODES = ("native", "reconstructed", "compliant")
@@ -285,6 +285,7 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
         length_change_limit=top.number("length_change_warn_mm", 1.0, positive=True, scale=MM),
         tunnel_diameter=top.number("tunnel_diameter_mm", 9.0, minimum=3.0, maximum=15.0, scale=MM),
         graft=_graft(top, math.degrees(fixation)),
+        roof_clearance=top.number("roof_clearance_mm", 0.0, minimum=-20.0, maximum=20.0, scale=MM),
         name=top.string("name", path.stem), **_placement(top, mode))
     return Case(problem.name, str(path), problem, str(knee_path))
 

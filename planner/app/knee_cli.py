@@ -103,7 +103,7 @@ def cmd_knee_build(args) -> int:
 
 def add_parser(sub) -> None:
     knee = sub.add_parser("knee", help="patient-specific knees")
-    ksub = knee.add_subparsers(dest="knee_command", required=True)
+    ksub = knee.add_subparsers(dest="knee_command", required=True, help="what to do with knees")
     b = ksub.add_parser("build", help="a knee/1 file from 3D Slicer landmarks (.mrk.json) or a label,x,y,z CSV")
     b.add_argument("markups", help="Slicer markups file (.mrk.json) or CSV (label,x,y,z)")
     b.add_argument("--out", required=True, help="the knee/1 file to write")

@@ -29,6 +29,10 @@ def _insertions(doc) -> list[str]:
                      f"{c['femoral']['height_percent_from_blumensaat']:.1f} % height from Blumensaat's line "
                      f"(native {c['native_femoral']['depth_percent_from_deep']:.1f} %, "
                      f"{c['native_femoral']['height_percent_from_blumensaat']:.1f} %)")
+        if c.get("roof_clearance_mm") is not None:
+            lines.append(f"  roof clearance in full extension: {c['roof_clearance_mm']:.2f} mm between the graft's surface "
+                         f"and Blumensaat's line (required {c['required_roof_clearance_mm']:g} mm; native insertions "
+                         f"{'n/a' if c['native_roof_clearance_mm'] is None else format(c['native_roof_clearance_mm'], '.2f')} mm)")
         lines.append("  (percentages relative to the knee file's landmarks; see its comments for how they were laid)")
     return lines
 

@@ -49,3 +49,29 @@ def femoral_percent(knee: KneeGeometry, x_femur) -> dict:
     height = np.linalg.norm(height_dir)
     return {"depth_percent_from_deep": _along(x, deep, shallow),
             "height_percent_from_blumensaat": float((x - deep) @ height_dir / height ** 2 * 100.0)}
+
+
+def roof_clearance(knee: KneeGeometry, x_tibia_at_extension_femur, x_femur, graft_radius) -> float | None:
+    """Roof impingement in full extension, on the lateral view (projection along the femoral Z axis), as
+    Howell's criterion reads it (the graft must run posterior to the intercondylar roof with the knee
+    extended): the least distance [m] of the graft's axis from Blumensaat's line, on the notch-floor
+    side, minus the graft's radius, over the part of the graft beneath the anterior half of the roof
+    and its anterior extension (the posterior part of the graft lies against the lateral wall, not
+    the roof).  Negative: the graft presses into the roof.  None: no part of the graft lies there."""
+    lm = knee.landmarks
+    if not all(k in lm for k in FEMORAL):
+        return None
+    drop = np.array([1.0, 1.0, 0.0])
+    deep, shallow, floor = (lm[k] * drop for k in FEMORAL)
+    line = shallow - deep
+    length = float(np.linalg.norm(line))
+    line = line / length
+    normal = (floor - deep) - ((floor - deep) @ line) * line
+    normal /= np.linalg.norm(normal)  # towards the notch floor: where the graft belongs
+    s = np.linspace(0.0, 1.0, 401)[:, None]
+    axis = (np.asarray(x_femur) + s * (np.asarray(x_tibia_at_extension_femur) - np.asarray(x_femur))) * drop
+    along = (axis - deep) @ line
+    under = along >= 0.5 * length
+    if not np.any(under):
+        return None
+    return float(np.min((axis[under] - deep) @ normal) - graft_radius)

@@ -84,6 +84,7 @@ class PlanProblem:
     length_change_limit: float = 1e-3  # warn when the graft's length changes more than this [m]
     tunnel_diameter: float = 9e-3  # [m]: checked against the native footprints (not yet an aperture constraint)
     graft: GraftSpec = GraftSpec()
+    roof_clearance: float = 0.0  # [m] required between the graft and Blumensaat's line in full extension
     name: str = "plan"
 
 

@@ -122,12 +122,16 @@ def warnings_for(model: PlanModel, curve: GraftCurve, fallback: bool, candidates
     return out
 
 
-def _clinical(knee, t, f):
+def _clinical(model, knee, t, f):
     if not has_landmarks(knee):
         return None
     t_nat, f_nat = native_insertions(knee)
+    c, c_nat = roof(model, t, f), roof(model, t_nat, f_nat)
     return {"tibial": tibial_percent(knee, t), "femoral": femoral_percent(knee, f),
-            "native_tibial": tibial_percent(knee, t_nat), "native_femoral": femoral_percent(knee, f_nat)}
+            "native_tibial": tibial_percent(knee, t_nat), "native_femoral": femoral_percent(knee, f_nat),
+            "roof_clearance_mm": None if c is None else c * 1e3,
+            "native_roof_clearance_mm": None if c_nat is None else c_nat * 1e3,
+            "required_roof_clearance_mm": model.problem.roof_clearance * 1e3}
 
 
 def _robust(knee, r) -> RobustPlan | None:
@@ -171,13 +175,32 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         model.weights, {"kind": prob.objective.kind, "isometry_weight": prob.objective.isometry_weight,
                         "tension_only": prob.objective.tension_only, "att_weight": prob.objective.att_weight}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
-        (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(knee, t, f),
+        (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f),
         tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
-              + screening_warnings(scr)),
+              + screening_warnings(scr) + roof_warnings(prob, roof(model, t, f))),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)},
         model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan,
         {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()})
+
+
+def roof(model: PlanModel, t, f) -> float | None:
+    """The plan's roof clearance in full extension (0 deg, the intact passive motion) [m]."""
+    from .clinical import roof_clearance
+
+    prob = model.problem
+    lo, hi = model.intact.reachable_range
+    pose = model.intact.pose(min(max(0.0, lo), hi))
+    return roof_clearance(prob.knee, pose.tibia2femur(t), f, 0.5 * prob.tunnel_diameter)
+
+
+def roof_warnings(prob, clearance) -> list[str]:
+    if clearance is None or clearance >= prob.roof_clearance:
+        return []
+    return [f"roof impingement in full extension: the {prob.tunnel_diameter * 1e3:g} mm graft comes "
+            f"{-clearance * 1e3:.2f} mm into Blumensaat's line (the intercondylar roof)" if clearance < 0 else
+            f"roof clearance in full extension {clearance * 1e3:.2f} mm, less than the required "
+            f"{prob.roof_clearance * 1e3:g} mm (roof_clearance_mm)"]
 
 
 def screening_warnings(scr) -> list[str]:

@@ -1,0 +1,59 @@
+"""Roof impingement in full extension (Howell's criterion on the lateral view), against a hand
+computation on a knee whose roof and graft are laid by hand."""
+
+import numpy as np
+import pytest
+
+from conftest import load_quiet
+from planner.planning.clinical import roof_clearance
+
+
+@pytest.fixture(scope="module")
+def knee():
+    from dataclasses import replace
+
+    k = load_quiet("feikes2003")
+    lm = {"blumensaat_deep_femur": np.array([-0.030, 0.020, 0.005]), "blumensaat_shallow_femur": np.array([0.0, 0.0, 0.005]),
+          "notch_floor_femur": np.array([-0.040, 0.0, 0.005])}
+    return replace(k, landmarks={**k.landmarks, **lm})
+
+
+def test_roof_clearance_by_hand(knee):
+    """Roof from (-30, 20) to (0, 0) mm: direction (3, -2)/sqrt(13), the floor side below it.  A graft
+    parallel to the roof 5 mm below it, radius 2 mm: clearance 3 mm; tilted up through the roof's
+    anterior end: -2 mm (the axis touches the line there, minus the radius)."""
+    d = np.array([3.0, -2.0, 0.0]) / np.sqrt(13.0)
+    below = np.array([-2.0, -3.0, 0.0]) / np.sqrt(13.0)  # unit normal towards the floor
+    f = np.array([-0.030, 0.020, 0.0]) + 0.005 * below
+    t = f + 0.05 * d
+    assert roof_clearance(knee, t, f, 0.002) == pytest.approx(0.003, abs=1e-12)
+    t_up = np.array([0.010, -0.010 * 2 / 3, 0.0])  # on the roof line, beyond its anterior end
+    assert roof_clearance(knee, t_up, f, 0.002) == pytest.approx(-0.002, abs=1e-5)
+    # Z (the lateral-view projection) does not matter
+    assert roof_clearance(knee, t + [0, 0, 0.01], f - [0, 0, 0.01], 0.002) == pytest.approx(0.003, abs=1e-12)
+
+
+def test_more_anterior_tibial_tunnels_come_closer_to_the_roof():
+    from planner.graft.exact import native_insertions
+    from planner.model.kinematics import KneeMotion
+
+    k = load_quiet("sancisi2017")
+    t, f = native_insertions(k)
+    pose = KneeMotion(k).pose(0.0)
+    c = [roof_clearance(k, pose.tibia2femur(t + [dx, 0.0, 0.0]), f, 4.5e-3) for dx in (0.0, 5e-3, 10e-3, 15e-3)]
+    assert c[0] > 0 > c[3] and np.all(np.diff(c) < 0)
+
+
+def test_plans_report_roof_clearance_and_warn_below_the_required():
+    from dataclasses import replace
+
+    from planner.app.case import load_case
+    from planner.planning.multistart import solve_plan
+
+    prob = load_case().problem
+    res = solve_plan(replace(prob, robust=False, roof_clearance=-0.05))
+    c = res.clinical["roof_clearance_mm"]
+    assert c is not None and res.clinical["native_roof_clearance_mm"] is not None
+    assert not any("roof" in w for w in res.warnings)  # -50 mm required: never short
+    res2 = solve_plan(replace(prob, robust=False, roof_clearance=(c + 1.0) * 1e-3))
+    assert any(w.startswith(("roof impingement", "roof clearance")) for w in res2.warnings)

@@ -29,7 +29,8 @@ SCHEMA = "aclplan-case/1"
 MM = 1e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
-       "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups", "roof_clearance_mm"}
+       "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups", "roof_clearance_mm",
+       "tunnel_apertures"}
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale", "curve"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
 MODES = ("native", "reconstructed", "compliant")
@@ -225,6 +226,20 @@ def _graft(top: Fields, fixation_deg) -> GraftSpec:
     return spec
 
 
+def _tunnels(top: Fields) -> dict:
+    """tunnel_diameter_mm: one number (both bones) or [tibial, femoral]; default 9 mm, a common
+    single-bundle tunnel (9-10 mm); tunnel_apertures: the whole tunnel must fit the regions."""
+    v = top.table.get("tunnel_diameter_mm", 9.0)
+    if isinstance(v, list):
+        d = top.vector("tunnel_diameter_mm", 2)
+    else:
+        d = np.array([top.number("tunnel_diameter_mm", 9.0)] * 2)
+    if np.any(d < 3.0) or np.any(d > 15.0):
+        top.fail(f"field 'tunnel_diameter_mm' must lie in [3, 15] mm (got {', '.join(f'{x:g}' for x in d)})")
+    return {"tunnel_diameter": d[0] * MM, "femoral_tunnel_diameter": d[1] * MM,
+            "tunnel_apertures": top.boolean("tunnel_apertures", False)}
+
+
 def _curves(top: Fields, path: Path):
     """The closed curves of the case's markups file (name -> LPS points), or None without one."""
     if "markups" not in top:
@@ -243,10 +258,10 @@ def _knee(top: Fields, path: Path) -> tuple[KneeGeometry, Path]:
 
 
 def _placement(top: Fields, mode):
-    f = top.table_of("placement_error", allowed={"radius_mm", "samples", "robust", "robust_samples"})
+    f = top.table_of("placement_error", allowed={"radius_mm", "samples", "robust", "robust_samples", "robust_tunnel_inside"})
     samples = f.integer("samples", 24, 1, 400)
     return {"placement_radius": f.number("radius_mm", 2.0, positive=True, scale=MM), "placement_samples": samples,
-            "robust": f.boolean("robust", True),
+            "robust": f.boolean("robust", True), "robust_tunnel_inside": f.boolean("robust_tunnel_inside", False),
             "robust_samples": f.integer("robust_samples", samples if mode == "native" else 3, 1, 400)}
 
 
@@ -283,7 +298,7 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
         max_starts=scr.integer("max_starts", DEFAULT_STARTS[mode], 1, 5000),
         candidates=_candidates(top, knee, region_t, region_f),
         length_change_limit=top.number("length_change_warn_mm", 1.0, positive=True, scale=MM),
-        tunnel_diameter=top.number("tunnel_diameter_mm", 9.0, minimum=3.0, maximum=15.0, scale=MM),
+        **_tunnels(top),
         graft=_graft(top, math.degrees(fixation)),
         roof_clearance=top.number("roof_clearance_mm", 0.0, minimum=-20.0, maximum=20.0, scale=MM),
         name=top.string("name", path.stem), **_placement(top, mode))

@@ -128,8 +128,13 @@ def to_dict(result) -> dict:
            "solver": _solver(result), "native": curve_doc(result, result.native),
            "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
            "screening": _screening(result.screening), "screening_widened": result.screening.exact_fallback,
-           "tunnel": {"diameter_mm": result.tunnel.get("diameter", 0.0) * 1e3, "native_footprint": result.tunnel.get("native_fits", {}),
-                      "note": "checked against the native footprints; not yet an aperture constraint on the regions"},
+           "tunnel": {"diameter_mm": result.tunnel.get("diameter", 0.0) * 1e3,
+                      "femoral_diameter_mm": result.tunnel.get("femoral_diameter", 0.0) * 1e3,
+                      "apertures": result.tunnel.get("apertures", False), "native_footprint": result.tunnel.get("native_fits", {}),
+                      "note": ("apertures: the whole tunnel lies in each allowed region, clear of its excluded areas"
+                               if result.tunnel.get("apertures") else
+                               "points: the tunnel's centre lies in the region (tunnel_apertures = true for the whole "
+                               "tunnel); its fit to the native footprints is checked")},
            "timings_s": result.timings}
     if result.clinical:
         doc["clinical"] = result.clinical

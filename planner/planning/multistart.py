@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from .apertures import fits
 from .model import PlanModel
 from .nlp import MM, PlanNLP
 from .problem import PlanError, PlanProblem
@@ -22,11 +23,28 @@ from .result import LocalOptimum, finite_or_none
 from .robust import placement_error, robust_plan
 
 
+def aperture_grid(prob, which, region) -> np.ndarray:
+    """The screening grid of a region: with apertures, only centres whose whole tunnel fits."""
+    uv = region.grid(prob.screening_points)
+    r = prob.aperture(which)
+    if r <= 0:
+        return uv
+    for k in (1, 4, 16):  # a denser grid when few centres leave room for the tunnel
+        uv = region.grid(prob.screening_points * k)
+        uv = uv[fits(region, uv, r)]
+        if len(uv) >= 0.5 * prob.screening_points:
+            break
+    if not len(uv):
+        raise PlanError(f"no {2e3 * r:g} mm tunnel fits the {which} region clear of its excluded areas: the allowed area "
+                        "is too small for the tunnel (tunnel_diameter_mm, tunnel_apertures)")
+    return uv
+
+
 def screen(model: PlanModel) -> dict:
     """Every pair of a regular grid of both regions: deviations (inf where infeasible)."""
     prob = model.problem
-    uv_t = prob.tibial_region.grid(prob.screening_points)
-    uv_f = prob.femoral_region.grid(prob.screening_points)
+    uv_t = aperture_grid(prob, "tibial", prob.tibial_region)
+    uv_f = aperture_grid(prob, "femoral", prob.femoral_region)
     if len(uv_t) == 0 or len(uv_f) == 0:
         raise PlanError("a region is too small to screen (no grid point inside)")
     it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(uv_t)), np.arange(len(uv_f)), indexing="ij"))
@@ -42,10 +60,12 @@ def _assign(points, pieces):
     return np.array([[bool(p.contains(x, tol=1e-12)) for p in pieces] for x in points]).reshape(len(points), len(pieces))
 
 
-def _sample_piece(piece, rng, tries=2000):
+def _sample_piece(piece, rng, region=None, radius=0.0, tries=2000):
     lo, hi = piece.base.bounding_box()
     cand = lo + (hi - lo) * rng.random((tries, 2))
     ok = piece.contains(cand)
+    if radius > 0:
+        ok &= fits(region, cand, radius)
     return cand[np.argmax(ok)] if np.any(ok) else None
 
 
@@ -63,7 +83,8 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
                 k = int(np.flatnonzero(mask)[np.argmin(dev[mask])])
                 out.append((float(dev[k]), scr["uv_t"][scr["pair_t"][k]], scr["uv_f"][scr["pair_f"][k]], i, j))
                 continue
-            ut, uf = _sample_piece(piece_t, rng), _sample_piece(piece_f, rng)  # no screened pair here
+            ut = _sample_piece(piece_t, rng, prob.tibial_region, prob.aperture("tibial"))  # no screened pair here
+            uf = _sample_piece(piece_f, rng, prob.femoral_region, prob.aperture("femoral"))
             if ut is not None and uf is not None:
                 d = float(model.deviation(prob.tibial_region.plane.to_bone(ut)[None],
                                           prob.femoral_region.plane.to_bone(uf)[None])[0])
@@ -85,7 +106,10 @@ def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOp
             nlps[key] = PlanNLP(model, pt[i] if key[0] >= 0 else None, pf[j] if key[1] >= 0 else None)
         x, status, ok, nit = nlps[key].solve(np.concatenate([ut, uf]) / MM)
         u_t, u_f = x[:2] * MM, x[2:] * MM
-        if not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):  # IPOPT's interior tolerance
+        if prob.tunnel_apertures:
+            if not (fits(rt, u_t, prob.aperture("tibial"), 1e-9)[0] and fits(rf, u_f, prob.aperture("femoral"), 1e-9)[0]):
+                ok, status = False, status + " (the tunnel leaves its region)"
+        elif not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):  # IPOPT's interior tolerance
             u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
         g = nlps[key].last_graft
         dev = finite_or_none(model.deviation(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None],

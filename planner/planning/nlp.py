@@ -6,6 +6,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .apertures import constraints as aperture_constraints
 from .model import PlanModel
 from .objective import expressions
 from .regions import Ellipse, Region
@@ -74,7 +75,8 @@ class PlanNLP:
     Compliant mode: the graft's pretension and fixation angle are variables too when the case gives
     their bounds (``decide``); each pair's Newton starts from the batch's states at the start point."""
 
-    def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None, decide=True):
+    def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None, decide=True,
+                 margin=0.0):
         prob = model.problem
         self.model, self.compliant = model, prob.mode == "compliant"
         x = ca.MX.sym("x", 4)
@@ -100,8 +102,12 @@ class PlanNLP:
         lfix = ca.sqrt(ca.sum1(d_fix ** 2))
         obj, g, z = expressions(ca, prob.objective, force, length, lfix, model.weights, model.reference, k,
                                 prob.mode == "native", att, model.att_reference)
-        g += region_constraints(prob.tibial_region, uv_t, piece_t)
-        g += region_constraints(prob.femoral_region, uv_f, piece_f)
+        for region, uv, piece, which in ((prob.tibial_region, uv_t, piece_t, "tibial"),
+                                         (prob.femoral_region, uv_f, piece_f, "femoral")):
+            if prob.tunnel_apertures:  # the whole tunnel (plus any margin) in the region, clear of exclusions
+                g += aperture_constraints(ca, region, uv, prob.aperture(which) + margin, piece)
+            else:
+                g += region_constraints(region, uv, piece)
         self.n_z = 0 if z is None else k
         x_all = ca.vertcat(x, *ys, *([] if z is None else [z]))
         self.lbx = np.concatenate([np.full(4, -np.inf), lb, np.full(self.n_z, -np.inf)])

@@ -82,10 +82,22 @@ class PlanProblem:
     max_starts: int = 64
     candidates: tuple = ()  # Candidate
     length_change_limit: float = 1e-3  # warn when the graft's length changes more than this [m]
-    tunnel_diameter: float = 9e-3  # [m]: checked against the native footprints (not yet an aperture constraint)
+    tunnel_diameter: float = 9e-3  # [m], the tibial tunnel's (and the femoral one's unless given below)
+    femoral_tunnel_diameter: float | None = None  # [m]
+    tunnel_apertures: bool = False  # the whole tunnel (a disc) in the region and clear of its exclusions
+    robust_tunnel_inside: bool = False  # the robust plan keeps the tunnel inside under the whole drilling error
     graft: GraftSpec = GraftSpec()
     roof_clearance: float = 0.0  # [m] required between the graft and Blumensaat's line in full extension
     name: str = "plan"
+
+    def tunnel_radius(self, which: str) -> float:
+        """The tunnel's radius [m] on the tibial or femoral side."""
+        d = self.femoral_tunnel_diameter if which == "femoral" and self.femoral_tunnel_diameter else self.tunnel_diameter
+        return 0.5 * d
+
+    def aperture(self, which: str) -> float:
+        """The radius the planner keeps clear of the region's boundaries [m] (0: points, not apertures)."""
+        return self.tunnel_radius(which) if self.tunnel_apertures else 0.0
 
 
 def vogel_disc(n: int, radius: float) -> np.ndarray:

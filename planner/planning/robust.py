@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .apertures import fits
 from .model import PlanModel
 from .nlp import MM, PlanNLP
 from .problem import vogel_disc
@@ -26,8 +27,13 @@ def placement_error(model: PlanModel, uv_t, uv_f, radius=None, samples=None) -> 
     finite = np.isfinite(dev)
     return PlacementError(radius, n, float(np.mean(dev[finite])) if np.any(finite) else None,
                           finite_or_none(np.max(dev)), finite_or_none(np.max(dev_t)), finite_or_none(np.max(dev_f)),
-                          float(np.mean(~finite)), float(np.mean(~rt.contains(uv_t + disc))),
-                          float(np.mean(~rf.contains(uv_f + disc))))
+                          float(np.mean(~finite)), float(np.mean(~_inside(prob, "tibial", rt, uv_t + disc))),
+                          float(np.mean(~_inside(prob, "femoral", rf, uv_f + disc))))
+
+
+def _inside(prob, which, region, uv) -> np.ndarray:
+    """Whether each drilled centre keeps the tunnel in the region (with apertures), or the point itself."""
+    return fits(region, uv, prob.aperture(which)) if prob.tunnel_apertures else region.contains(uv)
 
 
 def _mean(pe: PlacementError) -> float:
@@ -41,11 +47,16 @@ def robust_plan(model: PlanModel, uv_t, uv_f, pe_nominal: PlacementError) -> dic
     ``improved`` is False) when the optimum does not lower the mean over the disc."""
     prob = model.problem
     disc = vogel_disc(prob.robust_samples, prob.placement_radius)
-    nlp = PlanNLP(model, offsets=[(a, b) for a in disc for b in disc], decide=False)
+    margin = prob.placement_radius if prob.tunnel_apertures and prob.robust_tunnel_inside else 0.0
+    nlp = PlanNLP(model, offsets=[(a, b) for a in disc for b in disc], decide=False, margin=margin)
     x, status, ok, nit = nlp.solve(np.concatenate([uv_t, uv_f]) / MM)
     u_t, u_f = x[:2] * MM, x[2:] * MM
     rt, rf = prob.tibial_region, prob.femoral_region
-    if not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):
+    if prob.tunnel_apertures:
+        if not (fits(rt, u_t, prob.aperture("tibial") + margin, 1e-9)[0]
+                and fits(rf, u_f, prob.aperture("femoral") + margin, 1e-9)[0]):
+            u_t, u_f, ok = np.asarray(uv_t), np.asarray(uv_f), False  # no robust point found that keeps the tunnel in
+    elif not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):
         u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
     pe = placement_error(model, u_t, u_f)
     improved = _mean(pe) < _mean(pe_nominal)

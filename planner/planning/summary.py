@@ -73,21 +73,39 @@ def flags(curve: GraftCurve, flexion, kinds) -> list[str]:
 BOUNDARY_TOL = 1e-5
 
 
-def tunnel_fits(knee, diameter) -> dict:
-    """Whether a tunnel of this diameter fits each native footprint: a disc of radius r fits an
-    ellipse of short semi-axis b exactly when r <= b."""
-    return {k: {"fits": bool(0.5 * diameter <= fp.semi_axes[1]), "short_semi_axis_mm": fp.semi_axes[1] * 1e3}
-            for k, fp in knee.footprints.items()}
+def tunnel_fits(prob) -> dict:
+    """Whether each bone's tunnel fits its native footprint: a disc of radius r fits an ellipse of
+    short semi-axis b exactly when r <= b."""
+    return {k: {"fits": bool(prob.tunnel_radius(k) <= fp.semi_axes[1]), "short_semi_axis_mm": fp.semi_axes[1] * 1e3,
+                "tunnel_diameter_mm": 2e3 * prob.tunnel_radius(k)} for k, fp in prob.knee.footprints.items()}
 
 
 def tunnel_warnings(prob) -> list[str]:
-    return [f"a {prob.tunnel_diameter * 1e3:g} mm tunnel does not fit the native {k} footprint (its short semi-axis is "
-            f"{v['short_semi_axis_mm']:.2f} mm): the native area is too small" for k, v in
-            tunnel_fits(prob.knee, prob.tunnel_diameter).items() if not v["fits"]]
+    return [f"a {v['tunnel_diameter_mm']:g} mm tunnel does not fit the native {k} footprint (its short semi-axis is "
+            f"{v['short_semi_axis_mm']:.2f} mm): the native area is too small" for k, v in tunnel_fits(prob).items()
+            if not v["fits"]]
+
+
+def aperture_warnings(prob, uv_t, uv_f) -> list[str]:
+    """With apertures: name every boundary the planned tunnel's edge touches (an active constraint)."""
+    from .apertures import signed_distance
+
+    out = []
+    for label, region, uv in (("tibial", prob.tibial_region, uv_t), ("femoral", prob.femoral_region, uv_f)):
+        r = prob.aperture(label)
+        shapes = [("the allowed region's outline", region.base, -1.0)] + [
+            (f"excluded area {k + 1} of {len(region.exclusions)}", e, 1.0) for k, e in enumerate(region.exclusions)]
+        for name, shape, side in shapes:
+            if abs(side * float(signed_distance(shape, uv)[0]) - r) < BOUNDARY_TOL:
+                out.append(f"the {2e3 * r:g} mm {label} tunnel's edge touches {name} (an active constraint: the optimum "
+                           "would go beyond it if that were allowed)")
+    return out
 
 
 def boundary_warnings(prob, uv_t, uv_f) -> list[str]:
     """Name every region boundary a planned insertion lies on (an active constraint)."""
+    if prob.tunnel_apertures:
+        return aperture_warnings(prob, uv_t, uv_f)
     out = []
     for label, region, uv in (("tibial", prob.tibial_region, uv_t), ("femoral", prob.femoral_region, uv_f)):
         shapes = [("the allowed region's outline", region.base)] + [
@@ -179,7 +197,8 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
               + screening_warnings(scr) + roof_warnings(prob, roof(model, t, f))),
         dict(times),
-        prob.length_change_limit, {"diameter": prob.tunnel_diameter, "native_fits": tunnel_fits(knee, prob.tunnel_diameter)},
+        prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
+                                   "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},
         model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan,
         {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()})
 

@@ -1,0 +1,105 @@
+"""Tunnels as apertures: exact signed distances (numpy and CasADi) and plans whose whole tunnel fits."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.planning.apertures import _ellipse_expr, ellipse_signed_distance, fits, polygon_signed_distance
+from planner.planning.regions import Ellipse, Polygon
+
+ELLIPSES = [Ellipse(np.array([1e-3, -2e-3]), np.array([1.0, 0.3]), (0.015, 0.009)),
+            Ellipse(np.zeros(2), np.array([0.0, 1.0]), (0.005, 0.011))]
+
+
+@pytest.mark.parametrize("e", ELLIPSES)
+def test_ellipse_signed_distance_equals_a_dense_boundary_search(e):
+    rng = np.random.default_rng(0)
+    pts = np.vstack([rng.uniform(-0.02, 0.02, (200, 2)), e.centre, e.centre + 3e-3 * e.axis])  # incl. the major axis
+    boundary = e.boundary(np.linspace(0.0, 2 * np.pi, 100001))
+    brute = np.array([np.min(np.linalg.norm(boundary - p, axis=1)) for p in pts]) * np.where(e.contains(pts, 0.0), -1, 1)
+    assert np.allclose(ellipse_signed_distance(e, pts), brute, atol=5e-9)
+
+
+@pytest.mark.parametrize("e", ELLIPSES)
+def test_casadi_distance_equals_numpy_and_its_gradient_the_differences(e):
+    import casadi as ca
+
+    x = ca.MX.sym("x", 2)
+    d = _ellipse_expr(ca, e, x)
+    fn = ca.Function("d", [x], [d, ca.gradient(d, x)])
+    rng = np.random.default_rng(1)
+    for p in rng.uniform(-0.02, 0.02, (40, 2)):
+        v, g = fn(p)
+        h = 1e-7
+        fd = [(ellipse_signed_distance(e, p + h * u)[0] - ellipse_signed_distance(e, p - h * u)[0]) / (2 * h) for u in np.eye(2)]
+        assert float(v) == pytest.approx(ellipse_signed_distance(e, p)[0], abs=1e-9)
+        assert np.allclose(np.array(g).ravel(), fd, atol=1e-6)
+
+
+def test_polygon_signed_distance_by_hand():
+    sq = Polygon(np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]))
+    got = polygon_signed_distance(sq, np.array([[0.005, 0.005], [0.002, 0.005], [0.013, 0.005], [0.013, 0.014]]))
+    assert np.allclose(got, [-0.005, -0.002, 0.003, 0.005], atol=1e-15)
+
+
+def _problem():
+    from planner.app.case import demo_case_path, load_case
+
+    text = demo_case_path().read_text().replace('knee = "feikes2003"', 'knee = "sancisi2017"')
+    text = text.replace("semi_axes_mm = [15.0, 9.0]", "semi_axes_mm = [25.0, 16.0]")
+    text = text.replace("semi_axes_mm = [11.0, 5.0]", "semi_axes_mm = [18.0, 10.0]")
+    text = text.replace('flexion_deg = "0:90:5"', 'flexion_deg = "0:90:15"\ntunnel_apertures = true\n'
+                                                  'tunnel_diameter_mm = [9.0, 8.0]')
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "case.toml"
+        p.write_text(text)
+        return load_case(p).problem
+
+
+def test_the_whole_tunnel_fits_and_the_plan_beats_a_dense_search_of_feasible_centres():
+    """With apertures the plan's tunnels (9 mm tibial, 8 mm femoral) lie in their regions and clear of
+    the native footprints, and no pair of a dense grid of such centres does better."""
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+
+    prob = replace(_problem(), robust=False)
+    model = PlanModel(prob)
+    res = solve_plan(prob, model)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    assert fits(rt, res.tibial_uv, 4.5e-3, 1e-9)[0] and fits(rf, res.femoral_uv, 4.0e-3, 1e-9)[0]
+    assert not fits(rt, res.tibial_uv, 4.5e-3 + 1e-4)[0] or not fits(rf, res.femoral_uv, 4.0e-3 + 1e-4)[0]  # active
+    grids = []
+    for region, r in ((rt, 4.5e-3), (rf, 4.0e-3)):
+        lo, hi = region.base.bounding_box()
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 90), np.linspace(lo[1], hi[1], 90)), -1).reshape(-1, 2)
+        grids.append(g[fits(region, g, r)])
+    it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(grids[0])), np.arange(len(grids[1])), indexing="ij"))
+    dense = model.deviation(rt.plane.to_bone(grids[0])[it], rf.plane.to_bone(grids[1])[jf])
+    assert res.deviation <= np.min(dense) + 1e-9
+    assert any("tunnel's edge touches" in w for w in res.warnings)
+
+
+def test_a_region_too_small_for_the_tunnel_is_a_named_failure():
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+    from planner.planning.problem import PlanError
+
+    prob = replace(_problem(), femoral_tunnel_diameter=15e-3)
+    with pytest.raises(PlanError, match="no 15 mm tunnel fits the femoral region clear of its excluded areas"):
+        solve_plan(prob, PlanModel(prob))
+
+
+@pytest.mark.parametrize("text, match", [("tunnel_diameter_mm = [9.0]", "tunnel_diameter_mm"),
+                                         ("tunnel_diameter_mm = [9.0, 20.0]", "must lie in \\[3, 15\\]"),
+                                         ("tunnel_apertures = 1", "tunnel_apertures")])
+def test_bad_tunnel_fields(tmp_path, text, match):
+    from planner.app.case import CaseError, demo_case_path, load_case
+
+    p = tmp_path / "case.toml"
+    p.write_text(demo_case_path().read_text().replace("seed = 0", "seed = 0\n" + text))
+    with pytest.raises(CaseError, match=match):
+        load_case(p)

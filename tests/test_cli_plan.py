@@ -61,8 +61,8 @@ def test_plan_text_and_out(tmp_path):
                                                      "report.html", "screening.csv"]
     page = (out / "report.html").read_text()
     assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 2
-    assert "Recommended insertions" in page
-    assert 'src="http' not in page and "<link" not in page and "<script" not in page  # self-contained
+    assert 'src="http' not in page and "<link" not in page and "<script src" not in page  # self-contained
+    assert "Drill here" in page and "SHA-256" in page and "@media print" in page
     mk = json.loads((out / "plan.mrk.json").read_text())["markups"][0]  # a bundled knee: the knee frame, said so
     assert "not a scan frame" in mk["name"] and mk["controlPoints"][0]["label"] == "plan tibial insertion"
     plan = json.loads((out / "plan.json").read_text())

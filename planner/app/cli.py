@@ -107,6 +107,7 @@ def cmd_plan(args) -> int:
     case = load_case(args.case, args.mode)
     result = solve_plan(case.problem, progress=progress_wanted(args))
     doc = plan_doc.to_dict(result)
+    doc["provenance"] = plan_doc.provenance(case)
     files = None
     if args.out is not None:  # render everything before writing anything
         from .plan_figures import plan_files

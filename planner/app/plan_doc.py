@@ -143,6 +143,30 @@ def to_dict(result) -> dict:
     return doc
 
 
+def provenance(case) -> dict:
+    """The tool's version, the input files with their SHA-256, and every parameter of the problem."""
+    import hashlib
+    from dataclasses import fields
+    from importlib.metadata import PackageNotFoundError, version
+    from pathlib import Path
+
+    try:
+        ver = version("aclplan")
+    except PackageNotFoundError:  # pragma: no cover - running from a checkout without install
+        ver = "unknown"
+    files = []
+    for role, path in (("case", case.path), ("knee", case.knee_path)):
+        p = Path(path)
+        if p.is_file():
+            files.append({"role": role, "path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()})
+    prob = case.problem
+    skip = {"knee", "tibial_region", "femoral_region", "candidates", "flexion", "reference"}
+    params = {f.name: getattr(prob, f.name) for f in fields(prob) if f.name not in skip}
+    params = {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v)) for k, v in params.items()}
+    params["flexion_deg"] = np.round(np.degrees(prob.flexion), 9).tolist()
+    return {"version": ver, "files": files, "parameters": params}
+
+
 def csv_files(doc) -> dict:
     forces = doc["graft_force_N"] or [math.nan] * len(doc["flexion_deg"])
     dls = doc["graft_length_change_mm"] or [math.nan] * len(doc["flexion_deg"])

@@ -115,5 +115,7 @@ def plan_files(result, doc) -> dict:
     from .plan_markups import plan_markups
 
     pngs = {"forces.png": force_plot(result, doc), "regions.png": region_plot(result, doc)}
-    return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": html_page(doc, pngs),
+    from .report_page import page
+
+    return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": page(result, doc, pngs),
             "plan.mrk.json": plan_markups(result)}

@@ -187,3 +187,4 @@ class PlanResult(_Frozen):
     screening_failures: dict = field(default_factory=dict)  # compliant mode: {reason: screened pairs}
     scan: dict | None = None  # where the knee file's frame sits in the scan it was built from (KneeGeometry.scan)
     footprint_centres: dict = field(default_factory=dict)  # native footprint centres, file frame [m]
+    explore: dict = field(default_factory=dict)  # what the interactive report computes with (planning.explore)

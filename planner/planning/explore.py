@@ -1,0 +1,47 @@
+"""What the interactive report needs to answer "what if I drill here" in the browser, computed here:
+in native mode the per-angle screws of the reciprocity closed form (the native batch's: with
+d = f - x_t, x_t = p + R t, the graft force is scale |d| / (d . (a + omega x x_t)), a + omega x x the
+velocity field of the twist reciprocal to the other elements and Mz); in the other modes the
+screened grid's force curves (the page shows the nearest screened pair).  Computation frame, SI."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..graft.native import reciprocal_twist
+from ..model.screws import force_part, moment_part
+
+
+def _plane(region) -> dict:
+    pl = region.plane
+    return {"origin": pl.origin.tolist(), "e_u": pl.e_u.tolist(), "e_v": pl.e_v.tolist()}
+
+
+def explore_payload(model, scr) -> dict:
+    prob = model.problem
+    out = {"mode": prob.mode, "flexion_deg": np.degrees(model.flexion).tolist(), "reference_N": model.reference.tolist(),
+           "weights": model.weights.tolist(), "planes": {"tibial": _plane(prob.tibial_region),
+                                                           "femoral": _plane(prob.femoral_region)}}
+    if prob.mode == "native":
+        angles = []
+        for pose, scale in zip(model.poses, model.batch.scale):
+            w = reciprocal_twist(prob.knee, pose, prob.load)
+            angles.append({"R": pose.R.tolist(), "p": pose.p.tolist(), "a": force_part(w).tolist(),
+                           "omega": moment_part(w).tolist(), "scale": float(scale)})
+        out["screws"] = angles
+    else:
+        force = np.asarray(scr["force"], float)
+        out["grid"] = {"tibial_uv": scr["uv_t"].tolist(), "femoral_uv": scr["uv_f"].tolist(), "n_femoral": len(scr["uv_f"]),
+                       "force_N": [None if not np.all(np.isfinite(row)) else row.round(9).tolist() for row in force]}
+    return out
+
+
+def native_force(payload: dict, t, f) -> np.ndarray:
+    """The page's formula in numpy (a check of the embedded screws against the batch)."""
+    out = []
+    for a in payload["screws"]:
+        x = np.asarray(a["p"]) + np.asarray(a["R"]) @ np.asarray(t)
+        d = np.asarray(f) - x
+        vel = np.asarray(a["a"]) + np.cross(a["omega"], x)
+        out.append(a["scale"] * np.linalg.norm(d) / (d @ vel))
+    return np.array(out)

@@ -56,11 +56,11 @@ def test_plan_text_and_out(tmp_path):
     r = run_cli("plan", str(demo_case_path()), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "Recommended insertions" in r.stdout and "placement error" in r.stdout and "% AP depth" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "plan.json", "plan.mrk.json",
-                                                     "plan_forces.csv", "regions.png",
+    assert sorted(p.name for p in out.iterdir()) == [".aclplan-output", "forces.png", "isometry.png", "plan.json",
+                                                     "plan.mrk.json", "plan_forces.csv", "regions.png",
                                                      "report.html", "screening.csv"]
     page = (out / "report.html").read_text()
-    assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 2
+    assert page.startswith("<!DOCTYPE html>") and page.count("data:image/png;base64,") == 3
     assert 'src="http' not in page and "<link" not in page and "<script src" not in page  # self-contained
     assert "Drill here" in page and "SHA-256" in page and "@media print" in page
     mk = json.loads((out / "plan.mrk.json").read_text())["markups"][0]  # a bundled knee: the knee frame, said so

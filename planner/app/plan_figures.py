@@ -114,7 +114,13 @@ def plan_files(result, doc) -> dict:
     from .plan_doc import csv_files
     from .plan_markups import plan_markups
 
-    pngs = {"forces.png": force_plot(result, doc), "regions.png": region_plot(result, doc)}
+    from .anatomy_figures import anatomical_plot, isometry_plot
+
+    if doc.get("clinical"):  # landmarks: pictures in the surgeon's terms
+        pngs = {"forces.png": force_plot(result, doc), "regions.png": anatomical_plot(result),
+                "isometry.png": isometry_plot(result)}
+    else:
+        pngs = {"forces.png": force_plot(result, doc), "regions.png": region_plot(result, doc)}
     from .report_page import page
 
     return {"plan.json": report.json_text(doc), **csv_files(doc), **pngs, "report.html": page(result, doc, pngs),

@@ -45,3 +45,14 @@ def native_force(payload: dict, t, f) -> np.ndarray:
         vel = np.asarray(a["a"]) + np.cross(a["omega"], x)
         out.append(a["scale"] * np.linalg.norm(d) / (d @ vel))
     return np.array(out)
+
+
+def isometry_map(model, t, n=1600) -> dict:
+    """The graft's length change over the grid (max - min, on the intact motion) [m] for the plan's
+    tibial insertion t (computation frame) and every femoral point of a fine grid of the region."""
+    region = model.problem.femoral_region
+    uv = region.grid(n)
+    f = region.plane.to_bone(uv)
+    x = np.array([p.p + p.R @ np.asarray(t) for p in model.poses])  # (n_angles, 3)
+    lengths = np.linalg.norm(f[:, None, :] - x[None, :, :], axis=2)
+    return {"femoral_uv": uv.tolist(), "length_change_range": (lengths.max(axis=1) - lengths.min(axis=1)).tolist()}

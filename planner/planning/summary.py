@@ -10,7 +10,7 @@ import numpy as np
 from ..graft.exact import GRAFT, native_insertions
 from ..model.simulate import SIGN_TOL
 from .clinical import femoral_percent, has_landmarks, tibial_percent
-from .explore import explore_payload
+from .explore import explore_payload, isometry_map
 from .model import PlanModel
 from .problem import Candidate
 from .result import GraftCurve, PlanResult, RegionPicture, RobustPlan, Screening, SolverEvidence, finite_or_none
@@ -201,7 +201,9 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
                                    "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},
         model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan,
-        {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()}, explore_payload(model, scr))
+        {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()},
+        dict(explore_payload(model, scr), isometry=isometry_map(model, t),
+             landmarks={k: knee.to_file_frame(v).tolist() for k, v in knee.landmarks.items()}))
 
 
 def roof(model: PlanModel, t, f) -> float | None:

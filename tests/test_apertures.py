@@ -49,8 +49,8 @@ def _problem():
     text = demo_case_path().read_text().replace('knee = "feikes2003"', 'knee = "sancisi2017"')
     text = text.replace("semi_axes_mm = [15.0, 9.0]", "semi_axes_mm = [25.0, 16.0]")
     text = text.replace("semi_axes_mm = [11.0, 5.0]", "semi_axes_mm = [18.0, 10.0]")
-    text = text.replace('flexion_deg = "0:90:5"', 'flexion_deg = "0:90:15"\ntunnel_apertures = true\n'
-                                                  'tunnel_diameter_mm = [9.0, 8.0]')
+    text = text.replace("tunnel_apertures = false", "tunnel_apertures = true")
+    text = text.replace('flexion_deg = "0:90:5"', 'flexion_deg = "0:90:15"\ntunnel_diameter_mm = [9.0, 8.0]')
     import tempfile
     from pathlib import Path
 
@@ -100,6 +100,22 @@ def test_bad_tunnel_fields(tmp_path, text, match):
     from planner.app.case import CaseError, demo_case_path, load_case
 
     p = tmp_path / "case.toml"
-    p.write_text(demo_case_path().read_text().replace("seed = 0", "seed = 0\n" + text))
+    p.write_text(demo_case_path().read_text().replace("tunnel_apertures = false", text))
     with pytest.raises(CaseError, match=match):
         load_case(p)
+
+
+def test_case_files_plan_tunnels_by_default_and_the_demo_cannot_hold_them(tmp_path):
+    """Tunnels, not points, unless a case says otherwise: the demo (whose areas were drawn for the
+    original method's points) with apertures on is the named failure "no 9 mm tunnel fits"."""
+    from planner.app.case import demo_case_path, load_case
+    from planner.planning.multistart import solve_plan
+    from planner.planning.problem import PlanError
+
+    assert not load_case().problem.tunnel_apertures
+    p = tmp_path / "case.toml"
+    p.write_text(demo_case_path().read_text().replace("tunnel_apertures = false\n", ""))
+    prob = load_case(p).problem
+    assert prob.tunnel_apertures and prob.tunnel_radius("femoral") == pytest.approx(4.5e-3)
+    with pytest.raises(PlanError, match="no 9 mm tunnel fits the (tibial|femoral) region clear of its excluded areas"):
+        solve_plan(prob)

@@ -228,7 +228,8 @@ def _graft(top: Fields, fixation_deg) -> GraftSpec:
 
 def _tunnels(top: Fields) -> dict:
     """tunnel_diameter_mm: one number (both bones) or [tibial, femoral]; default 9 mm, a common
-    single-bundle tunnel (9-10 mm); tunnel_apertures: the whole tunnel must fit the regions."""
+    single-bundle tunnel (9-10 mm); tunnel_apertures (default true): the whole tunnel must fit the
+    regions -- tunnels, not points."""
     v = top.table.get("tunnel_diameter_mm", 9.0)
     if isinstance(v, list):
         d = top.vector("tunnel_diameter_mm", 2)
@@ -237,7 +238,7 @@ def _tunnels(top: Fields) -> dict:
     if np.any(d < 3.0) or np.any(d > 15.0):
         top.fail(f"field 'tunnel_diameter_mm' must lie in [3, 15] mm (got {', '.join(f'{x:g}' for x in d)})")
     return {"tunnel_diameter": d[0] * MM, "femoral_tunnel_diameter": d[1] * MM,
-            "tunnel_apertures": top.boolean("tunnel_apertures", False)}
+            "tunnel_apertures": top.boolean("tunnel_apertures", True)}
 
 
 def _curves(top: Fields, path: Path):

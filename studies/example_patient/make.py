@@ -23,18 +23,19 @@ import numpy as np
 HERE = Path(__file__).parent
 FLEXION_DEG, NOISE_MM, SEED = 5.0, 0.2, 2026
 ORIGIN_MM = np.array([-95.0, 30.0, -420.0])  # where the knee sits in the scanner (LPS)
-REGIONS_MM = {"tibial": (15.0, 9.0), "femoral": (11.0, 5.0)}  # the demo case's allowed ellipses
+REGIONS_MM = {"tibial": (20.0, 12.0), "femoral": (18.0, 10.0)}  # allowed ellipses that hold a 9 mm tunnel
 
 CASE = '''# Example patient case (synthetic): the demo situation on a knee built from scan landmarks.
 # Build the knee first:  aclplan knee build patient.mrk.json --out patient.toml
 schema = "aclplan-case/1"
-name = "example patient (synthetic left knee): native footprints unusable, adjacent areas allowed"
+name = "example patient (synthetic left knee): native footprints unusable, 9 mm tunnels in the adjacent areas"
 knee = "patient.toml"
 markups = "patient.mrk.json"   # the closed curves named below are in this file (scan frame)
 mode = "native"
 flexion_deg = "0:90:5"
 fixation_deg = 30.0
 load_N = 110.0
+tunnel_diameter_mm = 9.0       # the whole tunnel must lie in the regions, clear of the native footprints
 
 [tibial_region]
 shape = "curve"                # a closed curve drawn in Slicer, projected onto the footprint's plane

@@ -160,6 +160,7 @@ def test_every_objective_option_against_a_dense_search(feikes, spec):
     assert inside_t(res.tibial_uv) and inside_f(res.femoral_uv)
 
 
+@pytest.mark.slow
 def test_polygon_regions_and_exclusions_against_a_dense_search(feikes):
     """Square bases (membership |u| <= a, |v| <= b by hand), a square hole in the tibial one."""
     sq = lambda a, b: Polygon(np.array([[-a, -b], [a, -b], [a, b], [-a, b]]))

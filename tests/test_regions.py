@@ -58,6 +58,7 @@ def test_bone_frame_round_trip_and_plane_check():
 
 @settings(max_examples=35, deadline=None)
 @given(st.floats(-20, 20), st.floats(-14, 14))
+@pytest.mark.slow
 def test_distance_is_exact(u, v):
     for region in (ring(), square_minus_square()):
         x = np.array([u, v]) * MM

@@ -119,3 +119,29 @@ def test_case_files_plan_tunnels_by_default_and_the_demo_cannot_hold_them(tmp_pa
     assert prob.tunnel_apertures and prob.tunnel_radius("femoral") == pytest.approx(4.5e-3)
     with pytest.raises(PlanError, match="no 9 mm tunnel fits the (tibial|femoral) region clear of its excluded areas"):
         solve_plan(prob)
+
+
+@pytest.mark.slow
+def test_polygon_base_and_exclusion_apertures_against_a_dense_search():
+    """A polygon region with a polygon exclusion: the planned tunnels fit (exactly, corners included)
+    and no dense-grid pair of fitting centres does better."""
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+    from planner.planning.regions import Region
+
+    prob = replace(_problem(), robust=False, tunnel_diameter=6e-3, femoral_tunnel_diameter=6e-3)
+    rt = prob.tibial_region
+    base = Polygon(np.array([[-0.022, -0.013], [0.022, -0.013], [0.022, 0.013], [-0.022, 0.013]]))
+    hole = Polygon(np.array([[-0.006, -0.004], [0.008, -0.005], [0.009, 0.004], [-0.007, 0.005]]))
+    prob = replace(prob, tibial_region=Region(rt.name, rt.frame, rt.plane, base, (hole,)))
+    model = PlanModel(prob)
+    res = solve_plan(prob, model)
+    assert fits(prob.tibial_region, res.tibial_uv, 3e-3, 1e-9)[0] and fits(prob.femoral_region, res.femoral_uv, 3e-3, 1e-9)[0]
+    grids = []
+    for region in (prob.tibial_region, prob.femoral_region):
+        lo, hi = region.base.bounding_box()
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 80), np.linspace(lo[1], hi[1], 80)), -1).reshape(-1, 2)
+        grids.append(g[fits(region, g, 3e-3)])
+    it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(grids[0])), np.arange(len(grids[1])), indexing="ij"))
+    dense = model.deviation(prob.tibial_region.plane.to_bone(grids[0])[it], prob.femoral_region.plane.to_bone(grids[1])[jf])
+    assert res.deviation <= np.min(dense) + 1e-9

@@ -57,6 +57,8 @@ def test_report_answers_clicks_with_the_batch_forces(report):
     try:
         d.get(path.as_uri())
         assert d.find_element(By.TAG_NAME, "body").get_attribute("data-ready") == "1"
+        opened = d.execute_script("var t = performance.getEntriesByType('navigation')[0]; return t.loadEventEnd - t.startTime;")
+        print(f"the page opened in {opened:.0f} ms")
         assert d.execute_script("return performance.getEntriesByType('resource').length") == 0  # no network
         for (which, dx, dy) in (("tibial", 30, -20), ("femoral", -40, 10), ("tibial", -60, 35)):
             ActionChains(d).move_to_element_with_offset(d.find_element(By.ID, f"map-{which}"), dx, dy).click().perform()

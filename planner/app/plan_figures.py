@@ -32,9 +32,9 @@ def force_plot(result, doc) -> bytes:
     _curves(ax, degs, result, "force")
     ax.set_xlabel("flexion [deg]")
     ax.set_ylabel("force [N] (tension +)")
-    ax.set_title(f"{result.knee}, {result.mode} mode: J = {doc['deviation']:.3g}")
+    ax.set_title(f"{result.knee}, {result.mode} mode: graft force vs reference, J = {doc['deviation']:.3g}")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)  # never over the data
     if compliant:
         ax = axes[0, 1]
         ax.plot(degs, result.intact_att * 1e3, "k-", lw=2, label="intact knee")
@@ -43,7 +43,8 @@ def force_plot(result, doc) -> bytes:
         ax.set_ylabel(f"anterior tibial translation [mm] under {result.load_force:g} N")
         ax.set_title("laxity: intact vs graft")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)
+    fig.subplots_adjust(bottom=0.3)
     return report.figure_png(fig)
 
 

@@ -1,7 +1,8 @@
 """Tunnels as apertures: a tunnel of radius r centred at c lies in the allowed region and clear of
 every excluded area exactly when c is at least r inside the region's outline and at least r outside
 each exclusion.  For ellipses that is the signed distance to the boundary, for convex polygons the
-half-planes moved in by r (inside) or the distance to the polygon (outside).
+half-planes moved in by r (inside), or outside: a side's half-plane (a convex piece of the region)
+and at least r from every edge.
 
 Distance to an ellipse (semi-axes e0 >= e1; the point folded into the first quadrant, y): the
 nearest boundary point is x_i = e_i^2 y_i / (t + e_i^2), t the largest root of
@@ -90,7 +91,7 @@ def _ellipse_expr(ca, e: Ellipse, uv):
 
 def constraints(ca, region, uv, radius, piece=None) -> list:
     """g(uv) <= 0 expressions: a tunnel of ``radius`` at uv lies in the region, clear of its exclusions
-    (exact; a polygon exclusion through the piece's cuts moved out by the radius)."""
+    (exact; a polygon exclusion through the piece's cut and the distances to its edges)."""
     g = []
     base = region.base
     if isinstance(base, Ellipse):
@@ -101,8 +102,13 @@ def constraints(ca, region, uv, radius, piece=None) -> list:
     for ex in region.exclusions:
         if isinstance(ex, Ellipse):
             g.append(radius - _ellipse_expr(ca, ex, uv))
+        else:  # at least r from every edge (the piece's cut below keeps uv outside): C1 squared distances
+            for a, b in ex.edges:
+                ab = b - a
+                s = ca.fmin(ca.fmax(ca.dot(ca.DM(ab), uv - ca.DM(a)) / float(ab @ ab), 0.0), 1.0)
+                g.append(radius * radius - ca.sumsqr(uv - ca.DM(a) - s * ca.DM(ab)))
     if piece is not None:
         for n_i, c_i, exact in zip(piece.normals, piece.offsets, piece.exact):
-            if exact:  # outside a side of a polygon exclusion: n.x <= c, the side's outward normal -n
-                g.append(ca.dot(ca.DM(n_i), uv) - (c_i - radius))
+            if exact:  # outside a side of a polygon exclusion (n.x <= c, the side's outward normal -n)
+                g.append(ca.dot(ca.DM(n_i), uv) - c_i)
     return g

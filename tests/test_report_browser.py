@@ -77,3 +77,46 @@ def test_report_answers_clicks_with_the_batch_forces(report):
         print(f"screenshot: {shot}")
     finally:
         d.quit()
+
+
+def test_other_modes_answer_with_the_nearest_screened_pair(tmp_path):
+    """Reconstructed mode: a click shows the force curve of the nearest screened pair (embedded grid),
+    equal to the batch's forces for that pair."""
+    from dataclasses import replace
+
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    from planner.app import plan_doc
+    from planner.app.case import load_case
+    from planner.app.plan_figures import plan_files
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+
+    case = load_case(mode="reconstructed")
+    prob = replace(case.problem, screening_points=16, max_starts=2, robust=False)
+    model = PlanModel(prob)
+    result = solve_plan(prob, model)
+    doc = plan_doc.to_dict(result)
+    page = tmp_path / "report.html"
+    page.write_text(plan_files(result, doc)["report.html"])
+    d = _browser()
+    try:
+        d.get(page.as_uri())
+        ActionChains(d).move_to_element_with_offset(d.find_element(By.ID, "map-tibial"), 25, 15).click().perform()
+        uv = {w: np.array([float(d.find_element(By.ID, f"explore-uv-{w}").get_attribute(a)) for a in ("data-u", "data-v")])
+              for w in ("tibial", "femoral")}
+        cells = d.find_elements(By.CSS_SELECTOR, "#explore-table td.force")
+        g = result.explore["grid"]
+        i = int(np.argmin(np.linalg.norm(np.array(g["tibial_uv"]) - uv["tibial"], axis=1)))
+        j = int(np.argmin(np.linalg.norm(np.array(g["femoral_uv"]) - uv["femoral"], axis=1)))
+        t = prob.tibial_region.plane.to_bone(np.array(g["tibial_uv"][i]))
+        f = prob.femoral_region.plane.to_bone(np.array(g["femoral_uv"][j]))
+        want = model.forces(t[None], f[None])[0][0]
+        if np.all(np.isfinite(want)):
+            assert np.allclose([float(c.get_attribute("data-value")) for c in cells], want, atol=0.01)
+        else:
+            assert all(c.text == "infeasible" for c in cells)
+        assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        d.quit()

@@ -49,6 +49,22 @@ def parser(study: str, doc: str, out_help: str, case: bool = False):
     return p
 
 
+def report_body(args, run, document, text) -> int:
+    """The usual study body: run with warnings silenced (``--out`` and ``--config`` passed on), print
+    the JSON document or the text table, then say which files were written."""
+    import json
+    import warnings
+
+    from planner.app.report import announce
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run({"out": args.out} if args.out is not None else {}, args.config)
+    print(json.dumps(document(res), indent=2) if args.json else text(res))
+    announce(res.get("written"))
+    return 0
+
+
 def main(parser, body, argv=None) -> int:
     """Parse the arguments and run ``body(args)`` guarded like the aclplan command."""
     from planner.app.cli import guarded

@@ -112,7 +112,7 @@ def anatomical_plot(result) -> bytes:
     fig, axes = plt.subplots(1, 2, figsize=(14, 6.2))
     _tibia(fig, axes[0], result)
     _femur(fig, axes[1], result)
-    handles, labels = {}, {}
+    handles = {}
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)

@@ -21,16 +21,14 @@ text was not available; this study rebuilds that setting and says so:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from planner.app.report import announce
 
-from ..common import parser as study_parser, load_config, main as study_main
+from ..common import report_body, parser as study_parser, load_config, main as study_main
 
 HERE = Path(__file__).parent
 MM = 1e-3
@@ -185,14 +183,7 @@ def plot(res) -> bytes:
 
 
 def _body(args) -> int:
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = run({"out": args.out} if args.out is not None else {}, args.config)
-    print(json.dumps(res["summary"], indent=2) if args.json else table(res))
-    announce(res.get("written"))
-    return 0
+    return report_body(args, run, lambda r: r["summary"], table)
 
 
 def main(argv=None) -> int:

@@ -14,17 +14,14 @@ that fails is reported with its reason.
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from anatomy import AclplanError
-from planner.app.report import announce
 
-from ..common import StudyError, load_config, main as study_main, parser as study_parser
+from ..common import report_body, StudyError, load_config, main as study_main, parser as study_parser
 
 HERE = Path(__file__).parent
 
@@ -168,14 +165,7 @@ def plot(res) -> bytes:
 
 
 def _body(args) -> int:
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = run({"out": args.out} if args.out is not None else {}, args.config)
-    print(json.dumps({k: v for k, v in res.items() if k != "written"}, indent=2) if args.json else table(res))
-    announce(res.get("written"))
-    return 0
+    return report_body(args, run, lambda r: {k: v for k, v in r.items() if k != "written"}, table)
 
 
 def main(argv=None) -> int:

@@ -227,8 +227,9 @@ def _graft(top: Fields, fixation_deg) -> GraftSpec:
 
 
 def _tunnels(top: Fields) -> dict:
-    """tunnel_diameter_mm: one number (both bones) or [tibial, femoral]; default 9 mm, a common
-    single-bundle tunnel (9-10 mm); tunnel_apertures (default true): the whole tunnel must fit the
+    """tunnel_diameter_mm: one number (both bones) or [tibial, femoral]; default 9 mm, a single-bundle
+    tunnel of about the native ACL's midsubstance width (9.9 mm, Siebold et al., KSSTA 2015, doi
+    10.1007/s00167-014-3058-6); tunnel_apertures (default true): the whole tunnel must fit the
     regions -- tunnels, not points."""
     v = top.table.get("tunnel_diameter_mm", 9.0)
     if isinstance(v, list):

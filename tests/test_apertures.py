@@ -145,3 +145,15 @@ def test_polygon_base_and_exclusion_apertures_against_a_dense_search():
     it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(grids[0])), np.arange(len(grids[1])), indexing="ij"))
     dense = model.deviation(prob.tibial_region.plane.to_bone(grids[0])[it], prob.femoral_region.plane.to_bone(grids[1])[jf])
     assert res.deviation <= np.min(dense) + 1e-9
+
+
+def test_points_mode_says_how_much_of_each_tunnel_leaves_its_region():
+    from planner.app.case import load_case
+    from planner.planning.multistart import solve_plan
+    from planner.planning.summary import tunnel_outside
+
+    prob = replace(load_case().problem, robust=False)
+    res = solve_plan(prob)
+    frac = tunnel_outside(prob, "tibial", prob.tibial_region, res.tibial_uv)
+    assert 0.2 < frac < 0.8  # the point plan sits on the excluded footprint's edge: about half its tunnel is in it
+    assert any(w.startswith(f"{frac:.0%} of the planned 9 mm tibial tunnel") for w in res.warnings)

@@ -87,6 +87,28 @@ def tunnel_warnings(prob) -> list[str]:
             if not v["fits"]]
 
 
+def tunnel_outside(prob, which, region, uv) -> float:
+    """The fraction of the planned tunnel's disc (area, 400 evenly spread points) outside the allowed
+    region or inside an excluded area."""
+    from .problem import vogel_disc
+
+    disc = np.asarray(uv) + vogel_disc(400, prob.tunnel_radius(which))
+    return float(np.mean(~region.contains(disc)))
+
+
+def point_tunnel_warnings(prob, uv_t, uv_f) -> list[str]:
+    """Points mode (tunnel_apertures = false): say how much of each planned tunnel leaves its region."""
+    if prob.tunnel_apertures:
+        return []
+    out = []
+    for which, region, uv in (("tibial", prob.tibial_region, uv_t), ("femoral", prob.femoral_region, uv_f)):
+        frac = tunnel_outside(prob, which, region, uv)
+        if frac > 0:
+            out.append(f"{frac:.0%} of the planned {2e3 * prob.tunnel_radius(which):g} mm {which} tunnel lies outside the "
+                       "allowed region or in an excluded area: this case plans points (tunnel_apertures = false)")
+    return out
+
+
 def aperture_warnings(prob, uv_t, uv_f) -> list[str]:
     """With apertures: name every boundary the planned tunnel's edge touches (an active constraint)."""
     from .apertures import signed_distance
@@ -196,7 +218,7 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f),
         tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
-              + screening_warnings(scr) + roof_warnings(prob, roof(model, t, f))),
+              + screening_warnings(scr) + roof_warnings(prob, roof(model, t, f)) + point_tunnel_warnings(prob, uv_t, uv_f)),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
                                    "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},

@@ -277,8 +277,10 @@ def test_csv_landmarks_build_the_same_knee(tmp_path, feikes):
     src = tmp_path / "points.csv"
     src.write_text("\n".join(rows) + "\n")
     out = tmp_path / "knee.toml"
-    r = run_cli("knee", "build", str(src), "--out", str(out), "--csv-system", "RAS", "--csv-units", "um")
+    r = run_cli("knee", "build", str(src), "--out", str(out), "--csv-system", "RAS", "--csv-units", "um", "--json")
     assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["side"] == "right" and doc["scan"] == {"coordinate_system": "RAS", "units": "um"} and doc["written"] == str(out)
     from anatomy import load_knee
 
     knee = load_knee(out)

@@ -6,6 +6,7 @@ back with the knee/1 loader, checks that it assembles over 0-90 deg, and only th
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import tomllib
@@ -89,6 +90,14 @@ def cmd_knee_build(args) -> int:
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, out)
+    if args.json:
+        print(json.dumps({"knee": knee.name, "side": built.side_detected, "scan_flexion_deg": math.degrees(built.scan_flexion),
+                          "reachable_deg": [math.degrees(lo), math.degrees(hi)],
+                          "fit_rms_mm": {k: v * 1e3 for k, v in built.fits.items()},
+                          "from_template": list(built.from_template), "ignored_labels": list(built.unknown_labels),
+                          "scan": {"coordinate_system": knee.scan["system"], "units": knee.scan["units"]},
+                          "written": str(out)}, indent=2))
+        return 0
     lines = [f"knee '{knee.name}': {built.side_detected} knee, scan flexion {math.degrees(built.scan_flexion):.2f} deg "
              f"(the reference flexion), reachable {math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg",
              "fits (RMS): " + ", ".join(f"{k} {v * 1e3:.2f} mm" for k, v in built.fits.items())]
@@ -114,4 +123,5 @@ def add_parser(sub) -> None:
     b.add_argument("--name", default=None, help="the knee's name (default: the markups file's)")
     b.add_argument("--csv-system", choices=["LPS", "RAS"], default="LPS", help="CSV coordinates (default LPS)")
     b.add_argument("--csv-units", choices=["mm", "um"], default="mm", help="CSV units (default mm)")
+    b.add_argument("--json", action="store_true", help="print one JSON document instead of the summary")
     b.set_defaults(func=cmd_knee_build)

@@ -28,7 +28,7 @@ def _check(problem: PlanProblem, flexion: np.ndarray, intact: KneeMotion):
         raise PlanError(f"mode must be one of {', '.join(MODES)} (got {problem.mode!r})")
     if problem.mode == "compliant" and not knee.fibres:
         raise PlanError(f"mode compliant: knee '{knee.name}' has no [[fibre]] tables (the compliant model needs its "
-                        "elastic fibres)")
+                        "elastic fibres; a knee built from scan landmarks gets a template's with --template)")
     if len(flexion) > MAX_ANGLES:
         raise PlanError(f"flexion_deg: {len(flexion)} angles is too many for planning (at most {MAX_ANGLES})")
     lo, hi = intact.reachable_range

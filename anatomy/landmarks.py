@@ -65,8 +65,8 @@ _SUFFIX = re.compile(r"^(.*?)_?(\d+)$")
 
 
 def classify(path, fiducials: dict, curves: dict):
-    """(points {canonical: LPS}, groups {canonical: (k, 3)}, outlines {canonical: (k, 3)}, unknown labels,
-    other curves {name: (k, 3)}).  A label used twice is an error naming it."""
+    """(points {canonical: LPS}, groups {canonical: (k, 3)}, footprint outlines {canonical: (k, 3)},
+    unknown labels).  A label used twice is an error naming it."""
     import numpy as np
 
     points, groups, unknown, seen, listed = {}, {}, [], {}, {}
@@ -88,8 +88,9 @@ def classify(path, fiducials: dict, curves: dict):
             listed.setdefault(_CURVES[m.group(1)], []).append((int(m.group(2)), x))
         else:
             unknown.append(label)
-    outlines, others = {k: np.array([x for _, x in sorted(v, key=lambda e: e[0])]) for k, v in listed.items()}, {}
+    outlines = {k: np.array([x for _, x in sorted(v, key=lambda e: e[0])]) for k, v in listed.items()}
     for name, pts in curves.items():
         key = normal_label(name)
-        (outlines if key in _CURVES else others)[_CURVES.get(key, key)] = pts
-    return points, {k: np.array(v) for k, v in groups.items()}, outlines, unknown, others
+        if key in _CURVES:  # other curves (regions) are read by the case file, not here
+            outlines[_CURVES[key]] = pts
+    return points, {k: np.array(v) for k, v in groups.items()}, outlines, unknown

@@ -11,7 +11,7 @@ from .build import BuildError, Built, check_complete, check_insertions, femur_fr
 from .fits import fit_outline
 from .geometry import MIRROR, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere
 from .landmarks import _POINTS, classify, normal_label
-from .markups import RAS_FROM_LPS, UNITS, Markups
+from .markups import RAS_FROM_LPS, Markups
 
 FEMORAL_LANDMARKS = ("blumensaat_deep", "blumensaat_shallow", "notch_floor")
 TIBIAL_LANDMARKS = ("plateau_anterior", "plateau_posterior", "plateau_medial", "plateau_lateral")
@@ -57,7 +57,7 @@ class _Assembly:
 
     def __init__(self, markups: Markups, side, plateau, template):
         fid, curves = markups.fiducials(), markups.curves()
-        points, groups, outlines, unknown, self.others = classify(markups.path, fid, curves)
+        points, groups, outlines, unknown = classify(markups.path, fid, curves)
         undefined = {_POINTS.get(normal_label(lab), normal_label(lab)) for lab in markups.undefined()}
         self.missing = check_complete(points, groups, template, undefined)
         for need in ("medial_epicondyle", "lateral_epicondyle"):
@@ -73,7 +73,7 @@ class _Assembly:
         self.origin, self.e = femur_frame(points, self.fits, self.side)
         self.mirror = MIRROR if self.side == "left" else np.eye(3)
         self.points = {k: self.to_c(v) for k, v in points.items()}
-        self.outlines, self.unknown, self.groups = outlines, unknown, groups
+        self.outlines, self.unknown = outlines, unknown
         check_insertions(points, self.fits, self.centroids)
         self.flexion = scan_flexion(points, self.centroids, self.e) if len(self.centroids) == 2 else None
 
@@ -233,9 +233,7 @@ class _Template:
 def _scan_table(a: _Assembly, frame) -> dict:
     """[scan]: x_scan = origin + axes^T x_file in the markups' system and units (x_file in mm)."""
     e = a.e if frame.system == "LPS" else RAS_FROM_LPS @ a.e
-    unit = 1e-3 / UNITS[frame.units]  # scan units per mm
-    return {"system": frame.system, "units": frame.units, "origin": frame.to_file(a.origin), "axes": e.T * 1.0,
-            "unit_per_mm": unit}
+    return {"system": frame.system, "units": frame.units, "origin": frame.to_file(a.origin), "axes": e.T}
 
 
 def build_knee(markups: Markups, template: KneeGeometry | None = None, side=None, plateau="plane",

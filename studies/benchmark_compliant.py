@@ -73,7 +73,7 @@ def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
     and state, brentq on the slack length), on pairs spread around the native insertions."""
     import warnings
 
-    from anatomy import load_knee
+    from anatomy import AclplanError, load_knee
     from planner.graft.compliant_batch import CompliantBatch
     from planner.graft.compliant_graft import compliant_graft
     from planner.graft.exact import native_insertions
@@ -97,7 +97,7 @@ def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
     for i in range(n_base):
         try:
             compliant_graft(knee, tt[i], ff[i], grid)
-        except Exception:  # noqa: BLE001 -- a failing pair costs its time too
+        except AclplanError:  # a pair that fails (named) costs its time too
             pass
     figures["baseline_compliant_graft_pairs_per_s"] = n_base / (time.perf_counter() - t0)
     say(f"compliant graft, sancisi2017, 19 angles: {figures['compliant_graft_pairs_per_s']:8,.0f} pairs/s  (batch of {n:,}, "

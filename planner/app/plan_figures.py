@@ -1,15 +1,12 @@
-"""Pictures of a plan (PNG) and the self-contained HTML page, from the PlanResult and its document."""
+"""Pictures of a plan (PNG) and every output file of ``aclplan plan --out``, from the PlanResult and its document."""
 
 from __future__ import annotations
 
-import base64
-import html
 import math
 
 import numpy as np
 
 from . import report
-from .plan_text import text
 
 
 def _curves(ax, degs, result, attr, scale=1.0):
@@ -93,21 +90,6 @@ def region_plot(result, doc) -> bytes:
                  + ", screened deviation")
     fig.subplots_adjust(bottom=0.2, wspace=0.35)
     return report.figure_png(fig)
-
-
-def html_page(doc, pngs: dict[str, bytes]) -> str:
-    """One self-contained page (plots embedded) a surgeon can open in any browser, offline."""
-    body = html.escape(text(doc))
-    imgs = "".join(f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
-                   f"<figcaption>{html.escape(name)}</figcaption></figure>" for name, data in pngs.items())
-    return ("<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>ACL graft plan: {html.escape(doc['case'])}</title>"
-            "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto;padding:0 1em}"
-            "pre{background:#f6f6f6;padding:1em;overflow-x:auto;font-size:90%}img{max-width:100%}"
-            "figure{margin:1.5em 0}</style></head><body>"
-            f"<h1>ACL graft plan</h1><pre>{body}</pre>{imgs}"
-            "<p><small>Computed by aclplan; every figure on this page comes from plan.json.</small></p>"
-            "</body></html>\n")
 
 
 def plan_files(result, doc) -> dict:

@@ -9,21 +9,19 @@ import json
 
 import numpy as np
 
-from anatomy.markups import RAS_FROM_LPS, UNITS, ScanFrame, fiducials_document
+from anatomy.markups import UNITS, ScanFrame, fiducials_document
 
 
 def to_scan(scan: dict, x_file) -> np.ndarray:
     """Knee file frame [m] -> LPS [m] of the scan the knee was built from."""
-    x_units = scan["origin"] + np.atleast_2d(x_file) @ np.asarray(scan["axes"]) / UNITS[scan["units"]]
-    lps = x_units * UNITS[scan["units"]]
-    return lps @ RAS_FROM_LPS.T if scan["system"] == "RAS" else lps
+    frame = ScanFrame(scan["system"], scan["units"])
+    return frame.from_file(scan["origin"] + np.atleast_2d(x_file) @ np.asarray(scan["axes"]) / UNITS[scan["units"]])
 
 
 def from_scan(scan: dict, lps) -> np.ndarray:
     """LPS [m] -> the knee file frame [m] (the inverse of :func:`to_scan`)."""
-    x = np.atleast_2d(lps)
-    x = x @ RAS_FROM_LPS.T if scan["system"] == "RAS" else x
-    return (x / UNITS[scan["units"]] - scan["origin"]) @ np.asarray(scan["axes"]).T * UNITS[scan["units"]]
+    frame = ScanFrame(scan["system"], scan["units"])
+    return (frame.to_file(np.atleast_2d(lps)) - scan["origin"]) @ np.asarray(scan["axes"]).T * UNITS[scan["units"]]
 
 
 def plan_points(result) -> dict:

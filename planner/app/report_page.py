@@ -104,7 +104,7 @@ def _provenance(doc) -> str:
             + _table(["input", "file", "SHA-256"], files, left=3) + _table(["parameter", "value"], params, left=2))
 
 
-def _data(result, doc) -> str:
+def _data(result) -> str:
     regions = {}
     for pic, which, nat in zip(result.regions, ("tibial", "femoral"), result.native_uv):
         regions[which] = {"outline": np.asarray(pic.outline_uv).tolist(),
@@ -133,5 +133,5 @@ def page(result, doc, pngs: dict) -> str:
             f"<h1>ACL graft plan: {_e(doc['case'])}</h1><h2>Summary</h2>{_drill(doc)}{explore}"
             f"<h2>Pictures</h2>{imgs}<h2>Graft force, intact vs graft</h2>{_forces(doc)}"
             f"<h2>Solver evidence</h2>{_evidence(doc)}<h2>Provenance</h2>{_provenance(doc)}"
-            f'<script type="application/json" id="plan-data">{_data(result, doc)}</script><script>{SCRIPT}</script>'
+            f'<script type="application/json" id="plan-data">{_data(result)}</script><script>{SCRIPT}</script>'
             "</body></html>\n")

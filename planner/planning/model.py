@@ -52,11 +52,12 @@ class PlanModel:
         _check(problem, self.flexion, self.intact)
         self.poses = self.intact.poses(self.flexion)
         self.fix_pose = self.intact.pose(problem.fixation)
+        self.last_failures = {}  # {reason: pairs} of the last compliant batch (other modes fail without reasons)
         if problem.mode == "compliant":
             check_graft_spec(problem, self.intact.reachable_range)
             self.compliant = CompliantEvaluator(problem, self.intact)
             self.intact_force, self.intact_att = self.compliant.intact_force, self.compliant.intact_att
-            self.att_reference, self.last_failures = self.intact_att, {}
+            self.att_reference = self.intact_att
         else:
             forces, _ = davies_forces(knee, self.poses, problem.load)
             self.intact_force = forces[:, knee.element_names.index(REPLACED)]

@@ -53,7 +53,7 @@ def screen(model: PlanModel) -> dict:
     force, dl, lfix, n_exact, att = model.forces(t, f)
     return {"uv_t": uv_t, "uv_f": uv_f, "pair_t": it, "pair_f": jf, "tibial": t, "femoral": f,
             "deviation": model.objective(force, dl, lfix, att), "exact_fallback": n_exact, "force": force,
-            "failures": dict(getattr(model, "last_failures", {}))}
+            "failures": dict(model.last_failures)}
 
 
 def _assign(points, pieces):

@@ -163,11 +163,12 @@ def warnings_for(model: PlanModel, curve: GraftCurve, fallback: bool, candidates
     return out
 
 
-def _clinical(model, knee, t, f):
+def _clinical(model, knee, t, f, c):
+    """Clinical positions of the plan and the native insertions; c: the plan's roof clearance [m]."""
     if not has_landmarks(knee):
         return None
     t_nat, f_nat = native_insertions(knee)
-    c, c_nat = roof(model, t, f), roof(model, t_nat, f_nat)
+    c_nat = roof(model, t_nat, f_nat)
     return {"tibial": tibial_percent(knee, t), "femoral": femoral_percent(knee, f),
             "native_tibial": tibial_percent(knee, t_nat), "native_femoral": femoral_percent(knee, f_nat),
             "roof_clearance_mm": None if c is None else c * 1e3,
@@ -201,6 +202,7 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
     prob, knee = model.problem, model.problem.knee
     rt, rf = prob.tibial_region, prob.femoral_region
     t, f = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
+    clearance = roof(model, t, f)
     graft = graft_curve(model, GRAFT, t, f)
     native = graft_curve(model, "native insertions", *native_insertions(knee))
     cands = tuple(graft_curve(model, c.name, c.tibial, c.femoral) for c in prob.candidates if isinstance(c, Candidate))
@@ -216,9 +218,9 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         model.weights, {"kind": prob.objective.kind, "isometry_weight": prob.objective.isometry_weight,
                         "tension_only": prob.objective.tension_only, "att_weight": prob.objective.att_weight}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
-        (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f),
+        (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f, clearance),
         tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
-              + screening_warnings(scr) + roof_warnings(prob, roof(model, t, f)) + point_tunnel_warnings(prob, uv_t, uv_f)),
+              + screening_warnings(scr) + roof_warnings(prob, clearance) + point_tunnel_warnings(prob, uv_t, uv_f)),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
                                    "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},

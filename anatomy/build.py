@@ -27,8 +27,11 @@ from .fits import fit_plane, fit_sphere
 from .geometry import KneeGeometry
 from .landmarks import EITHER, GROUPS, REQUIRED
 
-#: an insertion farther than this from its bone's surface fits is taken for a wrong label [m]
-FAR_INSERTION = 60e-3
+#: an insertion farther than this from its bone's surface fits (condyle centres, plateaus) is taken for
+#: a wrong label [m]: 60 mm, but 130 mm for the MCL's tibial insertion, since the superficial MCL
+#: attaches some 60 mm below the joint line and farther in some knees (sancisi2017: 89 mm from its
+#: plateau points)
+FAR_INSERTION, FAR_INSERTION_BY_LABEL = 60e-3, {"mcl_tibia": 130e-3}
 
 
 class BuildError(AclplanError):
@@ -123,9 +126,10 @@ def check_insertions(points, spheres, plateaus):
         ref = fem if label.endswith("_femur") else tib if label.endswith(("_tibia", "_fibula")) else None
         if ref:
             d = min(float(np.linalg.norm(x - r)) for r in ref)
-            if d > FAR_INSERTION:
+            limit = FAR_INSERTION_BY_LABEL.get(label.lower(), FAR_INSERTION)
+            if d > limit:
                 bone = "condyle centres" if ref is fem else "plateaus"
-                raise BuildError(f"'{label}' lies {d * 1e3:.0f} mm from the {bone} (more than {FAR_INSERTION * 1e3:.0f} mm): "
+                raise BuildError(f"'{label}' lies {d * 1e3:.0f} mm from the {bone} (more than {limit * 1e3:.0f} mm): "
                                  "a wrong label or a point on the wrong bone?")
 
 

@@ -27,7 +27,7 @@ def read_toml(path: Path, what: str = "file", error=AclplanError) -> dict:
     except OSError as exc:
         raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
     try:
-        return tomllib.loads(text.decode("utf-8"))
+        return tomllib.loads(text.decode("utf-8-sig"))  # a byte-order mark (some editors write one) is not an error
     except UnicodeDecodeError:
         raise error(f"{path}: not a UTF-8 text file") from None
     except tomllib.TOMLDecodeError as exc:

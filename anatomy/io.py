@@ -26,6 +26,17 @@ MIN_DISTANCE = 1e-6
 NORMAL_TOLERANCE = 1e-6
 #: plausible ligament lengths [m]: outside this a unit is probably wrong
 LIGAMENT_LENGTH_RANGE = (5e-3, 0.2)
+#: a drawer load point farther than this from the tibia-frame origin is off the leg [m] (a tibia is
+#: about 0.4 m long; the robotic drawer loads within 0.1 m of the joint)
+LOAD_POINT_RANGE = 0.5
+
+
+def check_load_point(point_m, what: str, error=AclplanError) -> None:
+    """A drawer load point [m] within LOAD_POINT_RANGE of the tibia-frame origin, else a one-line error."""
+    d = float(np.linalg.norm(point_m))
+    if d > LOAD_POINT_RANGE:
+        raise error(f"{what}: the load point lies {d * 1e3:.4g} mm from the tibia-frame origin (more than "
+                    f"{LOAD_POINT_RANGE * 1e3:g} mm: off the leg; the value is in mm)")
 
 
 class KneeDataError(AclplanError):
@@ -158,7 +169,7 @@ CONTACT_PARSERS = {
 
 def _contact(rd: _Reader, table, i):
     kind = table.get("kind")
-    if kind not in CONTACT_PARSERS:
+    if not isinstance(kind, str) or kind not in CONTACT_PARSERS:
         loc = f"{rd.where}: contact '{table.get('name', i)}'"
         raise KneeDataError(f"{loc}: field 'kind' must be one of {', '.join(map(repr, CONTACT_PARSERS))} (got {kind!r})")
     parse, allowed = CONTACT_PARSERS[kind]
@@ -221,6 +232,8 @@ def _fibre(rd: _Reader, table, i) -> Fibre:
 def _compliance(rd: _Reader, top: Fields) -> Compliance:
     f = top.table_of("compliance", allowed={"joint_compression_N", "contact_stiffness_N_per_mm", "load_point_mm", "source"})
     point = rd.point(f, "load_point_mm", required=False)
+    if point is not None:
+        check_load_point(point / rd.scale * 1e-3, f"{f.where}: field 'load_point_mm'", KneeDataError)
     return Compliance(f.number("joint_compression_N", 10.0, minimum=0.0, maximum=1e4),
                       f.number("contact_stiffness_N_per_mm", 0.0, minimum=0.0, maximum=1e9, scale=1e3),
                       tuple(float(v) for v in (np.zeros(3) if point is None else point / rd.scale * 1e-3)),

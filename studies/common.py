@@ -38,9 +38,9 @@ def positive_int(cfg: dict, key: str, maximum: int | None = None) -> int:
 
 def parser(study: str, doc: str, out_help: str, case: bool = False):
     """The options every study takes: [CASE], --config, --out, --json (add the study's own after)."""
-    import argparse
+    from planner.app.cli import Parser
 
-    p = argparse.ArgumentParser(prog=f"python -m studies.{study}", description=doc.splitlines()[0])
+    p = Parser(prog=f"python -m studies.{study}", description=doc.splitlines()[0])
     if case:
         p.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
     p.add_argument("--config", default=None, help=f"a TOML file overriding keys of studies/{study}/config.toml")
@@ -67,7 +67,11 @@ def report_body(args, run, document, text) -> int:
 
 def main(parser, body, argv=None) -> int:
     """Parse the arguments and run ``body(args)`` guarded like the aclplan command."""
-    from planner.app.cli import guarded
+    from planner.app.cli import UsageError, guarded
 
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    except UsageError as exc:
+        print(f"aclplan: error: {exc}", file=sys.stderr)
+        return 2
     return guarded(body, args, prog=parser.prog)

@@ -60,13 +60,27 @@ def test_feikes_lengths_are_reference_distances(feikes):
     assert feikes.element_names == ("ACL", "PCL", "MCL", "medial", "lateral")
 
 
-def test_sancisi_given_lengths_and_normalised_normals():
-    with pytest.warns(UserWarning, match="normalised"):
+def test_sancisi_given_lengths_and_normalised_normals(tmp_path):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the file's normals are written normalised
         k = load_knee("sancisi2017")
     assert k.element("ACL").length == pytest.approx(40.53e-3)
     assert k.element("medial").radius == pytest.approx(32.32e-3)
+    source = {"medial": [0.0675, 0.9896, -0.1273], "lateral": [-0.0881, 0.9942, 0.0617]}  # the source's 4 decimals
     for c in k.contacts:
         assert np.linalg.norm(c.plane_normal_tibia) == pytest.approx(1.0, abs=1e-15)
+        want = np.array(source[c.name]) / np.linalg.norm(source[c.name])
+        np.testing.assert_allclose(c.plane_normal_tibia, want, atol=1e-9)
+    # a file whose normal is not normalised still loads, normalised, with a warning naming the field
+    from anatomy.io import bundled_path
+
+    raw = tmp_path / "raw.toml"
+    raw.write_text(bundled_path("sancisi2017").read_text().replace("[0.0674976477, 0.9895655142, -0.1272955638]",
+                                                                   "[0.0675, 0.9896, -0.1273]"))
+    with pytest.warns(UserWarning, match="plane_normal_tibia has norm 1.0000348"):
+        load_knee(raw)
 
 
 def test_geometry_is_frozen(feikes):

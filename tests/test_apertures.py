@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.planning.apertures import _ellipse_expr, ellipse_signed_distance, fits, polygon_signed_distance
+from planner.planning.apertures import _ellipse_expr, ellipse_signed_distance, fits, signed_distance
 from planner.planning.regions import Ellipse, Polygon
 
 ELLIPSES = [Ellipse(np.array([1e-3, -2e-3]), np.array([1.0, 0.3]), (0.015, 0.009)),
@@ -39,7 +39,7 @@ def test_casadi_distance_equals_numpy_and_its_gradient_the_differences(e):
 
 def test_polygon_signed_distance_by_hand():
     sq = Polygon(np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]))
-    got = polygon_signed_distance(sq, np.array([[0.005, 0.005], [0.002, 0.005], [0.013, 0.005], [0.013, 0.014]]))
+    got = signed_distance(sq, np.array([[0.005, 0.005], [0.002, 0.005], [0.013, 0.005], [0.013, 0.014]]))
     assert np.allclose(got, [-0.005, -0.002, 0.003, 0.005], atol=1e-15)
 
 
@@ -157,3 +157,105 @@ def test_points_mode_says_how_much_of_each_tunnel_leaves_its_region():
     frac = tunnel_outside(prob, "tibial", prob.tibial_region, res.tibial_uv)
     assert 0.2 < frac < 0.8  # the point plan sits on the excluded footprint's edge: about half its tunnel is in it
     assert any(w.startswith(f"{frac:.0%} of the planned 9 mm tibial tunnel") for w in res.warnings)
+
+
+def _dense_best(model, prob, r, apertures, n=70):
+    grids = []
+    for region in (prob.tibial_region, prob.femoral_region):
+        lo, hi = region.base.bounding_box()
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)), -1).reshape(-1, 2)
+        grids.append(g[fits(region, g, r)] if apertures else g[region.contains(g)])
+    it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(grids[0])), np.arange(len(grids[1])), indexing="ij"))
+    return float(np.min(model.deviation(prob.tibial_region.plane.to_bone(grids[0])[it],
+                                        prob.femoral_region.plane.to_bone(grids[1])[jf])))
+
+
+def _open_problem(apertures):
+    from planner.planning.multistart import solve_plan
+    from planner.planning.regions import Region
+
+    prob = replace(_problem(), robust=False, tunnel_diameter=5e-3, femoral_tunnel_diameter=5e-3, tunnel_apertures=apertures)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    prob = replace(prob, tibial_region=Region(rt.name, rt.frame, rt.plane, rt.base, ()),
+                   femoral_region=Region(rf.name, rf.frame, rf.plane, rf.base, ()))
+    return prob, solve_plan(prob)
+
+
+def _check_against_dense(prob, apertures):
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+
+    model = PlanModel(prob)
+    res = solve_plan(prob, model)
+    r = 2.5e-3 if apertures else 0.0
+    ok = lambda reg, uv: fits(reg, uv, r, 1e-9)[0] if apertures else reg.contains(uv, 1e-9)  # noqa: E731
+    assert ok(prob.tibial_region, res.tibial_uv) and ok(prob.femoral_region, res.femoral_uv)
+    assert not res.solver.fallback_used
+    assert res.deviation <= _dense_best(model, prob, r, apertures) + 1e-9
+    return res, r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("apertures", [True, False])
+@pytest.mark.parametrize("hole", [False, True])
+def test_non_convex_outlines_against_a_dense_search(apertures, hole):
+    """An L-shaped tibial region (as a hand-drawn outline may be) whose missing quadrant holds the optimum
+    of the open problem, optionally minus a U-shaped area: the plan's tunnel (or point) lies in it against
+    the non-convex outline (an active constraint), IPOPT's optimum is the plan, and no dense-grid pair
+    does better."""
+    from planner.planning.regions import Region
+
+    prob, free = _open_problem(apertures)
+    c = free.tibial_uv - 3e-3  # the L's reflex corner: the open optimum lies in its missing quadrant
+    ell = c + np.array([[-14, -9], [10, -9], [10, 0], [0, 0], [0, 9], [-14, 9]]) * 1e-3
+    u = c + np.array([[-13, -8], [-10, -8], [-10, 3], [-7, 3], [-7, -8], [-4, -8], [-4, 6], [-13, 6]]) * 1e-3
+    base, holes = Polygon(ell), ((Polygon(u),) if hole else ())
+    assert not base.convex and not Polygon(u).convex
+    rt = prob.tibial_region
+    res, r = _check_against_dense(replace(prob, tibial_region=Region(rt.name, rt.frame, rt.plane, base, holes)), apertures)
+
+
+@pytest.mark.parametrize("apertures", [True, False])
+def test_the_nlp_constraints_of_every_piece_are_the_exact_region(apertures):
+    """Each convex piece's IPOPT constraints (g <= 0), evaluated at many points, hold only where the
+    independent membership (signed distances, the even-odd rule) says the tunnel (or point) may go, and
+    everywhere in the piece -- for a non-convex outline, a non-convex excluded area and a clip; the pieces
+    together cover the whole region."""
+    import casadi as ca
+
+    from planner.planning.apertures import constraints
+    from planner.planning.nlp import region_constraints
+    from planner.planning.regions import Clip, Plane, Region
+
+    ell = np.array([[-14, -9], [10, -9], [10, 0], [0, 0], [0, 9], [-14, 9]]) * 1e-3
+    u = np.array([[-13, -8], [-10, -8], [-10, 3], [-7, 3], [-7, -8], [-4, -8], [-4, 6], [-13, 6]]) * 1e-3
+    region = Region("r", "tibia", Plane([0, 0, 0], [1, 0, 0], [0, 0, 1]), Polygon(ell), (Polygon(u),),
+                    clips=(Clip([0.3, 1.0], 4e-3, "a rim"),))
+    r = 1.5e-3 if apertures else 0.0
+    x = ca.MX.sym("uv", 2)
+    pts = np.random.default_rng(5).uniform([-0.016, -0.011], [0.012, 0.011], (6000, 2))
+    want = fits(region, pts, r) if apertures else region.contains(pts)
+    covered = np.zeros(len(pts), bool)
+    for piece in region.pieces():
+        g = constraints(ca, region, x, r, piece) if apertures else region_constraints(region, x, piece)
+        fun = ca.Function("g", [x], [ca.vertcat(*g)])
+        gv = np.array(fun.map(len(pts))(pts.T)).T
+        feasible = np.all(gv <= 1e-12, axis=1)
+        assert not np.any(feasible & ~want)  # sound: what IPOPT may take lies in the region
+        assert np.all(feasible[want & piece.contains(pts, tol=-1e-9)])  # and nothing of the piece is lost
+        covered |= feasible
+    np.testing.assert_array_equal(covered, want)  # together: the whole region
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("apertures", [True, False])
+def test_clips_against_a_dense_search(apertures):
+    """A femoral region clipped 2 mm short of the open problem's optimum: the plan lies on the clip."""
+    from planner.planning.regions import Clip, Region
+
+    prob, free = _open_problem(apertures)
+    rf = prob.femoral_region
+    clip = Clip([0.0, -1.0], -(free.femoral_uv[1] + 2e-3 + (2.5e-3 if apertures else 0.0)), "a wall")  # v >= v_open + 2 mm
+    res, r = _check_against_dense(replace(prob, femoral_region=Region(rf.name, rf.frame, rf.plane, rf.base, (), clips=(clip,))),
+                                  apertures)
+    assert res.femoral_uv[1] == pytest.approx(-clip.offset + r, abs=1e-6)

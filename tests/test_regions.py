@@ -124,11 +124,71 @@ def test_grid_is_deterministic_and_inside():
 
 
 def test_invalid_shapes():
-    with pytest.raises(RegionError, match="convex"):
-        Polygon(np.array([[0, 0], [2, 0], [1, 0.2], [2, 2], [0, 2]]))
+    with pytest.raises(RegionError, match=r"edge 2-3 meets edge 4-1 near \(u, v\) = \(1.00, 1.00\) mm"):  # a bow tie
+        Polygon(np.array([[0, 0], [2, 0], [0, 2], [2, 2]]) * MM)
     with pytest.raises(RegionError, match="3 finite"):
         Polygon(np.array([[0, 0], [1, 0]]))
     with pytest.raises(RegionError, match="positive"):
         Ellipse([0, 0], [1, 0], (1.0, -1.0))
     with pytest.raises(RegionError, match="parallel"):
         Plane([0, 0, 0], [1, 0, 0], [2, 0, 0])
+
+
+def jittered_ellipse(seed, n=40, jitter=0.5 * MM):
+    """An outline drawn by hand: an ellipse's points, each moved by up to ``jitter`` (seldom convex)."""
+    rng = np.random.default_rng(seed)
+    phi = 2 * math.pi * np.arange(n) / n
+    r = 1.0 + rng.uniform(-1, 1, n) * jitter / (12 * MM)
+    return np.column_stack([16 * MM * r * np.cos(phi), 10 * MM * r * np.sin(phi)])
+
+
+L_SHAPE = np.array([[0, 0], [20, 0], [20, 8], [8, 8], [8, 20], [0, 20]]) * MM
+
+
+@pytest.mark.parametrize("outline", [L_SHAPE] + [jittered_ellipse(s) for s in range(4)])
+def test_non_convex_polygons_against_an_independent_point_in_polygon(outline):
+    from matplotlib.path import Path
+
+    poly = Polygon(outline)
+    assert not poly.convex
+    lo, hi = poly.bounding_box()
+    g = np.random.default_rng(3).uniform(lo - 2 * MM, hi + 2 * MM, (20000, 2))
+    want = Path(outline).contains_points(g)
+    np.testing.assert_array_equal(poly.contains(g), want)
+    # the convex parts tile it: convex, areas add up, every inside point in exactly one part
+    assert all(p.convex for p in poly.parts) and len(poly.parts) >= 2
+    assert sum(p.area for p in poly.parts) == pytest.approx(poly.area, rel=1e-12)
+    counts = sum(p.contains(g, tol=-1e-12).astype(int) for p in poly.parts)
+    assert np.all(counts[want & (poly.signed_distance(g) < -1e-9)] == 1) and np.all(counts[~want] == 0)
+    # signed distance: minus the distance to the nearest of a dense set of outline points inside
+    edge = np.vstack([a + np.linspace(0, 1, 400)[:, None] * (b - a) for a, b in poly.edges])
+    brute = np.min(np.linalg.norm(g[:300, None] - edge[None], axis=2), axis=1) * np.where(want[:300], -1, 1)
+    np.testing.assert_allclose(poly.signed_distance(g[:300]), brute, atol=0.02 * MM)
+
+
+def test_a_region_on_a_non_convex_outline():
+    r = Region("L", "tibia", PLANE, Polygon(L_SHAPE), (Ellipse([4 * MM, 4 * MM], [1, 0], (2 * MM, 1.5 * MM)),))
+    g = r.grid(800)
+    assert len(g) > 500 and np.all(r.contains(g))
+    assert not r.contains([15 * MM, 15 * MM]) and r.contains([15 * MM, 4 * MM]) and not r.contains([4 * MM, 4 * MM])
+    pieces = r.pieces()
+    for x in g[::7]:  # every region point lies in a convex piece, and no piece leaves the region
+        assert any(p.contains(x, tol=1e-12) for p in pieces)
+    for p in pieces:
+        lo, hi = p.base.bounding_box()
+        s = np.random.default_rng(1).uniform(lo, hi, (4000, 2))
+        assert np.all(r.contains(s[p.contains(s, tol=-1e-12)], tol=1e-9))
+    x = np.array([15 * MM, 15 * MM])  # nearest point: the reflex corner region
+    assert r.distance(x) == pytest.approx(brute_distance(r, x), abs=1e-6)
+
+
+def test_clips_cut_the_region():
+    from planner.planning.regions import Clip
+
+    r = Region("ring-clipped", "tibia", PLANE, ring().base, ring().exclusions, clips=(Clip([0.0, 1.0], 5 * MM, "roof"),))
+    assert r.contains([12 * MM, 0.0]) and not r.contains([0.0, 7 * MM]) and r.contains([0.0, -7 * MM])
+    g = r.grid(400)
+    assert np.all(g[:, 1] <= 5 * MM + 1e-15)
+    x = np.array([0.0, 8 * MM])  # above the clip line, inside the base: nearest on the line y = 5 mm
+    assert r.nearest(x)[1] == pytest.approx(5 * MM, abs=1e-12)
+    assert all(np.all(p.normals[:1] @ [0, 1] >= 0.999) for p in r.pieces())  # every piece carries the clip

@@ -9,7 +9,7 @@ from datetime import date
 import numpy as np
 
 from .parsing import UsageError
-from .report import format_table, json_text
+from .report import check_out_file, format_table, json_text, write_file
 
 
 def parse_laxity(spec: str):
@@ -76,36 +76,3 @@ def cmd_calibrate(args) -> int:
     write_file(out, knee_toml(cal.knee, comments))
     print(f"wrote {out}", file=sys.stderr)
     return 0
-
-
-def check_out_file(path):
-    """The --out file: a .toml path whose folder exists and is writable (checked before any work)."""
-    import os
-    from pathlib import Path
-
-    from .report import OutputError
-
-    if path is None or not str(path).strip():
-        raise OutputError("--out: give the knee file to write (e.g. --out calibrated.toml)")
-    p = Path(path)
-    if p.is_dir():
-        raise OutputError(f"--out {p}: is a folder; give a file name")
-    parent = p.absolute().parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise OutputError(f"--out {p}: cannot write in {parent}")
-    return p
-
-
-def write_file(path, text: str) -> None:
-    """Write atomically: a temporary file beside it, then a rename."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.absolute().parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

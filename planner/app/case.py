@@ -17,7 +17,7 @@ import numpy as np
 
 from anatomy import AclplanError, KneeGeometry, bundled_knees, load_knee
 from anatomy.fields import Fields, read_toml
-from anatomy.io import resolve_knee
+from anatomy.io import check_load_point, resolve_knee
 
 from ..model.mechanism import DrawerLoad
 from ..graft.compliant_graft import DEFAULT_PRETENSION, DEFAULT_STIFFNESS
@@ -27,6 +27,11 @@ from .parsing import UsageError, check_grid, parse_flexion
 
 SCHEMA = "aclplan-case/1"
 MM = 1e-3
+#: a region whose centre lies farther than this from the native ACL insertion on its bone is not on the
+#: knee [m]; one wider than REGION_SPAN is larger than the plateau (about 50 x 76 mm) or the notch
+REGION_REACH, REGION_SPAN = 40e-3, 80e-3
+#: a region dimension below this is taken for metres written where millimetres are asked [m]
+REGION_TINY = 0.5e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
        "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups", "roof_clearance_mm",
@@ -87,9 +92,8 @@ def native_footprint_shape(knee: KneeGeometry, which: str, plane: Plane, scale: 
 
 
 def _curve(f: Fields, knee, plane, curves) -> Polygon:
-    """A closed curve of the case's markups file, projected onto the region's plane (a convex polygon)."""
-    from scipy.spatial import ConvexHull, QhullError
-
+    """A closed curve of the case's markups file, projected onto the region's plane: any simple polygon
+    (drawn by hand it is seldom convex); one whose outline crosses itself is refused, naming the edges."""
     from .plan_markups import from_scan
 
     name = f.string("curve", required=True)
@@ -102,14 +106,9 @@ def _curve(f: Fields, knee, plane, curves) -> Polygon:
         f.fail(f"no closed curve named '{name}' in the markups file (it has: {', '.join(sorted(curves)) or 'none'})")
     uv = plane.to_plane(knee.from_file_frame(from_scan(knee.scan, curves[key])))
     try:
-        hull = ConvexHull(uv)
-    except (QhullError, ValueError):
-        f.fail(f"curve '{name}': its points do not span an area in the region's plane")
-    x, y = uv[:, 0], uv[:, 1]
-    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-    if hull.volume > 1.02 * area:
-        f.fail(f"curve '{name}' is not convex in the region's plane (regions are convex polygons; split it)")
-    return Polygon(uv[hull.vertices])
+        return Polygon(uv)
+    except RegionError as exc:
+        f.fail(f"curve '{name}': {exc}")
 
 
 def _shape(f: Fields, knee, which, plane, curves=None):
@@ -121,6 +120,9 @@ def _shape(f: Fields, knee, which, plane, curves=None):
             semi = f.vector("semi_axes_mm", 2, required=True)
             if np.any(semi <= 0):
                 f.fail("field 'semi_axes_mm' must be two positive numbers")
+            if np.any(semi * MM < REGION_TINY):
+                f.fail(f"field 'semi_axes_mm' = {semi.tolist()}: below {REGION_TINY / MM:g} mm, the values look like metres "
+                       "(the field is in millimetres)")
             return Ellipse(f.vector("centre_mm", 2, np.zeros(2)) * MM, f.vector("axis", 2, np.array([1.0, 0.0])),
                            tuple(semi * MM))
         if kind == "polygon":
@@ -154,9 +156,30 @@ def parse_region(f: Fields, knee: KneeGeometry, which: str, curves=None) -> Regi
         exclusions.append(_shape(Fields(sub, f"{f.where}.exclude[{i}]", CaseError, SHAPE_KEYS), knee, which, plane, curves))
     region = Region(f"{which} region", "tibia" if which == "tibial" else "femur", plane,
                     _shape(f, knee, which, plane, curves), tuple(exclusions))
+    _plausible(f, knee, which, region)
     if len(region.grid(200)) == 0:
         f.fail("the region is empty (the exclusions cover the whole base shape)")
     return region
+
+
+def _plausible(f: Fields, knee, which, region) -> None:
+    """A region on the knee: near the native insertion of its bone, no larger than the bone, not tiny."""
+    lo, hi = region.base.bounding_box()
+    span = float(np.max(hi - lo))
+    if span < 2 * REGION_TINY:
+        f.fail(f"the region is {span * 1e3:.3g} mm across: the values look like metres (the fields are in millimetres)")
+    if span > REGION_SPAN:
+        f.fail(f"the region is {span * 1e3:.0f} mm across, larger than the bone (more than {REGION_SPAN * 1e3:g} mm): "
+               "a wrong unit or a wrong size?")
+    if "ACL" not in knee.element_names:
+        return
+    acl = knee.element("ACL")
+    native = acl.tibia if which == "tibial" else acl.femur
+    d = float(np.linalg.norm(region.plane.to_bone(0.5 * (lo + hi)) - native))
+    if d > REGION_REACH:
+        f.fail(f"the region's centre lies {d * 1e3:.0f} mm from the native ACL insertion on the "
+               f"{'tibia' if which == 'tibial' else 'femur'} (more than {REGION_REACH * 1e3:g} mm): not on this knee "
+               "(a wrong centre, unit or frame?)")
 
 
 def _reference(top: Fields, grid):
@@ -290,8 +313,9 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
     region_f = parse_region(top.table_of("femoral_region"), knee, "femoral", curves)
     scr = top.table_of("screening", allowed={"points_per_region", "max_starts"})
     fixation = math.radians(top.number("fixation_deg", 30.0, minimum=-90.0, maximum=180.0))
-    load = DrawerLoad(force=top.number("load_N", 110.0),
-                      point_tibia=tuple(knee.from_file_frame(top.vector("load_point_mm", 3, np.zeros(3)) * MM)))
+    load_point = top.vector("load_point_mm", 3, np.zeros(3)) * MM
+    check_load_point(load_point, f"{path}: field 'load_point_mm'", CaseError)
+    load = DrawerLoad(force=top.number("load_N", 110.0), point_tibia=tuple(knee.from_file_frame(load_point)))
     problem = PlanProblem(
         knee=knee, tibial_region=region_t, femoral_region=region_f, mode=mode, flexion=tuple(np.radians(grid)),
         fixation=fixation, load=load,

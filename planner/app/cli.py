@@ -122,10 +122,27 @@ def cmd_calibrate(args) -> int:
     return run(args)
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the tool's own error line: a bad option is one line ``aclplan: error: ...`` naming the
+    command and the option (no usage dump), raised as a UsageError so that every error path is one."""
+
+    #: a missing sub-command, in user words
+    MISSING = {"COMMAND": "name a command: simulate, plan, calibrate or knee (aclplan --help lists them)",
+               "KNEE_COMMAND": "say what to do with knees: build (aclplan knee build MARKUPS --out KNEE.toml)"}
+
+    def error(self, message):
+        for metavar, words in self.MISSING.items():
+            if message.endswith(f"required: {metavar}"):
+                message = words
+        where = self.prog.replace("aclplan", "", 1).strip()
+        raise UsageError(f"{where}: {message}" if where else message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="aclplan", description="Kinetostatic knee model and ACL graft planner")
+    parser = Parser(prog="aclplan", description="Kinetostatic knee model and ACL graft planner")
     parser.add_argument("--version", action="version", version=f"aclplan {version()}", help="print the version and exit")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="simulate, plan or calibrate")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="simulate, plan, calibrate or knee (aclplan COMMAND --help for each)")
     sim = sub.add_parser("simulate", help="forces in every ligament and contact under the anterior drawer")
     sim.add_argument("--knee", default="feikes2003", help="bundled knee name or knee/1 file (default feikes2003)")
     sim.add_argument("--model", choices=["rigid", "compliant"], default="rigid",
@@ -175,6 +192,36 @@ def _flush_warnings(caught, prog):
             print(f"{prog}: warning: {text}", file=sys.stderr)
 
 
+class _QuietInterrupts:
+    """sys.stderr, without the warning CasADi prints when IPOPT sees a Ctrl-C ("KeyboardInterruptException"):
+    the run ends with its own single line.  Text that does not start a CasADi message passes at once
+    (a progress bar's carriage returns are not held back)."""
+
+    PREFIX = "CasADi - "
+
+    def __init__(self, base):
+        self.base, self.held = base, ""
+
+    def write(self, text):
+        if not self.held and not (self.PREFIX.startswith(text[:len(self.PREFIX)]) or text.startswith(self.PREFIX)):
+            return self.base.write(text)
+        self.held += text
+        if not (self.PREFIX.startswith(self.held) or self.held.startswith(self.PREFIX)):
+            out, self.held = self.held, ""
+            return self.base.write(out)
+        while "\n" in self.held:
+            line, self.held = self.held.split("\n", 1)
+            if "KeyboardInterruptException" not in line:
+                self.base.write(line + "\n")
+        return len(text)
+
+    def flush(self):
+        self.base.flush()
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+
 def _on_sigint(signum, frame):
     from .report import INTERRUPTED
 
@@ -194,6 +241,19 @@ def guarded(fn, *args, prog: str = "aclplan") -> int:
     INTERRUPTED.clear()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_sigint)
+    stderr = sys.stderr
+    sys.stderr = quiet = _QuietInterrupts(stderr)
+    try:
+        return _guarded(fn, args, prog)
+    finally:
+        if quiet.held and "KeyboardInterruptException" not in quiet.held:
+            stderr.write(quiet.held)
+        sys.stderr = stderr
+
+
+def _guarded(fn, args, prog) -> int:
+    from .report import INTERRUPTED
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -213,7 +273,12 @@ def guarded(fn, *args, prog: str = "aclplan") -> int:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"aclplan: error: {exc}", file=sys.stderr)
+        return 2
     return guarded(args.func, args)
 
 

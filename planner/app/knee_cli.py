@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import tomllib
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from anatomy.markups import read_csv, read_markups
 from anatomy.patient import build_knee
 from anatomy.writer import knee_toml
 
-from .parsing import UsageError
+from .report import check_out_file, write_file
 
 #: the built knee must assemble over at least this range [deg]
 CHECK_DEG = (0.0, 90.0)
@@ -71,25 +70,14 @@ def _read(args):
     return read_markups(path)
 
 
-def _out_path(out) -> Path:
-    p = Path(out)
-    if p.is_dir():
-        raise UsageError(f"--out {out}: is a folder; give the knee/1 file to write")
-    if not p.parent.exists():
-        raise UsageError(f"--out {out}: the folder {p.parent} does not exist")
-    return p
-
-
 def cmd_knee_build(args) -> int:
-    out = _out_path(args.out)
+    out = check_out_file(args.out)
     template = load_knee(resolve_knee(args.template)) if args.template else None
     built = build_knee(_read(args), template, args.side, args.plateau, args.name or Path(args.markups).name.split(".")[0])
     text = knee_toml(built.knee, built.provenance)
     knee = parse_knee(tomllib.loads(text), str(out))  # the file as the loader will read it
     lo, hi = check_assembly(knee)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, out)
+    write_file(out, text)
     if args.json:
         print(json.dumps({"knee": knee.name, "side": built.side_detected, "scan_flexion_deg": math.degrees(built.scan_flexion),
                           "reachable_deg": [math.degrees(lo), math.degrees(hi)],
@@ -112,7 +100,8 @@ def cmd_knee_build(args) -> int:
 
 def add_parser(sub) -> None:
     knee = sub.add_parser("knee", help="patient-specific knees")
-    ksub = knee.add_subparsers(dest="knee_command", required=True, help="what to do with knees")
+    ksub = knee.add_subparsers(dest="knee_command", required=True, metavar="KNEE_COMMAND",
+                               help="build: a knee/1 file from scan landmarks")
     b = ksub.add_parser("build", help="a knee/1 file from 3D Slicer landmarks (.mrk.json) or a label,x,y,z CSV")
     b.add_argument("markups", help="Slicer markups file (.mrk.json) or CSV (label,x,y,z)")
     b.add_argument("--out", required=True, help="the knee/1 file to write")

@@ -54,6 +54,9 @@ def parse_point_mm(spec: str, option: str) -> tuple[float, float, float]:
         values = ()
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise UsageError(f"{option} '{spec}': expected three numbers X,Y,Z in mm")
+    from anatomy.io import check_load_point
+
+    check_load_point(np.array(values) * 1e-3, f"{option} '{spec}'", UsageError)
     return tuple(v * 1e-3 for v in values)
 
 

@@ -99,6 +99,42 @@ def check_out_dir(out_dir, option: str = "--out") -> Path:
     return out_dir
 
 
+def check_out_file(path, option: str = "--out") -> Path:
+    """An output file (e.g. a knee/1 file): its folder must exist and take a new file -- tested by making
+    (and removing) one there, before any work."""
+    if path is None or not str(path).strip():
+        raise OutputError(f"{option}: give the file to write (e.g. {option} knee.toml)")
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{option} {p}: is a folder; give a file name")
+    parent = p.absolute().parent
+    if not parent.is_dir():
+        raise OutputError(f"{option} {p}: the folder {parent} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(f"{option} {p}: cannot write in {parent} ({exc.strerror or exc})") from None
+    return p
+
+
+def write_file(path, text: str, option: str = "--out") -> None:
+    """Write one file atomically (a temporary file beside it, then a rename); a failure is an OutputError."""
+    path = Path(path)
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.absolute().parent)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"{option} {path}: cannot write ({exc.strerror or exc})") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def write_outputs(out_dir, files: dict[str, bytes | str], option: str = "--out") -> list[Path]:
     """Write every file or none, replacing the folder whole (see the module docstring)."""
     out_dir = check_out_dir(out_dir, option)

@@ -1,8 +1,9 @@
 """Tunnels as apertures: a tunnel of radius r centred at c lies in the allowed region and clear of
-every excluded area exactly when c is at least r inside the region's outline and at least r outside
-each exclusion.  For ellipses that is the signed distance to the boundary, for convex polygons the
-half-planes moved in by r (inside), or outside: a side's half-plane (a convex piece of the region)
-and at least r from every edge.
+every excluded area exactly when c is at least r inside the region's outline and its clips and at
+least r outside each exclusion.  For ellipses that is the signed distance to the boundary, for
+convex polygons and clips the half-planes moved in by r; inside a non-convex outline, c in the
+piece's convex part and at least r from every edge; outside a polygon: a side's half-plane (a
+convex piece of the region) and at least r from every edge.
 
 Distance to an ellipse (semi-axes e0 >= e1; the point folded into the first quadrant, y): the
 nearest boundary point is x_i = e_i^2 y_i / (t + e_i^2), t the largest root of
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .regions import Ellipse, Polygon
+from .shapes import Ellipse, Polygon
 
 #: points on the major axis are moved this far off it [m] (the distance is even in y1: no bias)
 EPS = 1e-9
@@ -46,32 +47,30 @@ def ellipse_signed_distance(e: Ellipse, uv, iterations=200) -> np.ndarray:
     return np.sign(t) * np.hypot(y0 - x0, y1 - x1)
 
 
-def polygon_signed_distance(p: Polygon, uv) -> np.ndarray:
-    """Signed distance [m] to a convex polygon's boundary: negative inside."""
-    uv = np.atleast_2d(uv)
-    n, c = p.halfplanes
-    inside_gap = uv @ n.T - c  # <= 0 for every side inside
-    d_in = np.max(inside_gap, axis=1)
-    seg = []
-    for a, b in p.edges:
-        ab = b - a
-        s = np.clip((uv - a) @ ab / (ab @ ab), 0.0, 1.0)
-        seg.append(np.linalg.norm(uv - (a + s[:, None] * ab), axis=1))
-    d_out = np.min(np.array(seg), axis=0)
-    return np.where(d_in <= 0.0, d_in, d_out)
-
-
 def signed_distance(shape, uv) -> np.ndarray:
-    return ellipse_signed_distance(shape, uv) if isinstance(shape, Ellipse) else polygon_signed_distance(shape, uv)
+    """Signed distance [m] to the shape's outline: negative inside (any simple polygon, or an ellipse)."""
+    uv = np.atleast_2d(uv)
+    return ellipse_signed_distance(shape, uv) if isinstance(shape, Ellipse) else shape.signed_distance(uv)
 
 
 def fits(region, uv, radius, tol=0.0) -> np.ndarray:
-    """Whether a tunnel of ``radius`` centred at each uv lies in the region, clear of its exclusions."""
+    """Whether a tunnel of ``radius`` centred at each uv lies in the region (inside its outline and its
+    clips), clear of its exclusions."""
     uv = np.atleast_2d(uv)
-    ok = signed_distance(region.base, uv) <= -radius + tol
+    ok = (signed_distance(region.base, uv) <= -radius + tol) & (region.clip_level(uv) <= -radius + tol)
     for ex in region.exclusions:
         ok &= signed_distance(ex, uv) >= radius - tol
     return ok
+
+
+def _edge_distances(ca, outline: Polygon, uv, radius) -> list:
+    """r^2 - (squared distance to each edge) <= 0: at least r from every edge of the outline (C1)."""
+    g = []
+    for a, b in outline.edges:
+        ab = b - a
+        s = ca.fmin(ca.fmax(ca.dot(ca.DM(ab), uv - ca.DM(a)) / float(ab @ ab), 0.0), 1.0)
+        g.append(radius * radius - ca.sumsqr(uv - ca.DM(a) - s * ca.DM(ab)))
+    return g
 
 
 def _ellipse_expr(ca, e: Ellipse, uv):
@@ -96,17 +95,18 @@ def constraints(ca, region, uv, radius, piece=None) -> list:
     base = region.base
     if isinstance(base, Ellipse):
         g.append(_ellipse_expr(ca, base, uv) + radius)
-    else:
+    elif base.convex:
         n, c = base.halfplanes
         g += [ca.dot(ca.DM(n[i]), uv) - (c[i] - radius) for i in range(len(c))]
+    else:  # a non-convex outline: the centre in the piece's convex part, at least r from every edge
+        n, c = piece.base.halfplanes
+        g += [ca.dot(ca.DM(n[i]), uv) - c[i] for i in range(len(c))] + _edge_distances(ca, base, uv, radius)
+    g += [ca.dot(ca.DM(clip.normal), uv) - (clip.offset - radius) for clip in region.clips]
     for ex in region.exclusions:
         if isinstance(ex, Ellipse):
             g.append(radius - _ellipse_expr(ca, ex, uv))
         else:  # at least r from every edge (the piece's cut below keeps uv outside): C1 squared distances
-            for a, b in ex.edges:
-                ab = b - a
-                s = ca.fmin(ca.fmax(ca.dot(ca.DM(ab), uv - ca.DM(a)) / float(ab @ ab), 0.0), 1.0)
-                g.append(radius * radius - ca.sumsqr(uv - ca.DM(a) - s * ca.DM(ab)))
+            g += _edge_distances(ca, ex, uv, radius)
     if piece is not None:
         for n_i, c_i, exact in zip(piece.normals, piece.offsets, piece.exact):
             if exact:  # outside a side of a polygon exclusion (n.x <= c, the side's outward normal -n)

@@ -94,6 +94,12 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
     return out[:prob.max_starts]
 
 
+def own_constraints(region, piece) -> bool:
+    """Whether a piece's NLP differs from the region's: a polygon exclusion's cut, or a convex part of
+    a non-convex outline."""
+    return bool(np.any(piece.exact)) or piece.base is not region.base
+
+
 def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOptimum]:
     """IPOPT from every start (one NLP per distinct set of polygon cuts)."""
     prob = model.problem
@@ -101,7 +107,7 @@ def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOp
     pt, pf = rt.pieces(), rf.pieces()
     nlps, optima = {}, []
     for d0, ut, uf, i, j in _progress(start_list, progress, "local searches"):
-        key = (i if np.any(pt[i].exact) else -1, j if np.any(pf[j].exact) else -1)
+        key = (i if own_constraints(rt, pt[i]) else -1, j if own_constraints(rf, pf[j]) else -1)
         if key not in nlps:
             nlps[key] = PlanNLP(model, pt[i] if key[0] >= 0 else None, pf[j] if key[1] >= 0 else None)
         x, status, ok, nit = nlps[key].solve(np.concatenate([ut, uf]) / MM)

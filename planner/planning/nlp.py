@@ -34,9 +34,10 @@ def region_constraints(region: Region, uv, piece=None) -> list:
     base = region.base
     if isinstance(base, Ellipse):
         g.append(ellipse_level(base, uv))
-    else:
-        n, c = base.halfplanes
+    else:  # a convex outline's half-planes; a non-convex one's through the piece's convex part
+        n, c = (base if base.convex else piece.base).halfplanes
         g += [ca.dot(ca.DM(n[i]), uv) - c[i] for i in range(len(c))]
+    g += [ca.dot(ca.DM(clip.normal), uv) - clip.offset for clip in region.clips]
     for ex in region.exclusions:
         if isinstance(ex, Ellipse):
             g.append(-ellipse_level(ex, uv))

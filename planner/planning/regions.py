@@ -1,7 +1,9 @@
 """Insertion regions: planar areas in a bone frame where drilling is allowed.
 
 A region lies in a plane (origin and two orthonormal in-plane axes, in the bone's frame) and
-is a base shape -- an ellipse or a convex polygon, in plane coordinates (u, v) -- minus
+is a base shape -- an ellipse or a simple polygon (convex or not: :mod:`.polygons`), in plane
+coordinates (u, v) -- cut by optional clipping half-planes (the bone's own limits where its
+landmarks give them: the notch's back wall and roof, the plateau's rim; :class:`Clip`), minus
 optional excluded shapes (typically the native footprint that cannot be used).  Lengths are
 metres here; case files give millimetres.
 
@@ -28,177 +30,28 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from anatomy import AclplanError
 
-
-class RegionError(AclplanError):
-    pass
-
-
-@dataclass(frozen=True)
-class Ellipse:
-    centre: np.ndarray  # (2,)
-    axis: np.ndarray  # (2,) unit direction of the first semi-axis
-    semi_axes: tuple[float, float]
-
-    kind = "ellipse"
-
-    def __post_init__(self):
-        a = np.asarray(self.axis, dtype=float)
-        if np.linalg.norm(a) < 1e-12:
-            raise RegionError("ellipse axis is the zero vector")
-        object.__setattr__(self, "axis", a / np.linalg.norm(a))
-        object.__setattr__(self, "centre", np.asarray(self.centre, dtype=float))
-        if min(self.semi_axes) <= 0 or not all(math.isfinite(s) for s in self.semi_axes):
-            raise RegionError("ellipse semi-axes must be positive")
-
-    @property
-    def frame(self) -> np.ndarray:
-        """Rows: the two principal directions."""
-        a = self.axis
-        return np.array([a, [-a[1], a[0]]])
-
-    def local(self, uv):
-        return (np.asarray(uv, dtype=float) - self.centre) @ self.frame.T
-
-    def level(self, uv):
-        """(x/a)^2 + (y/b)^2 - 1: negative inside, zero on the boundary."""
-        q = self.local(uv)
-        return (q[..., 0] / self.semi_axes[0]) ** 2 + (q[..., 1] / self.semi_axes[1]) ** 2 - 1.0
-
-    def contains(self, uv, tol=1e-12):
-        return self.level(uv) <= tol
-
-    def boundary(self, phi):
-        phi = np.asarray(phi, dtype=float)
-        q = np.stack([self.semi_axes[0] * np.cos(phi), self.semi_axes[1] * np.sin(phi)], axis=-1)
-        return self.centre + q @ self.frame
-
-    def bounding_box(self):
-        pts = self.boundary(np.linspace(0, 2 * math.pi, 721))
-        return pts.min(axis=0), pts.max(axis=0)
-
-    @property
-    def area(self) -> float:
-        return math.pi * self.semi_axes[0] * self.semi_axes[1]
-
-    def critical_points(self, x) -> np.ndarray:
-        """Every local minimum of the distance from x along the boundary."""
-        x = np.asarray(x, dtype=float)
-        a, b = self.semi_axes
-        p = self.local(x)
-        n = 64
-        # an irrational phase keeps the symmetric critical points (phi = 0, pi/2, ...) off the nodes
-        phis = 0.1234567 + np.linspace(0, 2 * math.pi, n + 1)
-
-        def g(phi):  # derivative of half the squared distance along the boundary
-            return (a * np.cos(phi) - p[0]) * (-a * np.sin(phi)) + (b * np.sin(phi) - p[1]) * (b * np.cos(phi))
-
-        from scipy.optimize import brentq  # imported where needed: it costs a third of a second
-
-        vals = g(phis)
-        out = []
-        for i in range(n):
-            glo, ghi = vals[i], vals[i + 1]
-            if glo == 0.0:
-                out.append(self.boundary(phis[i]))
-            elif glo < 0.0 < ghi:  # derivative from - to +: a local minimum of the distance
-                out.append(self.boundary(brentq(g, phis[i], phis[i + 1], xtol=1e-15)))
-        if not out:  # degenerate (x at the centre of a circle): every boundary point is critical
-            out.append(self.boundary(phis[:n]))
-        return np.vstack(out).reshape(-1, 2)
-
-    def crossings_with_curve(self, curve_points_fn, span, n=512):
-        """Parameters in span where a parametrised curve crosses this ellipse."""
-        from scipy.optimize import brentq
-
-        ts = np.linspace(span[0], span[1], n + 1)
-        vals = self.level(curve_points_fn(ts))
-        out = []
-        for i in range(n):
-            if vals[i] == 0:
-                out.append(ts[i])
-            elif vals[i] * vals[i + 1] < 0:
-                out.append(brentq(lambda s: float(self.level(curve_points_fn(np.array([s])))[0]), ts[i], ts[i + 1],
-                                  xtol=1e-15))
-        return out
-
-    def circumscribed(self, k: int) -> "Polygon":
-        """The k-gon whose sides touch the ellipse at equally spaced parameter angles."""
-        a, b = self.semi_axes
-        phis = 2 * math.pi * (np.arange(k) + 0.5) / k
-        halfplanes = []
-        for phi in phis:  # tangent at (a cos, b sin): x cos/a + y sin/b = 1
-            n_loc = np.array([math.cos(phi) / a, math.sin(phi) / b])
-            n = n_loc @ self.frame
-            halfplanes.append((n, 1.0 + n @ self.centre))
-        verts = []
-        for i in range(k):
-            (n1, c1), (n2, c2) = halfplanes[i], halfplanes[(i + 1) % k]
-            verts.append(np.linalg.solve(np.array([n1, n2]), [c1, c2]))
-        return Polygon(np.array(verts))
-
-
-@dataclass(frozen=True)
-class Polygon:
-    vertices: np.ndarray  # (k, 2), counter-clockwise after construction
-
-    kind = "polygon"
-
-    def __post_init__(self):
-        v = np.asarray(self.vertices, dtype=float)
-        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
-            raise RegionError("a polygon needs at least 3 finite vertices [u, v]")
-        area2 = np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
-        if abs(area2) < 1e-18:
-            raise RegionError("polygon has no area")
-        if area2 < 0:
-            v = v[::-1]
-        e = np.roll(v, -1, axis=0) - v
-        cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
-        if np.any(cross < -1e-15):
-            raise RegionError("polygon is not convex (split it into convex polygons)")
-        object.__setattr__(self, "vertices", v)
-
-    @property
-    def halfplanes(self):
-        """(normals (k, 2), offsets (k,)): inside is normals @ x <= offsets."""
-        v = self.vertices
-        e = np.roll(v, -1, axis=0) - v
-        n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-        n = n / np.linalg.norm(n, axis=1, keepdims=True)
-        return n, np.einsum("ij,ij->i", n, v)
-
-    def level(self, uv):
-        n, c = self.halfplanes
-        return np.max(np.asarray(uv, dtype=float) @ n.T - c, axis=-1)
-
-    def contains(self, uv, tol=1e-12):
-        return self.level(uv) <= tol
-
-    def bounding_box(self):
-        return self.vertices.min(axis=0), self.vertices.max(axis=0)
-
-    @property
-    def area(self) -> float:
-        v = self.vertices
-        return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
-
-    @property
-    def edges(self):
-        v = self.vertices
-        return list(zip(v, np.roll(v, -1, axis=0)))
-
-    def critical_points(self, x) -> np.ndarray:
-        out = []
-        for a, b in self.edges:
-            d = b - a
-            s = float(np.clip((x - a) @ d / (d @ d), 0.0, 1.0))
-            out.append(a + s * d)
-        return np.array(out + list(self.vertices))
+from .shapes import Ellipse, Polygon, RegionError
 
 
 Shape = Ellipse | Polygon
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A limit of the bone in the region's plane: inside is normal . uv <= offset (normal a unit vector);
+    a tunnel must lie wholly inside it.  ``label`` names it (e.g. "the notch's back wall")."""
+
+    normal: np.ndarray
+    offset: float
+    label: str
+
+    def __post_init__(self):
+        n = np.asarray(self.normal, dtype=float)
+        if not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-12 or not math.isfinite(self.offset):
+            raise RegionError(f"clip '{self.label}': a finite non-zero normal and a finite offset are needed")
+        object.__setattr__(self, "normal", n / np.linalg.norm(n))
+        object.__setattr__(self, "offset", float(self.offset) / float(np.linalg.norm(n)))
 
 
 @dataclass(frozen=True)
@@ -262,13 +115,50 @@ class Region:
     base: Shape
     exclusions: tuple = ()
     pieces_per_ellipse: int = 6
+    clips: tuple = ()  # Clip: the bone's limits, where its landmarks give them
+
+    def clip_level(self, uv):
+        """max over the clips of normal . uv - offset (<= 0 inside every clip; -inf without clips)."""
+        uv = np.asarray(uv, dtype=float)
+        if not self.clips:
+            return np.full(uv.shape[:-1], -np.inf)
+        n = np.array([c.normal for c in self.clips])
+        return np.max(uv @ n.T - np.array([c.offset for c in self.clips]), axis=-1)
 
     def contains(self, uv, tol=1e-12):
         uv = np.asarray(uv, dtype=float)
-        inside = self.base.contains(uv, tol)
+        inside = self.base.contains(uv, tol) & (self.clip_level(uv) <= tol)
         for e in self.exclusions:
             inside = inside & (e.level(uv) >= -tol)
         return inside
+
+    @cached_property
+    def clip_polygon(self) -> Polygon | None:
+        """The clips as a convex polygon (cut from a box around the base), for the boundary searches."""
+        if not self.clips:
+            return None
+        lo, hi = self.base.bounding_box()
+        pad = 0.5 * float(np.max(hi - lo)) + 1e-3
+        v = np.array([[lo[0] - pad, lo[1] - pad], [hi[0] + pad, lo[1] - pad], [hi[0] + pad, hi[1] + pad],
+                      [lo[0] - pad, hi[1] + pad]])
+        for c in self.clips:  # Sutherland-Hodgman against each half-plane
+            d = v @ c.normal - c.offset
+            out = []
+            for k in range(len(v)):
+                a, b, da, db = v[k], v[(k + 1) % len(v)], d[k], d[(k + 1) % len(v)]
+                if da <= 0:
+                    out.append(a)
+                if (da < 0 < db) or (db < 0 < da):
+                    out.append(a + da / (da - db) * (b - a))
+            if len(out) < 3:
+                raise RegionError(f"region '{self.name}' is empty: {c.label} cuts it away")
+            v = np.array(out)
+        return Polygon(v)
+
+    @property
+    def shapes(self) -> tuple:
+        """Every boundary curve's shape: base, clips (as one polygon), exclusions."""
+        return (self.base,) + ((self.clip_polygon,) if self.clips else ()) + tuple(self.exclusions)
 
     def contains_point(self, x_bone, tol=1e-9) -> bool:
         """A bone-frame point: in the plane (within tol) and inside the region."""
@@ -276,14 +166,15 @@ class Region:
 
     @property
     def area(self) -> float:
-        """Base area minus exclusions (exact when exclusions lie inside the base and do not overlap)."""
+        """Base area minus exclusions (exact when exclusions lie inside the base and do not overlap and there
+        are no clips; with clips an upper bound)."""
         return self.base.area - sum(e.area for e in self.exclusions)
 
     # -- distance --------------------------------------------------------------------------
     def corners(self) -> np.ndarray:
         """Points where two boundary curves of different shapes meet, and polygon vertices."""
         pts = []
-        shapes = (self.base,) + tuple(self.exclusions)
+        shapes = self.shapes
         for shape in shapes:
             if isinstance(shape, Polygon):
                 pts += list(shape.vertices)
@@ -322,7 +213,7 @@ class Region:
         if self.contains(uv):
             return uv.copy()
         cands = [self.corners()]
-        for shape in (self.base,) + tuple(self.exclusions):
+        for shape in self.shapes:
             cands.append(shape.critical_points(uv))
         cands = np.vstack([c for c in cands if len(c)])
         ok = self.contains(cands, tol=1e-9)
@@ -368,10 +259,23 @@ class Region:
     def pieces(self) -> list[Piece]:
         return self._convex_pieces
 
+    def piece_containing(self, uv) -> Piece:
+        """A convex piece that holds uv (the nearest one when none does: uv on a cut)."""
+        pieces = self.pieces()
+        inside = [p for p in pieces if p.contains(uv, tol=1e-9)]
+        if inside:
+            return inside[0]
+        return min(pieces, key=lambda p: float(np.max(np.asarray(uv) @ p.normals.T - p.offsets, initial=0.0)))
+
     @cached_property
     def _convex_pieces(self) -> list[Piece]:
-        pieces = [Piece(self.base, np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool))]
-        for ex in self.exclusions:
+        cn = np.array([c.normal for c in self.clips]).reshape(-1, 2)
+        co = np.array([c.offset for c in self.clips])
+        parts = self.base.parts if isinstance(self.base, Polygon) else (self.base,)
+        pieces = [Piece(part, cn, co, np.zeros(len(co), dtype=bool)) for part in parts]
+        pieces = [p for p in pieces if _nonempty(p)]
+        convex_exclusions = [part for ex in self.exclusions for part in (ex.parts if isinstance(ex, Polygon) else (ex,))]
+        for ex in convex_exclusions:
             exact = isinstance(ex, Polygon)
             poly = ex if exact else ex.circumscribed(self.pieces_per_ellipse)
             n, c = poly.halfplanes

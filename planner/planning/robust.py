@@ -48,10 +48,11 @@ def robust_plan(model: PlanModel, uv_t, uv_f, pe_nominal: PlacementError) -> dic
     prob = model.problem
     disc = vogel_disc(prob.robust_samples, prob.placement_radius)
     margin = prob.placement_radius if prob.tunnel_apertures and prob.robust_tunnel_inside else 0.0
-    nlp = PlanNLP(model, offsets=[(a, b) for a in disc for b in disc], decide=False, margin=margin)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    nlp = PlanNLP(model, rt.piece_containing(uv_t), rf.piece_containing(uv_f), offsets=[(a, b) for a in disc for b in disc],
+                  decide=False, margin=margin)
     x, status, ok, nit = nlp.solve(np.concatenate([uv_t, uv_f]) / MM)
     u_t, u_f = x[:2] * MM, x[2:] * MM
-    rt, rf = prob.tibial_region, prob.femoral_region
     if prob.tunnel_apertures:
         if not (fits(rt, u_t, prob.aperture("tibial") + margin, 1e-9)[0]
                 and fits(rf, u_f, prob.aperture("femoral") + margin, 1e-9)[0]):

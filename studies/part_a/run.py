@@ -20,7 +20,7 @@ from planner.model.simulate import simulate
 
 from planner.app.report import announce
 
-from ..common import parser as study_parser, load_config, main as study_main
+from ..common import StudyError, parser as study_parser, load_config, main as study_main
 
 HERE = Path(__file__).parent
 
@@ -71,7 +71,11 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
         report.check_out_dir(cfg["out"], "out")
     exp = load_experiment(cfg["experiment"])
     bundles = tomllib.loads((HERE / cfg.get("bundles", "bundles.toml")).read_text())
-    start, stop, step = cfg["flexion_deg"]
+    fl = cfg["flexion_deg"]
+    if not (isinstance(fl, list) and len(fl) == 3 and all(isinstance(v, (int, float)) for v in fl) and fl[2] > 0
+            and fl[1] >= fl[0]):
+        raise StudyError(f"config 'flexion_deg' must be [start, stop, step] in degrees, step > 0 (got {fl!r})")
+    start, stop, step = fl
     grid = np.arange(start, stop + 1e-9, step)
     load = DrawerLoad(force=float(cfg["load_N"]))
     results = {"experiment": exp, "knees": {}}

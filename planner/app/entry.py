@@ -1,0 +1,36 @@
+"""The ``aclplan`` console entry point, kept free of heavy imports: it installs a Ctrl-C handler
+first, so that an interrupt while numpy, scipy or casadi are still loading ends with one line and
+exit status 130 (nothing has been written by then), then hands over to :mod:`planner.app.cli`,
+whose own handler takes over once the command runs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+
+
+def _quiet_exit(signum, frame):  # pragma: no cover - exercised through a subprocess
+    try:
+        sys.stderr.write("aclplan: interrupted (no output written)\n")
+        sys.stderr.flush()
+    finally:
+        os._exit(130)
+
+
+def install_early_handler() -> None:
+    """Ctrl-C ends the process at once with one line and status 130 (until a command installs its own)."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _quiet_exit)
+
+
+def main(argv=None) -> int:
+    install_early_handler()
+    from .cli import main as cli_main
+
+    return cli_main(argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -44,9 +44,9 @@ def test_polygon_signed_distance_by_hand():
 
 
 def _problem():
-    from planner.app.case import demo_case_path, load_case
+    from planner.app.case import load_case, points_case_path
 
-    text = demo_case_path().read_text().replace('knee = "feikes2003"', 'knee = "sancisi2017"')
+    text = points_case_path().read_text().replace('knee = "feikes2003"', 'knee = "sancisi2017"')
     text = text.replace("semi_axes_mm = [15.0, 9.0]", "semi_axes_mm = [25.0, 16.0]")
     text = text.replace("semi_axes_mm = [11.0, 5.0]", "semi_axes_mm = [18.0, 10.0]")
     text = text.replace("tunnel_apertures = false", "tunnel_apertures = true")
@@ -97,24 +97,24 @@ def test_a_region_too_small_for_the_tunnel_is_a_named_failure():
                                          ("tunnel_diameter_mm = [9.0, 20.0]", "must lie in \\[3, 15\\]"),
                                          ("tunnel_apertures = 1", "tunnel_apertures")])
 def test_bad_tunnel_fields(tmp_path, text, match):
-    from planner.app.case import CaseError, demo_case_path, load_case
+    from planner.app.case import CaseError, load_case, points_case_path
 
     p = tmp_path / "case.toml"
-    p.write_text(demo_case_path().read_text().replace("tunnel_apertures = false", text))
+    p.write_text(points_case_path().read_text().replace("tunnel_apertures = false", text))
     with pytest.raises(CaseError, match=match):
         load_case(p)
 
 
-def test_case_files_plan_tunnels_by_default_and_the_demo_cannot_hold_them(tmp_path):
-    """Tunnels, not points, unless a case says otherwise: the demo (whose areas were drawn for the
-    original method's points) with apertures on is the named failure "no 9 mm tunnel fits"."""
-    from planner.app.case import demo_case_path, load_case
+def test_case_files_plan_tunnels_by_default_and_the_points_case_cannot_hold_them(tmp_path):
+    """Tunnels, not points, unless a case says otherwise: the demo plans tunnels; the original method's
+    case (whose areas were drawn for points) with apertures on is the named failure "no 9 mm tunnel fits"."""
+    from planner.app.case import load_case, points_case_path
     from planner.planning.multistart import solve_plan
     from planner.planning.problem import PlanError
 
-    assert not load_case().problem.tunnel_apertures
+    assert load_case().problem.tunnel_apertures and not load_case(points_case_path()).problem.tunnel_apertures
     p = tmp_path / "case.toml"
-    p.write_text(demo_case_path().read_text().replace("tunnel_apertures = false\n", ""))
+    p.write_text(points_case_path().read_text().replace("tunnel_apertures = false\n", ""))
     prob = load_case(p).problem
     assert prob.tunnel_apertures and prob.tunnel_radius("femoral") == pytest.approx(4.5e-3)
     with pytest.raises(PlanError, match="no 9 mm tunnel fits the (tibial|femoral) region clear of its excluded areas"):
@@ -148,15 +148,17 @@ def test_polygon_base_and_exclusion_apertures_against_a_dense_search():
 
 
 def test_points_mode_says_how_much_of_each_tunnel_leaves_its_region():
-    from planner.app.case import load_case
+    from planner.app.case import load_case, points_case_path
     from planner.planning.multistart import solve_plan
     from planner.planning.summary import tunnel_outside
 
-    prob = replace(load_case().problem, robust=False)
+    prob = replace(load_case(points_case_path()).problem, robust=False)
     res = solve_plan(prob)
     frac = tunnel_outside(prob, "tibial", prob.tibial_region, res.tibial_uv)
     assert 0.2 < frac < 0.8  # the point plan sits on the excluded footprint's edge: about half its tunnel is in it
-    assert any(w.startswith(f"{frac:.0%} of the planned 9 mm tibial tunnel") for w in res.warnings)
+    check = next(c for c in res.checks if c.key == "tunnel_tibial")
+    assert not check.passed and check.value == pytest.approx(frac) and not res.acceptable
+    assert any(w.startswith(f"the 9 mm tibial tunnel leaves its region: {frac:.0%} of it") for w in res.warnings)
 
 
 def _dense_best(model, prob, r, apertures, n=70):

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from anatomy import KneeDataError
-from planner.app.case import CaseError, demo_case_path, load_case
+from planner.app.case import CaseError, load_case, points_case_path
 
-DEMO = demo_case_path().read_text()
+DEMO = points_case_path().read_text()  # the original method's case: the texts edited below
 
 
 def write(tmp_path, text):

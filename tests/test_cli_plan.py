@@ -24,7 +24,8 @@ def test_plan_json_document(plan_doc):
     assert d["mode"] == "native"
     assert len(d["flexion_deg"]) == len(d["graft_force_N"]) == len(d["reference_force_N"]) == 19
     s = d["solver"]
-    assert s["starts"] >= 36 and s["best"] is not None and s["spread"] >= 0
+    assert s["starts"] >= 4 and s["best"] is not None and s["spread"] >= 0
+    assert d["verdict"]["status"] == "ACCEPTABLE" and d["verdict"]["side"] == "RIGHT" and not d["verdict"]["reasons"]
     assert not s["fallback_to_screening"] and s["ipopt_best"] <= s["best_screened"] and d["deviation"] <= s["best_screened"]
     assert 1000 <= len(d["screening"]) <= 5000
     assert "clinical" in d and 0 < d["clinical"]["tibial"]["ap_depth_percent_from_anterior"] < 100
@@ -44,7 +45,8 @@ def test_screening_pairs_can_be_recomputed(plan_doc, feikes):
     motion = KneeMotion(feikes)
     th = np.radians(plan_doc["flexion_deg"])
     ref = np.array(plan_doc["reference_force_N"])
-    rows = plan_doc["screening"]
+    rows = [r for r in plan_doc["screening"] if r["deviation"] is not None]  # the pairs that keep the clinical limits
+    assert len(rows) < len(plan_doc["screening"])  # others break them (null), e.g. the roof
     for k in np.linspace(0, len(rows) - 1, 4).astype(int):
         row = rows[k]
         g = solve_graft(feikes, np.array(row["tibial_mm"]) * 1e-3, np.array(row["femoral_mm"]) * 1e-3, th, intact=motion)

@@ -44,16 +44,23 @@ def test_more_anterior_tibial_tunnels_come_closer_to_the_roof():
     assert c[0] > 0 > c[3] and np.all(np.diff(c) < 0)
 
 
-def test_plans_report_roof_clearance_and_warn_below_the_required():
+def test_the_roof_is_a_constraint_of_the_plan_and_a_check_of_its_verdict():
+    """Required clearance c + 1 mm (c: the plan's clearance when nothing is required): the new plan keeps
+    it (the constraint is active); without the clinical constraints the same requirement fails the check."""
     from dataclasses import replace
 
     from planner.app.case import load_case
     from planner.planning.multistart import solve_plan
 
-    prob = load_case().problem
-    res = solve_plan(replace(prob, robust=False, roof_clearance=-0.05))
+    prob = replace(load_case().problem, robust=False)
+    res = solve_plan(replace(prob, roof_clearance=-0.05))
     c = res.clinical["roof_clearance_mm"]
     assert c is not None and res.clinical["native_roof_clearance_mm"] is not None
-    assert not any("roof" in w for w in res.warnings)  # -50 mm required: never short
-    res2 = solve_plan(replace(prob, robust=False, roof_clearance=(c + 1.0) * 1e-3))
-    assert any(w.startswith(("roof impingement", "roof clearance")) for w in res2.warnings)
+    assert next(k for k in res.checks if k.key == "roof").passed
+    need = (c + 1.0) * 1e-3
+    res2 = solve_plan(replace(prob, roof_clearance=need))
+    assert res2.clinical["roof_clearance_mm"] >= need * 1e3 - 1e-6 and next(k for k in res2.checks if k.key == "roof").passed
+    assert res2.clinical["roof_clearance_mm"] == pytest.approx(need * 1e3, abs=1e-4)  # active
+    res3 = solve_plan(replace(prob, roof_clearance=need, clinical_constraints=False))
+    roof = next(k for k in res3.checks if k.key == "roof")
+    assert not roof.passed and roof.text.startswith("roof impingement") and not res3.acceptable

@@ -43,7 +43,8 @@ def test_demo_compliant_case_loads_with_the_cited_defaults():
      "outside fixation_bounds_deg"),
     (lambda t: t.replace("# fixation_bounds_deg = [0.0, 45.0]", "fixation_bounds_deg = [0.0]"), "fixation_bounds_deg"),
     (lambda t: t.replace("att_weight = 0.0", "att_weight = -1.0"), "att_weight"),
-    (lambda t: t.replace("[graft]", "[graft]\ndiameter_mm = 9.0"), "unknown field"),
+    (lambda t: t.replace("[graft]", "[graft]\nlength_mm = 9.0"), "unknown field"),
+    (lambda t: t.replace("[graft]", "[graft]\ndiameter_mm = 1.0"), "diameter_mm"),
 ])
 def test_bad_graft_fields_name_the_field(tmp_path, edit, match):
     with pytest.raises(CaseError, match=match) as info:

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from conftest import aclplan_command, knee_toml, load_quiet, run_cli
-from planner.app.case import demo_case_path, load_case
+from planner.app.case import demo_case_path, load_case, points_case_path
 from planner.app.cli import build_parser
 
 pytestmark = pytest.mark.slow  # runs the installed commands and the studies
 
-DEMO = demo_case_path().read_text()
+DEMO = points_case_path().read_text()  # the original method's case: the texts edited below
 
 
 def one_error(r, match):
@@ -128,8 +128,8 @@ def fl(v):
     return [float(x) for x in v]
 
 
-def left_demo(tmp_path):
-    """The demo case on feikes2003 written as a left knee: every point z -> -z."""
+def left_demo(tmp_path, case_text=DEMO):
+    """A case on feikes2003 written as a left knee: every point z -> -z."""
     knee = load_quiet("feikes2003")
     text = knee_toml(knee, side="left")
     fp = {"tibial": knee.footprints["tibial"], "femoral": knee.footprints["femoral"]}
@@ -138,13 +138,20 @@ def left_demo(tmp_path):
     text += "\n[landmarks]\n" + "".join(f"{k} = {fl(v * [1e3, 1e3, -1e3])}\n" for k, v in knee.landmarks.items())
     (tmp_path / "left.toml").write_text(text)
     case = tmp_path / "left_case.toml"
-    case.write_text(DEMO.replace('knee = "feikes2003"', 'knee = "left.toml"').replace("robust = true", "robust = false"))
+    case.write_text(case_text.replace('knee = "feikes2003"', 'knee = "left.toml"').replace("robust = true", "robust = false"))
     return case
 
 
-def test_left_knee_plans_in_its_own_frame(tmp_path):
-    right = json.loads(run_cli("plan", "--json").stdout)
-    left = json.loads(run_cli("plan", str(left_demo(tmp_path)), "--json").stdout)
+@pytest.mark.parametrize("which", ["points", "demo"])
+def test_left_knee_plans_in_its_own_frame(tmp_path, which):
+    """The original method's case and the demo (tunnels, clinical limits: the notch and plateau clips)."""
+    path = points_case_path() if which == "points" else demo_case_path()
+    right_case = tmp_path / "right_case.toml"
+    right_case.write_text(path.read_text().replace("robust = true", "robust = false"))
+    right = json.loads(run_cli("plan", str(right_case), "--json").stdout)
+    left = json.loads(run_cli("plan", str(left_demo(tmp_path, path.read_text())), "--json").stdout)
+    assert left["verdict"]["side"] == "LEFT" and right["verdict"]["side"] == "RIGHT"
+    assert left["verdict"]["status"] == right["verdict"]["status"]
     assert left["side"] == "left"
     for key in ("tibial_insertion_tibia_mm", "femoral_insertion_femur_mm", "native_tibial_insertion_tibia_mm"):
         np.testing.assert_allclose(left[key], np.array(right[key]) * [1, 1, -1], atol=1e-6)
@@ -156,7 +163,7 @@ def test_left_knee_plans_in_its_own_frame(tmp_path):
     # a candidate given in the left knee's own frame is found inside its region there
     cand = np.array(right["tibial_insertion_tibia_mm"]) * [1, 1, -1]
     femo = np.array(right["femoral_insertion_femur_mm"]) * [1, 1, -1]
-    case = left_demo(tmp_path)
+    case = left_demo(tmp_path, path.read_text())
     case.write_text(case.read_text() + f'\n[[candidate]]\nname = "mirror"\ntibial_mm = {fl(cand)}\nfemoral_mm = {fl(femo)}\n')
     d = json.loads(run_cli("plan", str(case), "--json").stdout)
     assert d["candidates"][0]["success"] and d["candidates"][0]["deviation"] == pytest.approx(right["deviation"], rel=1e-6)
@@ -267,7 +274,7 @@ def test_footprint_notes_cited_by_the_knee_files_are_in_the_repository():
 def test_plan_names_the_region_boundaries_it_lies_on():
     """The demo plan sits on the excluded native footprint's edge (tibia) and the femoral region's
     outline: both active constraints are named; a plan well inside its regions names none."""
-    d = json.loads(run_cli("plan", "--json").stdout)
+    d = json.loads(run_cli("plan", str(points_case_path()), "--json").stdout)  # points: the insertions themselves
     on = [w for w in d["warnings"] if "lies on the boundary" in w]
     assert any(w.startswith("tibial insertion lies on the boundary of excluded area") for w in on)
     assert any(w.startswith("femoral insertion") for w in on)

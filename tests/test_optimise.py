@@ -27,6 +27,7 @@ def problem(knee, exclude_native=False, shapes=None, **kw):
     kw.setdefault("flexion", GRID)
     kw.setdefault("screening_points", 30)
     kw.setdefault("robust", False)
+    kw.setdefault("clinical_constraints", False)  # the optimiser against dense searches of the regions alone
     return PlanProblem(knee=knee, tibial_region=regions[0], femoral_region=regions[1], **kw)
 
 
@@ -77,9 +78,17 @@ def test_same_seed_same_result(feikes):
 
 
 def test_multistart_covers_every_piece_pair(demo):
+    """A start in every pair of convex pieces that holds a feasible screened pair (a tunnel that fits, the
+    clinical limits kept), the best of them first."""
     case, res = demo
-    n_t, n_f = len(case.problem.tibial_region.pieces()), len(case.problem.femoral_region.pieces())
-    assert len(res.solver.optima) == min(n_t * n_f, case.problem.max_starts)
+    pt, pf = case.problem.tibial_region.pieces(), case.problem.femoral_region.pieces()
+    scr = res.screening
+    ok = np.isfinite(scr.deviation)
+    it, jf = scr.pair_t.astype(int), scr.pair_f.astype(int)
+    held = {(i, j) for k in np.flatnonzero(ok) for i, a in enumerate(pt) if a.contains(scr.tibial_uv[it[k]], 1e-12)
+            for j, b in enumerate(pf) if b.contains(scr.femoral_uv[jf[k]], 1e-12)}
+    assert len(held) >= 4
+    assert len(held) <= len(res.solver.optima) <= min(len(pt) * len(pf), case.problem.max_starts)
 
 
 def test_placement_error_figures(demo):

@@ -71,7 +71,10 @@ def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     t = rt.plane.to_bone(rt.grid(20)[:3])
     f = rf.plane.to_bone(rf.grid(20)[:4])
     best_t, idx, best_f = evaluate_unit(model_data(model), t, f)
-    direct = model.deviation(np.repeat(t, 4, axis=0), np.tile(f, (3, 1))).reshape(3, 4)
+    direct, broken = model.checked(np.repeat(t, 4, axis=0), np.tile(f, (3, 1)))
+    for mask in broken.values():
+        direct = np.where(mask, np.inf, direct)
+    direct = direct.reshape(3, 4)
     np.testing.assert_allclose(best_t, direct.min(axis=1), rtol=1e-12)
     np.testing.assert_allclose(best_f, direct.min(axis=0), rtol=1e-12)
 
@@ -174,15 +177,28 @@ def test_part_b_reproduces_its_pinned_recommendation(tmp_path):
     assert s["native_footprints"]["tibial"]["fits_tunnel"] == exp["fits_tunnel"]["tibial"]
     assert s["native_footprints"]["femoral"]["fits_tunnel"] == exp["fits_tunnel"]["femoral"]
     for mode in ("native", "reconstructed"):
-        assert s["recommendation"][mode]["areas"] == exp[mode]["areas"]
-        assert s["recommendation"][mode]["deviation"] == pytest.approx(exp[mode]["deviation"], rel=exp["rel_tolerance"])
-        # the recommendation is the least deviation of the table it comes from
-        assert s["recommendation"][mode]["deviation"] == min(s["deviation"][mode].values())
-    # each plan lies in its own adjacent area, outside the native footprint
+        rec = s["recommendation"][mode]
+        assert sum(d is not None for d in s["deviation"][mode].values()) == exp[mode]["planned_pairs"]
+        assert len(s["no_plan"][mode]) == 16 - exp[mode]["planned_pairs"]  # each with the planner's named reason
+        assert all(m.startswith("no ") for m in s["no_plan"][mode].values())
+        if exp[mode]["areas"] == "none":
+            assert rec is None and not any(v == "ACCEPTABLE" for v in s["verdict"][mode].values())
+            continue
+        assert rec["areas"] == exp[mode]["areas"]
+        assert rec["deviation"] == pytest.approx(exp[mode]["deviation"], rel=exp["rel_tolerance"])
+        # the recommendation is the least deviation of the acceptable plans
+        ok = [k for k, v in s["verdict"][mode].items() if v == "ACCEPTABLE"]
+        assert rec["deviation"] == min(s["deviation"][mode][k] for k in ok)
+    # each plan's whole tunnel lies in its own adjacent area, clear of the native footprint
+    from planner.planning.apertures import fits
+
     for (mode, t, f), plan in res["plans"].items():
+        if isinstance(plan, str):
+            continue
         fp = res["knee"].footprints["tibial"]
         u, v = plan.tibial_uv
-        assert (u / fp.semi_axes[0]) ** 2 + (v / fp.semi_axes[1]) ** 2 >= 1 - 1e-9
+        assert (u / (fp.semi_axes[0] + 4.5e-3)) ** 2 + (v / (fp.semi_axes[1] + 4.5e-3)) ** 2 >= 1 - 1e-9
+        assert next(c for c in plan.checks if c.key == "tunnel_tibial").passed
     assert sorted(p.name for p in tmp_path.iterdir()) == [".aclplan-output", "forces.png", "part_b.json", "part_b.txt"]
 
 

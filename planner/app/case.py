@@ -23,6 +23,8 @@ from ..model.mechanism import DrawerLoad
 from ..graft.compliant_graft import DEFAULT_PRETENSION, DEFAULT_STIFFNESS
 from ..planning.problem import MAX_ANGLES, Candidate, GraftSpec, ObjectiveSpec, PlanProblem
 from ..planning.regions import Ellipse, Plane, Polygon, Region, RegionError
+from .case_clinical import KEYS as CLINICAL_KEYS
+from .case_clinical import clinical_fields, clipped, graft_diameter
 from .parsing import UsageError, check_grid, parse_flexion
 
 SCHEMA = "aclplan-case/1"
@@ -35,11 +37,11 @@ REGION_TINY = 0.5e-3
 TOP = {"schema", "name", "knee", "mode", "flexion_deg", "fixation_deg", "load_N", "load_point_mm", "seed",
        "reference", "objective", "placement_error", "tibial_region", "femoral_region", "screening", "candidate",
        "length_change_warn_mm", "tunnel_diameter_mm", "graft", "markups", "roof_clearance_mm",
-       "tunnel_apertures"}
+       "tunnel_apertures"} | CLINICAL_KEYS
 SHAPE_KEYS = {"shape", "centre_mm", "axis", "semi_axes_mm", "vertices_mm", "native_scale", "curve"}
 REGION_KEYS = SHAPE_KEYS | {"plane", "origin_mm", "axis_u", "axis_v", "exclude_native", "exclude"}
 MODES = ("native", "reconstructed", "compliant")
-GRAFT_KEYS = {"stiffness_N_per_mm", "pretension_N", "pretension_bounds_N", "fixation_bounds_deg", "source"}
+GRAFT_KEYS = {"stiffness_N_per_mm", "pretension_N", "pretension_bounds_N", "fixation_bounds_deg", "source", "diameter_mm"}
 
 
 class CaseError(AclplanError):
@@ -48,6 +50,12 @@ class CaseError(AclplanError):
 
 def demo_case_path() -> Path:
     return Path(str(resources.files("planner.app") / "cases" / "demo.toml"))
+
+
+def points_case_path() -> Path:
+    """The original method's case: insertion points in the demo's first, smaller adjacent areas, no
+    clinical limits (kept to reproduce the method)."""
+    return Path(str(resources.files("planner.app") / "cases" / "points.toml"))
 
 
 @dataclass(frozen=True)
@@ -309,8 +317,9 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
         if key not in top:
             top.fail(f"missing table [{key}]")
     curves = _curves(top, path)
-    region_t = parse_region(top.table_of("tibial_region"), knee, "tibial", curves)
-    region_f = parse_region(top.table_of("femoral_region"), knee, "femoral", curves)
+    clinical = clinical_fields(top)
+    region_t, region_f = (clipped(parse_region(top.table_of(f"{w}_region"), knee, w, curves), knee, w, clinical["back_wall"],
+                                  clinical["clinical_constraints"]) for w in ("tibial", "femoral"))
     scr = top.table_of("screening", allowed={"points_per_region", "max_starts"})
     fixation = math.radians(top.number("fixation_deg", 30.0, minimum=-90.0, maximum=180.0))
     load_point = top.vector("load_point_mm", 3, np.zeros(3)) * MM
@@ -327,7 +336,7 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
         **_tunnels(top),
         graft=_graft(top, math.degrees(fixation)),
         roof_clearance=top.number("roof_clearance_mm", 0.0, minimum=-20.0, maximum=20.0, scale=MM),
-        name=top.string("name", path.stem), **_placement(top, mode))
+        name=top.string("name", path.stem), **_placement(top, mode), **clinical, graft_diameter=graft_diameter(top))
     return Case(problem.name, str(path), problem, str(knee_path))
 
 
@@ -336,4 +345,4 @@ def with_mode(case: Case, mode: str) -> Case:
     return load_case(case.path, mode) if mode != case.problem.mode else case
 
 
-__all__ = ["Case", "CaseError", "demo_case_path", "footprint_plane", "load_case", "native_footprint_shape", "with_mode"]
+__all__ = ["Case", "CaseError", "demo_case_path", "points_case_path", "footprint_plane", "load_case", "native_footprint_shape", "with_mode"]

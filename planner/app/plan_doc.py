@@ -103,10 +103,36 @@ def _screening(scr) -> list[dict]:
             for k, d in enumerate(scr.deviation)]
 
 
+SCALE = {"mm": 1e3, "%": 100.0, "N": 1.0, "angles": 1.0}
+
+
+def _check(c) -> dict:
+    k = SCALE[c.unit]
+    return {"criterion": c.key, "label": c.label, "passed": c.passed, "value": None if c.value is None else round(c.value * k, 6),
+            "limit": None if c.limit is None else round(c.limit * k, 6), "unit": c.unit, "text": c.text}
+
+
+def verdict_doc(result) -> dict:
+    """ACCEPTABLE / NOT ACCEPTABLE, the knee's side, the reasons ranked (each with its number and unit) and
+    every check made."""
+    checks = [_check(c) for c in result.checks]
+    return {"status": "ACCEPTABLE" if result.acceptable else "NOT ACCEPTABLE", "acceptable": result.acceptable,
+            "side": result.side.upper(), "reasons": [c for c in checks if not c["passed"]], "checks": checks}
+
+
+def limits_doc(result) -> dict:
+    lim = result.limits
+    return {"clinical_constraints": lim.get("constraints", True), "roof_clearance_mm": round(lim["roof_clearance"] * 1e3, 6),
+            "roof_flexion_deg": round(math.degrees(lim["roof_flexion"]), 6), "back_wall_mm": round(lim["back_wall"] * 1e3, 6),
+            "max_shortening_mm": round(lim["max_shortening"] * 1e3, 6), "max_rms_force_error_N": lim["max_rms_force_error"],
+            "graft_diameter_mm": round(lim["graft_diameter"] * 1e3, 6)} if lim else {}
+
+
 def to_dict(result) -> dict:
     """The plan as one JSON-ready document (no NaN or inf: a failure is null with a message)."""
     g = result.graft
-    doc = {"case": result.case, "knee": result.knee, "side": result.side, "frame": FRAME, "mode": result.mode,
+    diag = set(result.diagnostics)
+    doc = {"verdict": verdict_doc(result), "patient": dict(result.patient), "case": result.case, "knee": result.knee, "side": result.side, "frame": FRAME, "mode": result.mode,
            "success": result.success, "status": result.status, "message": result.message, "nit": result.nit,
            "tibial_insertion_tibia_mm": mm(result.tibial_insertion_tibia),
            "femoral_insertion_femur_mm": mm(result.femoral_insertion_femur),
@@ -127,6 +153,8 @@ def to_dict(result) -> dict:
            "placement_error": _pe(result.placement_error), "robust_plan": _robust(result.robust),
            "solver": _solver(result), "native": curve_doc(result, result.native),
            "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
+           "cautions": [w for w in result.warnings if w not in diag and w not in {c.text for c in result.checks}],
+           "diagnostics": list(result.diagnostics), "clinical_limits": limits_doc(result),
            "screening": _screening(result.screening), "screening_widened": result.screening.exact_fallback,
            "tunnel": {"diameter_mm": result.tunnel.get("diameter", 0.0) * 1e3,
                       "femoral_diameter_mm": result.tunnel.get("femoral_diameter", 0.0) * 1e3,

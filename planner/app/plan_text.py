@@ -86,11 +86,44 @@ def _evidence(doc) -> list[str]:
     return lines
 
 
+def verdict_lines(doc) -> list[str]:
+    v = doc["verdict"]
+    if v["acceptable"]:
+        head = [f"VERDICT: ACCEPTABLE -- {v['side']} knee: every clinical check passed"]
+    else:
+        head = [f"VERDICT: NOT ACCEPTABLE -- {v['side']} knee: do not drill this plan"]
+        head += [f"  {i + 1}. {r['text']}" for i, r in enumerate(v["reasons"])]
+    ok = [c for c in v["checks"] if c["passed"]]
+    if ok:
+        head.append("  passed: " + "; ".join(f"{c['label']} ({_value(c)})" for c in ok))
+    return head
+
+
+def _value(c) -> str:
+    if c["value"] is None:
+        return "n/a"
+    if c["unit"] == "%":
+        return f"{c['value']:.0f} % outside"
+    if c["criterion"] == "force_match":
+        return f"RMS {c['value']:.2f} N, at most {c['limit']:g} N"
+    if c["unit"] == "angles":
+        return f"slack at {c['value']:.0f} angles"
+    return f"{c['value']:.2f} {c['unit']}, at least {c['limit']:g} {c['unit']}" if c["criterion"] != "slack" else \
+        f"shortens {c['value']:.2f} mm, at most {c['limit']:g} mm"
+
+
+def identification(doc) -> str:
+    p = doc.get("patient") or {}
+    who = ", ".join(f"{k} {v}" for k, v in p.items()) if p else "no patient fields in the case file"
+    return f"case: {doc['case']} | knee {doc['knee']} ({doc['side'].upper()}) | {who}"
+
+
 def text(doc) -> str:
     degs = doc["flexion_deg"]
-    lines = [f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} ({how(doc)}), "
-             f"drawer {doc['load_N']:g} N", f"reference: {doc['reference']}; objective {doc['objective']['kind']} over "
-             f"{degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]
+    lines = verdict_lines(doc) + [identification(doc), "",
+                                  f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} "
+                                  f"({how(doc)}), drawer {doc['load_N']:g} N", f"reference: {doc['reference']}; objective "
+                                  f"{doc['objective']['kind']} over {degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]
     lines += _insertions(doc) + ["", _table(doc), ""]
     lines.append(f"deviation J = {doc['deviation']:.4g} (RMS force error {_fmt(doc['objective']['rms_force_error_N'], '.2f')} N)")
     lines += _evidence(doc)
@@ -99,6 +132,9 @@ def text(doc) -> str:
             lines.append(f"candidate '{cand['name']}': J {cand['deviation']:.4g}, RMS force error {cand['rms_force_error_N']:.2f} N")
         else:
             lines.append(f"candidate '{cand['name']}': FAILED: {cand['message']}")
-    for w in doc["warnings"]:
+    for w in doc["cautions"]:
         lines.append(f"warning: {w}")
+    if doc["diagnostics"]:
+        lines += ["", "model diagnostics (what the model reports about itself; not clinical reasons):"]
+        lines += [f"  - {w}" for w in doc["diagnostics"]]
     return "\n".join(lines)

@@ -14,6 +14,7 @@ from ..graft.reconstructed import ReconstructedBatch
 from ..graft.widen import WideResolver
 from ..model.kinematics import KinematicsError, KneeMotion
 from .compliant_eval import CompliantEvaluator, check_graft_spec
+from .limits import Limits
 from .objective import deviation_values
 from .problem import MAX_ANGLES, PlanError, PlanProblem
 
@@ -80,6 +81,7 @@ class PlanModel:
         self.load_vec = cm.load_vector(problem.load)
         span = np.degrees([min(self.flexion.min(), problem.fixation), max(self.flexion.max(), problem.fixation)])
         self.search_deg = (span[0] - 5.0, span[1] + 5.0)
+        self.limits = Limits(self)
 
     @property
     def functions(self) -> cm.KinetostaticFunctions:
@@ -124,6 +126,12 @@ class PlanModel:
     def deviation(self, t, f, pretension=None, fixation=None) -> np.ndarray:
         force, dl, lfix, _, att = self.forces(t, f, pretension, fixation)
         return self.objective(force, dl, lfix, att)
+
+    def checked(self, t, f, pretension=None, fixation=None) -> tuple[np.ndarray, dict]:
+        """(J, {limit: broken (N,)}) of pairs: the deviation and the clinical limits each pair breaks."""
+        t, f = np.atleast_2d(t), np.atleast_2d(f)
+        force, dl, lfix, _, att = self.forces(t, f, pretension, fixation)
+        return self.objective(force, dl, lfix, att), self.limits.violations(t, f, dl)
 
     # -- CasADi expressions ----------------------------------------------------------------
     def force_expressions(self, t, f):

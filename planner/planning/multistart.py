@@ -23,21 +23,36 @@ from .result import LocalOptimum, finite_or_none
 from .robust import placement_error, robust_plan
 
 
+def _fitting(region, r, n):
+    """Grid centres of the region whose tunnel of radius r fits (a denser grid when few do)."""
+    uv = np.zeros((0, 2))
+    for k in (1, 4, 16):
+        uv = region.grid(n * k)
+        uv = uv[fits(region, uv, r)]
+        if len(uv) >= 0.5 * n:
+            break
+    return uv
+
+
 def aperture_grid(prob, which, region) -> np.ndarray:
-    """The screening grid of a region: with apertures, only centres whose whole tunnel fits."""
-    uv = region.grid(prob.screening_points)
+    """The screening grid of a region: with apertures, only centres whose whole tunnel fits.  A region
+    that holds no tunnel is a named failure saying whether the bone's limits (the clips) empty it."""
+    from dataclasses import replace
+
     r = prob.aperture(which)
     if r <= 0:
+        return region.grid(prob.screening_points)
+    uv = _fitting(region, r, prob.screening_points)
+    if len(uv):
         return uv
-    for k in (1, 4, 16):  # a denser grid when few centres leave room for the tunnel
-        uv = region.grid(prob.screening_points * k)
-        uv = uv[fits(region, uv, r)]
-        if len(uv) >= 0.5 * prob.screening_points:
-            break
-    if not len(uv):
-        raise PlanError(f"no {2e3 * r:g} mm tunnel fits the {which} region clear of its excluded areas: the allowed area "
-                        "is too small for the tunnel (tunnel_diameter_mm, tunnel_apertures)")
-    return uv
+    tunnel = f"no {2e3 * r:g} mm tunnel fits the {which} region"
+    if region.clips and len(_fitting(replace(region, clips=()), r, prob.screening_points)):
+        blocking = [c.label for c in region.clips if not len(_fitting(replace(region, clips=(c,)), r, prob.screening_points))]
+        names = ", ".join(dict.fromkeys(blocking)) or "the bone's limits together"
+        raise PlanError(f"{tunnel} within the bone: {names} leaves no room for it in the allowed area (back_wall_mm, "
+                        "the region's outline, tunnel_diameter_mm)")
+    raise PlanError(f"{tunnel} clear of its excluded areas: the allowed area is too small for the tunnel "
+                    "(tunnel_diameter_mm, tunnel_apertures)")
 
 
 def screen(model: PlanModel) -> dict:
@@ -51,9 +66,36 @@ def screen(model: PlanModel) -> dict:
     t = prob.tibial_region.plane.to_bone(uv_t)[it]
     f = prob.femoral_region.plane.to_bone(uv_f)[jf]
     force, dl, lfix, n_exact, att = model.forces(t, f)
+    dev = model.objective(force, dl, lfix, att)
+    broken = model.limits.violations(t, f, dl)
+    free = np.isfinite(dev)
+    for mask in broken.values():
+        dev = np.where(mask, np.inf, dev)
     return {"uv_t": uv_t, "uv_f": uv_f, "pair_t": it, "pair_f": jf, "tibial": t, "femoral": f,
-            "deviation": model.objective(force, dl, lfix, att), "exact_fallback": n_exact, "force": force,
-            "failures": dict(model.last_failures)}
+            "deviation": dev, "exact_fallback": n_exact, "force": force, "failures": dict(model.last_failures),
+            "broken": broken, "feasible_before_limits": free, "shortening": model.limits.shortening(dl),
+            "roof": model.limits.roof(t, f)}
+
+
+def empty_set_message(model, scr) -> str:
+    """Which clinical limit leaves no screened pair: the first one, in the order roof, shortening, that
+    empties the pairs the graft model itself allows, with the best figure any pair reaches."""
+    prob, free = model.problem, scr["feasible_before_limits"].copy()
+    for name, mask in scr["broken"].items():
+        left = free & ~mask
+        if not np.any(left):
+            if name == "roof":
+                best = float(np.max(scr["roof"][free])) * 1e3
+                return (f"no screened insertion pair keeps the {2e3 * prob.graft_radius:g} mm graft clear of the roof at "
+                        f"{np.degrees(model.limits.roof_flexion):g} deg (Howell's criterion, roof_clearance_mm = "
+                        f"{prob.roof_clearance * 1e3:g}): the best pair comes {max(-best, 0.0):.2f} mm short; allow more "
+                        "posterior tibial or higher femoral sites")
+            least = float(np.min(scr["shortening"][free])) * 1e3
+            return (f"no screened insertion pair clear of the roof keeps the graft from shortening by more than "
+                    f"{prob.max_shortening * 1e3:g} mm from fixation (max_shortening_mm; it would go slack): the least "
+                    f"is {least:.2f} mm")
+        free = left
+    return "no screened insertion pair is feasible"
 
 
 def _assign(points, pieces):
@@ -86,9 +128,10 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
             ut = _sample_piece(piece_t, rng, prob.tibial_region, prob.aperture("tibial"))  # no screened pair here
             uf = _sample_piece(piece_f, rng, prob.femoral_region, prob.aperture("femoral"))
             if ut is not None and uf is not None:
-                d = float(model.deviation(prob.tibial_region.plane.to_bone(ut)[None],
-                                          prob.femoral_region.plane.to_bone(uf)[None])[0])
-                if math.isfinite(d):
+                j_new, broken = model.checked(prob.tibial_region.plane.to_bone(ut)[None],
+                                              prob.femoral_region.plane.to_bone(uf)[None])
+                d = float(j_new[0])
+                if math.isfinite(d) and not any(m[0] for m in broken.values()):
                     out.append((d, ut, uf, i, j))
     out.sort(key=lambda s: s[0])
     return out[:prob.max_starts]
@@ -118,8 +161,12 @@ def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOp
         elif not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):  # IPOPT's interior tolerance
             u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
         g = nlps[key].last_graft
-        dev = finite_or_none(model.deviation(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None],
-                                             g.get("pretension"), g.get("fixation"))[0])
+        dev, broken = model.checked(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None], g.get("pretension"),
+                                    g.get("fixation"))
+        dev = finite_or_none(dev[0])
+        bad = [name for name, m in broken.items() if m[0]]
+        if bad:
+            ok, status = False, status + f" (breaks the clinical limits: {', '.join(bad)})"
         optima.append(LocalOptimum(u_t, u_f, dev, bool(ok and dev is not None), status, nit, d0, g.get("pretension"),
                                    g.get("fixation")))
     return optima
@@ -154,6 +201,8 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
     scr = screen(model)
     times["screening_s"] = time.perf_counter() - t1
     if not np.any(np.isfinite(scr["deviation"])):
+        if np.any(scr["feasible_before_limits"]):
+            raise PlanError(empty_set_message(model, scr))
         if scr.get("failures"):
             raise PlanError(f"no screened insertion pair is feasible: every graft fails in knee '{problem.knee.name}''s "
                             "compliant model (" + "; ".join(f"{k}: {v} pairs" for k, v in scr["failures"].items()) +

@@ -103,6 +103,7 @@ class PlanNLP:
         lfix = ca.sqrt(ca.sum1(d_fix ** 2))
         obj, g, z = expressions(ca, prob.objective, force, length, lfix, model.weights, model.reference, k,
                                 prob.mode == "native", att, model.att_reference)
+        g += model.limits.expressions(ca, t[:, 0], f[:, 0], length[:, 0], lfix[0])  # at the plan (the disc's centre)
         for region, uv, piece, which in ((prob.tibial_region, uv_t, piece_t, "tibial"),
                                          (prob.femoral_region, uv_f, piece_f, "femoral")):
             if prob.tunnel_apertures:  # the whole tunnel (plus any margin) in the region, clear of exclusions

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -87,13 +87,26 @@ class PlanProblem:
     tunnel_apertures: bool = False  # the whole tunnel (a disc) in the region and clear of its exclusions
     robust_tunnel_inside: bool = False  # the robust plan keeps the tunnel inside under the whole drilling error
     graft: GraftSpec = GraftSpec()
-    roof_clearance: float = 0.0  # [m] required between the graft and Blumensaat's line in full extension
+    roof_clearance: float = 0.0  # [m] required between the graft and Blumensaat's line in maximal extension
     name: str = "plan"
+    clinical_constraints: bool = True  # the limits below are constraints of the screening and the local searches
+    roof_flexion: float = 0.0  # [rad] the knee's maximal extension, where the roof is checked (cut to the reachable range)
+    back_wall: float = 2e-3  # [m] bone left behind the femoral tunnel's edge (the notch's deep border)
+    max_shortening: float = 1e-3  # [m] native mode: the graft may shorten this much from fixation (else it goes slack)
+    max_rms_force_error: float = 10.0  # [N] the verdict's force-match threshold
+    graft_diameter: float | None = None  # [m] the graft's own (default: the tibial tunnel's)
+    near_optimal_tolerance: float = 1.0  # [N] RMS force error above the best that still counts as near-optimal
+    landmark_sigma: float = 1e-3  # [m] landmark uncertainty (per coordinate) for the recommendation
+    patient: dict = field(default_factory=dict)  # identification: patient id, surgeon, date, ... (strings)
 
     def tunnel_radius(self, which: str) -> float:
         """The tunnel's radius [m] on the tibial or femoral side."""
         d = self.femoral_tunnel_diameter if which == "femoral" and self.femoral_tunnel_diameter else self.tunnel_diameter
         return 0.5 * d
+
+    @property
+    def graft_radius(self) -> float:
+        return 0.5 * (self.graft_diameter if self.graft_diameter else self.tunnel_diameter)
 
     def aperture(self, which: str) -> float:
         """The radius the planner keeps clear of the region's boundaries [m] (0: points, not apertures)."""

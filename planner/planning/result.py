@@ -188,3 +188,12 @@ class PlanResult(_Frozen):
     scan: dict | None = None  # where the knee file's frame sits in the scan it was built from (KneeGeometry.scan)
     footprint_centres: dict = field(default_factory=dict)  # native footprint centres, file frame [m]
     explore: dict = field(default_factory=dict)  # what the interactive report computes with (planning.explore)
+    checks: tuple = ()  # planning.verdict.Check, ranked: the clinical criteria at the plan
+    diagnostics: tuple = ()  # the model's own diagnostics (sign flags, active boundaries, the search)
+    patient: dict = field(default_factory=dict)  # the case's identification fields, as given
+    limits: dict = field(default_factory=dict)  # the clinical thresholds applied (SI)
+
+    @property
+    def acceptable(self) -> bool:
+        """ACCEPTABLE: every clinical check passed (a check that could not be made does not pass)."""
+        return bool(self.checks) and all(c.passed for c in self.checks)

@@ -59,6 +59,9 @@ def robust_plan(model: PlanModel, uv_t, uv_f, pe_nominal: PlacementError) -> dic
             u_t, u_f, ok = np.asarray(uv_t), np.asarray(uv_f), False  # no robust point found that keeps the tunnel in
     elif not (rt.contains(u_t, tol=1e-9) and rf.contains(u_f, tol=1e-9)):
         u_t, u_f = rt.nearest(u_t), rf.nearest(u_f)
+    _, broken = model.checked(rt.plane.to_bone(u_t)[None], rf.plane.to_bone(u_f)[None])
+    if any(m[0] for m in broken.values()):
+        u_t, u_f, ok = np.asarray(uv_t), np.asarray(uv_f), False  # the robust point breaks a clinical limit
     pe = placement_error(model, u_t, u_f)
     improved = _mean(pe) < _mean(pe_nominal)
     if not improved:  # never offer a 'robust' plan that is less robust

@@ -9,10 +9,11 @@ import numpy as np
 
 from ..graft.exact import GRAFT, native_insertions
 from ..model.simulate import SIGN_TOL
-from .clinical import femoral_percent, has_landmarks, tibial_percent
+from .clinical import back_wall, femoral_percent, has_landmarks, tibial_percent
 from .explore import explore_payload, isometry_map
 from .model import PlanModel
 from .problem import Candidate
+from .verdict import clinical_checks
 from .result import GraftCurve, PlanResult, RegionPicture, RobustPlan, Screening, SolverEvidence, finite_or_none
 from .regions import Ellipse
 
@@ -96,19 +97,6 @@ def tunnel_outside(prob, which, region, uv) -> float:
     return float(np.mean(~region.contains(disc)))
 
 
-def point_tunnel_warnings(prob, uv_t, uv_f) -> list[str]:
-    """Points mode (tunnel_apertures = false): say how much of each planned tunnel leaves its region."""
-    if prob.tunnel_apertures:
-        return []
-    out = []
-    for which, region, uv in (("tibial", prob.tibial_region, uv_t), ("femoral", prob.femoral_region, uv_f)):
-        frac = tunnel_outside(prob, which, region, uv)
-        if frac > 0:
-            out.append(f"{frac:.0%} of the planned {2e3 * prob.tunnel_radius(which):g} mm {which} tunnel lies outside the "
-                       "allowed region or in an excluded area: this case plans points (tunnel_apertures = false)")
-    return out
-
-
 def aperture_warnings(prob, uv_t, uv_f) -> list[str]:
     """With apertures: name every boundary the planned tunnel's edge touches (an active constraint)."""
     from .apertures import signed_distance
@@ -141,26 +129,34 @@ def boundary_warnings(prob, uv_t, uv_f) -> list[str]:
     return out
 
 
-def warnings_for(model: PlanModel, curve: GraftCurve, fallback: bool, candidates) -> list[str]:
+def cautions(model: PlanModel, curve: GraftCurve, candidates) -> list[str]:
+    """What the user should know that is neither a verdict reason nor a model diagnostic."""
     prob = model.problem
-    kinds = ["ligament" if e.kind == "ligament" else "contact" for e in prob.knee.elements]
     out = []
     if prob.load.force <= 0:
         out.append(f"load_N = {prob.load.force:g}: not an anterior drawer (the force must be positive)")
-    out += flags(curve, model.flexion, kinds)
     if prob.mode == "native" and curve.length_change is not None:
-        lim = prob.length_change_limit
-        lo, hi = float(curve.length_change.min()), float(curve.length_change.max())
-        if lo < -lim:
-            out.append(f"graft shortens by {-lo * 1e3:.2f} mm from its fixation length over the grid: a real graft "
-                       f"would go slack there (limit {lim * 1e3:g} mm); native mode keeps the intact motion")
-        if hi > lim:
+        hi = float(curve.length_change.max())
+        if hi > prob.length_change_limit:
             out.append(f"graft lengthens by {hi * 1e3:.2f} mm from its fixation length over the grid: a real graft "
-                       f"would be over-stretched there (limit {lim * 1e3:g} mm)")
+                       f"would be over-stretched there (limit {prob.length_change_limit * 1e3:g} mm)")
+    out += [c.message for c in candidates if not c.success]
+    return out + tunnel_warnings(prob)
+
+
+def diagnostics(model: PlanModel, curve: GraftCurve, fallback: bool, scr, uv_t, uv_f) -> list[str]:
+    """The model's own diagnostics: states a rigid model cannot carry, active boundaries, the search."""
+    prob = model.problem
+    kinds = ["ligament" if e.kind == "ligament" else "contact" for e in prob.knee.elements]
+    out = flags(curve, model.flexion, kinds) + boundary_warnings(prob, uv_t, uv_f) + screening_warnings(scr)
     if fallback:
         out.append("no local search improved on the best screened pair: the plan is that screened pair")
-    out += [c.message for c in candidates if not c.success]
     return out
+
+
+def _roof(model, t, f):
+    c = model.limits.roof(t, f)
+    return None if c is None or not np.isfinite(c[0]) else float(c[0])
 
 
 def _clinical(model, knee, t, f, c):
@@ -168,12 +164,15 @@ def _clinical(model, knee, t, f, c):
     if not has_landmarks(knee):
         return None
     t_nat, f_nat = native_insertions(knee)
-    c_nat = roof(model, t_nat, f_nat)
+    c_nat = _roof(model, t_nat, f_nat)
+    bw = back_wall(knee, model.problem.femoral_region.plane, f, model.problem.tunnel_radius("femoral"))
     return {"tibial": tibial_percent(knee, t), "femoral": femoral_percent(knee, f),
             "native_tibial": tibial_percent(knee, t_nat), "native_femoral": femoral_percent(knee, f_nat),
             "roof_clearance_mm": None if c is None else c * 1e3,
             "native_roof_clearance_mm": None if c_nat is None else c_nat * 1e3,
-            "required_roof_clearance_mm": model.problem.roof_clearance * 1e3}
+            "required_roof_clearance_mm": model.problem.roof_clearance * 1e3,
+            "roof_flexion_deg": float(np.degrees(model.limits.roof_flexion)),
+            "back_wall_mm": None if bw is None else bw * 1e3, "required_back_wall_mm": model.problem.back_wall * 1e3}
 
 
 def _robust(knee, r) -> RobustPlan | None:
@@ -202,7 +201,7 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
     prob, knee = model.problem, model.problem.knee
     rt, rf = prob.tibial_region, prob.femoral_region
     t, f = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
-    clearance = roof(model, t, f)
+    clearance = _roof(model, t, f)
     graft = graft_curve(model, GRAFT, t, f)
     native = graft_curve(model, "native insertions", *native_insertions(knee))
     cands = tuple(graft_curve(model, c.name, c.tibial, c.femoral) for c in prob.candidates if isinstance(c, Candidate))
@@ -211,6 +210,9 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
     solver = _evidence(prob, optima, best, fallback, best_scr, status)
     dev = graft.deviation if graft.deviation is not None else best_scr
     t_nat, f_nat = native_insertions(knee)
+    checks = clinical_checks(model, graft, uv_t, uv_f)
+    reasons = [c.text for c in checks if not c.passed]
+    diag = diagnostics(model, graft, fallback, scr, uv_t, uv_f)
     return PlanResult(
         prob.name, knee.name, knee.side, prob.mode, solver.success and graft.success, status, solver.message, solver.nit,
         knee.to_file_frame(t), knee.to_file_frame(f), uv_t, uv_f, dev, model.flexion, prob.fixation, prob.load.force,
@@ -219,34 +221,23 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
                         "tension_only": prob.objective.tension_only, "att_weight": prob.objective.att_weight}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f, clearance),
-        tuple(warnings_for(model, graft, fallback, cands) + boundary_warnings(prob, uv_t, uv_f) + tunnel_warnings(prob)
-              + screening_warnings(scr) + roof_warnings(prob, clearance) + point_tunnel_warnings(prob, uv_t, uv_f)),
+        tuple(reasons + cautions(model, graft, cands) + diag),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
                                    "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},
         model.intact_att, _mechanics(prob), dict(scr.get("failures", {})), knee.scan,
         {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()},
         dict(explore_payload(model, scr), isometry=isometry_map(model, t),
-             landmarks={k: knee.to_file_frame(v).tolist() for k, v in knee.landmarks.items()}))
+             landmarks={k: knee.to_file_frame(v).tolist() for k, v in knee.landmarks.items()}),
+        checks, tuple(diag), dict(prob.patient), _limits(prob))
 
 
-def roof(model: PlanModel, t, f) -> float | None:
-    """The plan's roof clearance in full extension (0 deg, the intact passive motion) [m]."""
-    from .clinical import roof_clearance
-
-    prob = model.problem
-    lo, hi = model.intact.reachable_range
-    pose = model.intact.pose(min(max(0.0, lo), hi))
-    return roof_clearance(prob.knee, pose.tibia2femur(t), f, 0.5 * prob.tunnel_diameter)
-
-
-def roof_warnings(prob, clearance) -> list[str]:
-    if clearance is None or clearance >= prob.roof_clearance:
-        return []
-    return [f"roof impingement in full extension: the {prob.tunnel_diameter * 1e3:g} mm graft comes "
-            f"{-clearance * 1e3:.2f} mm into Blumensaat's line (the intercondylar roof)" if clearance < 0 else
-            f"roof clearance in full extension {clearance * 1e3:.2f} mm, less than the required "
-            f"{prob.roof_clearance * 1e3:g} mm (roof_clearance_mm)"]
+def _limits(prob) -> dict:
+    """The case's clinical thresholds (SI), as the verdict applied them."""
+    return {"constraints": prob.clinical_constraints, "roof_clearance": prob.roof_clearance, "roof_flexion": prob.roof_flexion,
+            "back_wall": prob.back_wall, "max_shortening": prob.max_shortening, "max_rms_force_error": prob.max_rms_force_error,
+            "graft_diameter": 2 * prob.graft_radius, "tunnel_diameter": prob.tunnel_diameter,
+            "femoral_tunnel_diameter": 2 * prob.tunnel_radius("femoral")}
 
 
 def screening_warnings(scr) -> list[str]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +28,10 @@ HERE = Path(__file__).parent
 
 
 def model_data(model) -> dict:
-    """What a work unit needs: the native batch evaluator (numpy arrays only) and the objective's
-    data -- all picklable and small."""
+    """What a work unit needs: the native batch evaluator (numpy arrays only), the objective's data and
+    the clinical limits of a pair (roof, shortening) -- all picklable and small."""
     return {"batch": model.batch, "reference": model.reference, "weights": model.weights,
-            "objective": model.problem.objective}
+            "objective": model.problem.objective, "limits": model.limits}
 
 
 def unit(shared: dict, t_block: np.ndarray):
@@ -44,9 +45,13 @@ def evaluate_unit(data: dict, t_block: np.ndarray, f_all: np.ndarray):
     from planner.planning.objective import deviation_values
 
     nt, nf = len(t_block), len(f_all)
-    force, length, lfix = data["batch"].evaluate(np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1)))
-    j = deviation_values(force, length - lfix[:, None], lfix, data["weights"], data["reference"],
-                         data["objective"]).reshape(nt, nf)
+    t, f = np.repeat(t_block, nf, axis=0), np.tile(f_all, (nt, 1))
+    force, length, lfix = data["batch"].evaluate(t, f)
+    dl = length - lfix[:, None]
+    j = deviation_values(force, dl, lfix, data["weights"], data["reference"], data["objective"])
+    for broken in data["limits"].violations(t, f, dl).values():  # a pair that breaks a clinical limit is infeasible
+        j = np.where(broken, np.inf, j)
+    j = j.reshape(nt, nf)
     return j.min(axis=1), j.argmin(axis=1), j.min(axis=0)
 
 
@@ -76,7 +81,10 @@ def run(config: dict | None = None, config_file: str | None = None, progress: bo
         raise StudyError(f"{case.path}: the insertion map runs in native mode (the case says {case.problem.mode!r})")
     model = PlanModel(case.problem)
     rt, rf = case.problem.tibial_region, case.problem.femoral_region
-    uv_t, uv_f = rt.grid(int(cfg["points_per_region"])), rf.grid(int(cfg["points_per_region"]))
+    from planner.planning.multistart import aperture_grid
+
+    uv_t, uv_f = (aperture_grid(replace(case.problem, screening_points=int(cfg["points_per_region"])), w, r)
+                  for w, r in (("tibial", rt), ("femoral", rf)))  # with tunnels: the centres whose tunnel fits
     t_all, f_all = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
     data = model_data(model)
     blocks = [t_all[i:i + int(cfg["block"])] for i in range(0, len(t_all), int(cfg["block"]))]
@@ -111,7 +119,8 @@ def _plot(res, rt, rf) -> bytes:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     for ax, uv, best, title in ((axes[0], res["uv_t"], res["best_t"], "tibial region"),
                                 (axes[1], res["uv_f"], res["best_f"], "femoral region")):
-        sc = ax.scatter(uv[:, 0] * 1e3, uv[:, 1] * 1e3, c=np.log10(best), s=4, cmap="viridis")
+        sc = ax.scatter(uv[:, 0] * 1e3, uv[:, 1] * 1e3, c=np.log10(np.where(np.isfinite(best), best, np.nan)), s=4,
+                        cmap="viridis")  # blank: no partner keeps the clinical limits
         fig.colorbar(sc, ax=ax, label="log10 J, best partner")
         ax.set_aspect("equal")
         ax.set_title(title)

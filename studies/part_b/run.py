@@ -9,12 +9,19 @@ text was not available; this study rebuilds that setting and says so:
 * the fact that they are too small is computed: a tunnel of radius r fits an ellipse of short
   semi-axis b exactly when r <= b;
 * the adjacent areas: discs tangent to the native footprint -- tibia anterior, posterior, medial,
-  lateral; femur deep, shallow (along Blumensaat's line) and high, low (towards and away from it);
-* every tibial area with every femoral area is planned in every mode (native, reconstructed;
-  plans optimised in the compliant knee are a later issue, but each mode's recommended plan is
-  evaluated in the compliant knee: graft force and ATT against the intact compliant knee), and the
-  study prints the deviation per pair of areas, plots the force curves of the best plan per tibial
-  area, and recommends the pair with the least deviation.
+  lateral; femur deep, shallow (along Blumensaat's line) and high, low (towards and away from it) --
+  sized to hold the tunnel (radius: the tunnel's plus a 1 mm margin, the config's
+  ``*_area_radius_mm``), since a surgeon drills a tunnel, not a point;
+* every tibial area with every femoral area is planned in every mode (native, reconstructed; each
+  mode's recommended plan is also evaluated in the compliant knee: graft force and ATT against the
+  intact compliant knee) as the planner plans any case: the whole tunnel in its area and within the
+  bone (the notch's back wall and roof line, the plateau's rim), the graft clear of the roof in full
+  extension and, in native mode, not slackening.  A pair of areas where no plan keeps those limits is
+  reported with the planner's named reason (an anterior tibial area impinges on the roof; a femoral
+  area above the native footprint lies over Blumensaat's line), not planned anyway;
+* the study prints the deviation per pair of areas (or why there is no plan), plots the force curves
+  of the best plan per tibial area, and recommends, per mode, the acceptable plan (the verdict's
+  checks all passed) with the least deviation.
 
     python -m studies.part_b [--config FILE] [--out DIR] [--json]
 """
@@ -63,21 +70,35 @@ def areas(knee, which, radius):
 
 
 def _problem(knee, cfg, mode, t_area, f_area, plane_t, plane_f):
+    from planner.app.case_clinical import clipped
     from planner.app.parsing import parse_flexion
     from planner.planning.problem import PlanProblem
     from planner.planning.regions import Ellipse, Region
 
+    prob = PlanProblem(knee=knee, tibial_region=None, femoral_region=None, mode=mode, name="part B",
+                       flexion=tuple(np.radians(parse_flexion(cfg["flexion_deg"], "flexion_deg"))), robust=False,
+                       screening_points=cfg["screening_points"], max_starts=cfg["max_starts"],
+                       tunnel_diameter=cfg["tunnel_diameter_mm"] * MM, tunnel_apertures=True)
     rt = Region("tibial region", "tibia", plane_t, Ellipse(t_area[0], [1.0, 0.0], (t_area[1], t_area[1])))
     rf = Region("femoral region", "femur", plane_f, Ellipse(f_area[0], [1.0, 0.0], (f_area[1], f_area[1])))
-    return PlanProblem(knee=knee, tibial_region=rt, femoral_region=rf, mode=mode,
-                       flexion=tuple(np.radians(parse_flexion(cfg["flexion_deg"], "flexion_deg"))), robust=False,
-                       screening_points=cfg["screening_points"], max_starts=cfg["max_starts"], name="part B")
+    return replace(prob, tibial_region=clipped(rt, knee, "tibial", prob.back_wall, True),
+                   femoral_region=clipped(rf, knee, "femoral", prob.back_wall, True))
+
+
+def _plan(problem):
+    """The plan of one pair of areas, or the planner's reason why there is none (a one-line message)."""
+    from planner.planning.multistart import solve_plan
+    from planner.planning.problem import PlanError
+
+    try:
+        return solve_plan(problem)
+    except PlanError as exc:
+        return str(exc).splitlines()[0]
 
 
 def run(config: dict | None = None, config_file: str | None = None) -> dict:
     from anatomy import load_knee
     from planner.app import report
-    from planner.planning.multistart import solve_plan
 
     cfg = load_config(HERE / "config.toml", config, config_file)
     if cfg.get("out"):
@@ -91,7 +112,7 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
     for mode in cfg["modes"]:
         for tn, ta in t_areas.items():
             for fn, fa in f_areas.items():
-                plans[(mode, tn, fn)] = solve_plan(_problem(knee, cfg, mode, ta, fa, plane_t, plane_f))
+                plans[(mode, tn, fn)] = _plan(_problem(knee, cfg, mode, ta, fa, plane_t, plane_f))
     res = {"knee": knee, "fits": fits, "plans": plans, "t_areas": list(t_areas), "f_areas": list(f_areas),
            "modes": list(cfg["modes"]), "tunnel_radius": r_tunnel}
     res["summary"] = summary(res)
@@ -105,11 +126,21 @@ def summary(res) -> dict:
     out = {"native_footprints": {k: {"semi_axes_mm": [v * 1e3 for v in res["knee"].footprints[k].semi_axes],
                                      "fits_tunnel": res["fits"][k]} for k in ("tibial", "femoral")},
            "tunnel_diameter_mm": 2e3 * res["tunnel_radius"], "deviation": {}, "recommendation": {}}
+    out["no_plan"] = {}
     for mode in res["modes"]:
-        devs = {f"{t}/{f}": res["plans"][(mode, t, f)].deviation for t in res["t_areas"] for f in res["f_areas"]}
-        best = min(devs, key=devs.get)
-        p = res["plans"][(mode,) + tuple(best.split("/"))]
+        plans = {f"{t}/{f}": res["plans"][(mode, t, f)] for t in res["t_areas"] for f in res["f_areas"]}
+        devs = {k: (p.deviation if not isinstance(p, str) else None) for k, p in plans.items()}
         out["deviation"][mode] = devs
+        out["no_plan"][mode] = {k: p for k, p in plans.items() if isinstance(p, str)}
+        out["verdict"] = out.get("verdict", {})
+        out["verdict"][mode] = {k: ("ACCEPTABLE" if p.acceptable else "NOT ACCEPTABLE: " + "; ".join(
+            c.text for c in p.checks if not c.passed)) for k, p in plans.items() if not isinstance(p, str)}
+        good = [k for k, p in plans.items() if not isinstance(p, str) and p.acceptable]
+        if not good:
+            out["recommendation"][mode] = None
+            continue
+        best = min(good, key=devs.get)
+        p = plans[best]
         out["recommendation"][mode] = {"areas": best, "deviation": devs[best],
                                        "tibial_insertion_tibia_mm": (p.tibial_insertion_tibia * 1e3).round(3).tolist(),
                                        "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist(),
@@ -144,11 +175,23 @@ def table(res) -> str:
                  f"{'fits' if v['fits_tunnel'] else 'does NOT fit'} the {k} footprint (short semi-axis {v['semi_axes_mm'][1]:.2f} mm)"
                  for k, v in s["native_footprints"].items())]
     for mode in res["modes"]:
-        lines += ["", f"deviation J, {mode} mode (rows: tibial area, columns: femoral area)",
-                  "            " + "".join(f"{f:>10}" for f in res["f_areas"])]
+        lines += ["", f"deviation J, {mode} mode (rows: tibial area, columns: femoral area; '-': no plan keeps the "
+                      "clinical limits; '*': a plan the verdict does not accept)",
+                  "            " + "".join(f"{f:>11}" for f in res["f_areas"])]
         for t in res["t_areas"]:
-            lines.append(f"{t:>12}" + "".join(f"{s['deviation'][mode][f'{t}/{f}']:10.4g}" for f in res["f_areas"]))
+            cells = []
+            for f in res["f_areas"]:
+                d, v = s["deviation"][mode][f"{t}/{f}"], s["verdict"][mode].get(f"{t}/{f}", "")
+                cells.append(f"{'-':>11}" if d is None else f"{d:10.4g}" + ("*" if not v.startswith("ACCEPTABLE") else " "))
+            lines.append(f"{t:>12}" + "".join(cells))
+        reasons = dict.fromkeys(m.split(":")[0] for m in s["no_plan"][mode].values())
+        if reasons:
+            lines.append("no plan: " + " | ".join(f"{sum(1 for m in s['no_plan'][mode].values() if m.startswith(r))} "
+                                                  f"pairs: {r}" for r in reasons))
         r = s["recommendation"][mode]
+        if r is None:
+            lines.append(f"recommended ({mode}): none -- no pair of areas gives a plan the verdict accepts")
+            continue
         lines.append(f"recommended ({mode}): {r['areas']} (J {r['deviation']:.4g}), tibial {r['tibial_insertion_tibia_mm']} mm, "
                      f"femoral {r['femoral_insertion_femur_mm']} mm")
         c = r["in_compliant_knee"]
@@ -156,7 +199,7 @@ def table(res) -> str:
             f"graft vs intact ACL force RMS {c['rms_force_difference_N']:.1f} N, ATT RMS {c['rms_att_difference_mm']:.2f} mm "
             f"over {c['angles']} angles" if c["ok"] else f"failed: {c['message']}"))
     modes = res["modes"]
-    if len(modes) > 1:
+    if len(modes) > 1 and all(s["recommendation"][m] for m in modes):
         same = len({s["recommendation"][m]["areas"] for m in modes}) == 1
         lines.append(f"the modes {'agree' if same else 'DISAGREE'} on the areas to choose")
     return "\n".join(lines)
@@ -170,10 +213,14 @@ def plot(res) -> bytes:
     for ax, mode in zip(axes[0], res["modes"]):
         first = None
         for k, t in enumerate(res["t_areas"]):
-            best = min((res["plans"][(mode, t, f)] for f in res["f_areas"]), key=lambda p: p.deviation)
+            cands = [res["plans"][(mode, t, f)] for f in res["f_areas"] if not isinstance(res["plans"][(mode, t, f)], str)]
+            if not cands:
+                continue
+            best = min(cands, key=lambda p: p.deviation)
             first = first or best
             ax.plot(np.degrees(best.flexion), best.graft.force, "o-", ms=3, color=f"C{k}", label=f"tibia {t} (J {best.deviation:.3g})")
-        ax.plot(np.degrees(first.flexion), first.reference_force, "k-", lw=2, label="intact ACL")
+        if first is not None:
+            ax.plot(np.degrees(first.flexion), first.reference_force, "k-", lw=2, label="intact ACL")
         ax.set_xlabel("flexion [deg]")
         ax.set_ylabel("graft force [N]")
         ax.set_title(f"{mode} mode: best plan per tibial area")

@@ -190,7 +190,6 @@ def test_part_b_reproduces_its_pinned_recommendation(tmp_path):
         ok = [k for k, v in s["verdict"][mode].items() if v == "ACCEPTABLE"]
         assert rec["deviation"] == min(s["deviation"][mode][k] for k in ok)
     # each plan's whole tunnel lies in its own adjacent area, clear of the native footprint
-    from planner.planning.apertures import fits
 
     for (mode, t, f), plan in res["plans"].items():
         if isinstance(plan, str):

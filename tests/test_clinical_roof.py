@@ -64,3 +64,42 @@ def test_the_roof_is_a_constraint_of_the_plan_and_a_check_of_its_verdict():
     res3 = solve_plan(replace(prob, roof_clearance=need, clinical_constraints=False))
     roof = next(k for k in res3.checks if k.key == "roof")
     assert not roof.passed and roof.text.startswith("roof impingement") and not res3.acceptable
+
+
+def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):
+    """Roof from (-30, 20) to (0, 0) mm (length 36.06 mm).  A graft rising away from the roof towards the
+    tibia: from 1 mm below the line at its deep end to 9 mm below it 10 mm beyond its shallow end.  Under
+    the anterior half (from 18.03 mm along the line) the least height is where the half begins:
+    1 + 8 * 18.03 / 46.06 = 4.13 mm; minus a 2 mm radius: 2.13 mm (by hand; the part under the posterior
+    half, nearer the roof, does not count)."""
+    d = np.array([3.0, -2.0, 0.0]) / np.sqrt(13.0)
+    below = np.array([-2.0, -3.0, 0.0]) / np.sqrt(13.0)
+    deep = np.array([-0.030, 0.020, 0.0])
+    length = 0.001 * np.sqrt(13.0) * 10.0
+    f = deep + 0.001 * below
+    t = deep + (length + 0.010) * d + 0.009 * below
+    want = 0.001 + 0.008 * (0.5 * length) / (length + 0.010) - 0.002
+    assert roof_clearance(knee, t, f, 0.002) == pytest.approx(want, abs=1e-12)
+    # the same by a dense walk along the graft (an independent computation)
+    s = np.linspace(0.0, 1.0, 200001)[:, None]
+    axis = f + s * (t - f)
+    along, height = (axis - deep) @ d, (axis - deep) @ below
+    assert roof_clearance(knee, t, f, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
+
+
+def test_the_roof_constraint_in_casadi_equals_numpy():
+    import casadi as ca
+
+    from planner.planning.clinical import CasadiNamespace, LateralView
+
+    k = load_quiet("feikes2003")
+    view = LateralView(k)
+    rng = np.random.default_rng(4)
+    xt, xf = ca.MX.sym("t", 3), ca.MX.sym("f", 3)
+    fn = ca.Function("roof", [xt, xf], [view.roof_clearance(xt, xf, 0.0045, CasadiNamespace(ca))])
+    for _ in range(300):
+        t = np.array([0.0, -0.015, 0.0]) + rng.uniform(-0.03, 0.03, 3)
+        f = np.array([-0.028, 0.013, 0.005]) + rng.uniform(-0.015, 0.015, 3)
+        c = view.roof_clearance(t[None], f[None], 0.0045)[0]
+        got = float(fn(t, f))
+        assert got == pytest.approx(c, abs=1e-12) if np.isfinite(c) else got > 100.0

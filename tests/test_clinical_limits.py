@@ -1,0 +1,147 @@
+"""The clinical limits (back wall, notch, plateau, slack graft, force match) against hand computations,
+the verdict that reports them, and the named failures when no insertion keeps them."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.app.case import demo_case_path, load_case, points_case_path
+from planner.planning.apertures import fits
+from planner.planning.multistart import solve_plan
+from planner.planning.problem import PlanError
+
+
+@pytest.fixture(scope="module")
+def demo():
+    case = load_case()
+    return case.problem, solve_plan(replace(case.problem, robust=False))
+
+
+def _lateral(knee):
+    """The lateral view by hand from the landmarks: (deep end, unit line, unit normal to the floor, L, H)."""
+    lm = knee.landmarks
+    deep, shallow, floor = (lm[k][:2] for k in ("blumensaat_deep_femur", "blumensaat_shallow_femur", "notch_floor_femur"))
+    line = (shallow - deep) / np.linalg.norm(shallow - deep)
+    n = np.array([-line[1], line[0]])
+    if n @ (floor - deep) < 0:
+        n = -n
+    return deep, line, n, np.linalg.norm(shallow - deep), (floor - deep) @ n
+
+
+def test_the_notch_clips_are_the_lateral_views_limits(demo):
+    """A tunnel of radius r may be centred where (on the lateral view) its depth from the deep border is at
+    least back wall + r, it lies at least r below Blumensaat's line, r above the floor and r short of the
+    line's shallow end -- by hand; the demo's sagittal femoral plane keeps distances."""
+    prob, _ = demo
+    region = prob.femoral_region
+    assert len(region.clips) == 4
+    from planner.planning.regions import Region
+    from planner.planning.shapes import Ellipse
+
+    big = Region("big", "femur", region.plane, Ellipse([0, 0], [1, 0], (0.05, 0.05)), (), clips=region.clips)
+    deep, line, n, length, height = _lateral(prob.knee)
+    r = prob.tunnel_radius("femoral")
+    uv = np.random.default_rng(2).uniform(-0.03, 0.03, (20000, 2))
+    x = region.plane.to_bone(uv)[:, :2]
+    a, h = (x - deep) @ line, (x - deep) @ n
+    want = (a >= prob.back_wall + r) & (h >= r) & (h <= height - r) & (a <= length - r)
+    margin = np.min(np.abs(np.column_stack([a - prob.back_wall - r, h - r, height - r - h, length - r - a])), axis=1) > 1e-9
+    np.testing.assert_array_equal(fits(big, uv, r)[margin], want[margin])
+
+
+def test_the_plateau_clip_is_inside_the_plateau_and_loses_at_most_its_sagitta(demo):
+    from planner.planning.clinical import plateau_outline
+    from planner.planning.regions import Region
+    from planner.planning.shapes import Ellipse
+
+    prob, _ = demo
+    knee, region = prob.knee, prob.tibial_region
+    big = Region("big", "tibia", region.plane, Ellipse([0, 0], [1, 0], (0.08, 0.08)), (), clips=region.clips)
+    lm = knee.landmarks
+    a, p, m, lat = (lm[k] for k in ("plateau_anterior_tibia", "plateau_posterior_tibia", "plateau_medial_tibia",
+                                    "plateau_lateral_tibia"))
+    c, ex, ez = 0.25 * (a + p + m + lat), 0.5 * (a - p), 0.5 * (lat - m)
+    uv = np.random.default_rng(3).uniform(-0.06, 0.06, (20000, 2))
+    x = region.plane.to_bone(uv) - c
+    q = (x @ ex / (ex @ ex)) ** 2 + (x @ ez / (ez @ ez)) ** 2  # < 1 inside the plateau's ellipse (by hand)
+    inside = big.contains(uv)
+    assert not np.any(inside & (q > 1.0 + 1e-9))  # conservative
+    sagitta = np.linalg.norm(ex) * (1 - np.cos(np.pi / len(plateau_outline(knee))))
+    well_inside = np.sqrt(q) < np.cos(np.pi / len(plateau_outline(knee))) - 1e-9  # the inscribed polygon holds this
+    assert np.all(inside[well_inside]) and sagitta < 0.2e-3
+
+
+def test_the_demo_verdict_and_its_numbers_by_hand(demo):
+    prob, res = demo
+    assert res.acceptable
+    checks = {c.key: c for c in res.checks}
+    assert list(checks) == ["roof", "back_wall", "tunnel_tibial", "tunnel_femoral", "slack", "force_match"]
+    deep, line, _, _, _ = _lateral(prob.knee)
+    f = prob.knee.from_file_frame(res.femoral_insertion_femur)
+    assert checks["back_wall"].value == pytest.approx((f[:2] - deep) @ line - prob.tunnel_radius("femoral"), abs=1e-12)
+    assert checks["slack"].value == pytest.approx(max(0.0, -np.min(res.graft.length_change)), abs=1e-15)
+    rms = np.sqrt(np.mean((res.graft.force - res.reference_force) ** 2))
+    assert checks["force_match"].value == pytest.approx(rms, rel=1e-12)
+    for c in res.checks:
+        assert c.passed
+
+
+def test_the_points_case_is_not_acceptable_and_says_why_in_order():
+    res = solve_plan(replace(load_case(points_case_path()).problem, robust=False))
+    assert not res.acceptable
+    failed = [c.key for c in res.checks if not c.passed]
+    assert failed == ["roof", "back_wall", "tunnel_tibial", "tunnel_femoral", "slack"]  # ranked
+    assert next(c for c in res.checks if c.key == "roof").value < -5e-3  # the original method's plan impinges
+    assert res.warnings[:len(failed)] == tuple(c.text for c in res.checks if not c.passed)  # reasons first
+    assert not any("rigid model" in c.text for c in res.checks)  # the model's diagnostics are not reasons
+    assert any("rigid model" in d for d in res.diagnostics)
+
+
+def _case(tmp_path, edits):
+    text = demo_case_path().read_text()
+    for a, b in edits:
+        assert a in text
+        text = text.replace(a, b)
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return load_case(p).problem
+
+
+FEMORAL_DEEP = ("semi_axes_mm = [16.0, 13.0]", "semi_axes_mm = [7.0, 10.0]")  # a femoral area behind the notch
+TIBIAL_ANTERIOR = ("centre_mm = [0.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [20.0, 14.0]",
+                   "centre_mm = [20.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [6.0, 6.0]")  # anterior of the native
+
+
+@pytest.mark.parametrize("edits, match", [
+    ([FEMORAL_DEEP, ("centre_mm = [0.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [7.0, 10.0]",
+                     "centre_mm = [-14.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [7.0, 10.0]")],
+     "no 9 mm tunnel fits the femoral region within the bone: the notch's back wall \\(2 mm rim\\) leaves no room"),
+    ([TIBIAL_ANTERIOR], "no screened insertion pair keeps the 9 mm graft clear of the roof at 0 deg"),
+])
+def test_a_case_no_insertion_can_satisfy_names_the_limit(tmp_path, edits, match):
+    with pytest.raises(PlanError, match=match):
+        solve_plan(replace(_case(tmp_path, edits), robust=False))
+
+
+def test_the_shortening_limit_that_empties_the_set_is_named(demo):
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import empty_set_message, screen
+
+    prob, _ = demo
+    model = PlanModel(prob)
+    scr = screen(model)
+    scr["broken"] = dict(scr["broken"], shortening=np.ones(len(scr["deviation"]), bool))
+    least = np.min(scr["shortening"][scr["feasible_before_limits"] & ~scr["broken"]["roof"]]) * 1e3
+    assert empty_set_message(model, scr) == ("no screened insertion pair clear of the roof keeps the graft from shortening "
+                                            f"by more than 1 mm from fixation (max_shortening_mm; it would go slack): the "
+                                            f"least is {least:.2f} mm")
+
+
+def test_clinical_constraints_off_reproduce_the_original_method(tmp_path):
+    """Without the limits the plan is the original method's (regions only), and the verdict still checks."""
+    prob = _case(tmp_path, [("load_N = 110.0", "load_N = 110.0\nclinical_constraints = false")])
+    assert not prob.tibial_region.clips and not prob.femoral_region.clips
+    res = solve_plan(replace(prob, robust=False))
+    on = solve_plan(replace(load_case().problem, robust=False))
+    assert res.deviation <= on.deviation + 1e-12 and len(res.checks) == len(on.checks)

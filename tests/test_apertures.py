@@ -57,7 +57,7 @@ def _problem():
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "case.toml"
         p.write_text(text)
-        return load_case(p).problem
+        return replace(load_case(p).problem, recommendation="optimum")
 
 
 def test_the_whole_tunnel_fits_and_the_plan_beats_a_dense_search_of_feasible_centres():

@@ -26,7 +26,10 @@ def test_plan_json_document(plan_doc):
     s = d["solver"]
     assert s["starts"] >= 4 and s["best"] is not None and s["spread"] >= 0
     assert d["verdict"]["status"] == "ACCEPTABLE" and d["verdict"]["side"] == "RIGHT" and not d["verdict"]["reasons"]
-    assert not s["fallback_to_screening"] and s["ipopt_best"] <= s["best_screened"] and d["deviation"] <= s["best_screened"]
+    assert not s["fallback_to_screening"] and s["ipopt_best"] <= s["best_screened"]
+    assert d["point_optimum"]["deviation"] <= s["best_screened"] and not d["point_optimum"]["is_the_recommendation"]
+    z = d["near_optimal_zone"]
+    assert z["expected_under_landmark_error"]["recommended_rms_N"] <= z["expected_under_landmark_error"]["optimum_rms_N"]
     assert 1000 <= len(d["screening"]) <= 5000
     assert "clinical" in d and 0 < d["clinical"]["tibial"]["ap_depth_percent_from_anterior"] < 100
     # the deviation is what the two force curves say

@@ -52,7 +52,7 @@ def test_the_roof_is_a_constraint_of_the_plan_and_a_check_of_its_verdict():
     from planner.app.case import load_case
     from planner.planning.multistart import solve_plan
 
-    prob = replace(load_case().problem, robust=False)
+    prob = replace(load_case().problem, robust=False, recommendation="optimum")  # the optimum: where the limit binds
     res = solve_plan(replace(prob, roof_clearance=-0.05))
     c = res.clinical["roof_clearance_mm"]
     assert c is not None and res.clinical["native_roof_clearance_mm"] is not None

@@ -28,6 +28,7 @@ def problem(knee, exclude_native=False, shapes=None, **kw):
     kw.setdefault("screening_points", 30)
     kw.setdefault("robust", False)
     kw.setdefault("clinical_constraints", False)  # the optimiser against dense searches of the regions alone
+    kw.setdefault("recommendation", "optimum")
     return PlanProblem(knee=knee, tibial_region=regions[0], femoral_region=regions[1], **kw)
 
 

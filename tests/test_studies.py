@@ -64,7 +64,7 @@ def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):
     assert res["pairs"] == len(res["uv_t"]) * len(res["uv_f"])
     # the continuous optimum is at least as good as every pair of the dense grid
     plan = solve_plan(load_case().problem)
-    assert plan.deviation <= res["best_deviation"] + 1e-12
+    assert plan.point_optimum["deviation"] <= res["best_deviation"] + 1e-12
     # a work unit computes the same deviations as the planner's evaluator
     model = PlanModel(load_case().problem)
     rt, rf = model.problem.tibial_region, model.problem.femoral_region

@@ -294,7 +294,7 @@ def _placement(top: Fields, mode):
     f = top.table_of("placement_error", allowed={"radius_mm", "samples", "robust", "robust_samples", "robust_tunnel_inside"})
     samples = f.integer("samples", 24, 1, 400)
     return {"placement_radius": f.number("radius_mm", 2.0, positive=True, scale=MM), "placement_samples": samples,
-            "robust": f.boolean("robust", True), "robust_tunnel_inside": f.boolean("robust_tunnel_inside", False),
+            "robust": f.boolean("robust", False), "robust_tunnel_inside": f.boolean("robust_tunnel_inside", False),
             "robust_samples": f.integer("robust_samples", samples if mode == "native" else 3, 1, 400)}
 
 

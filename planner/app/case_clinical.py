@@ -18,9 +18,10 @@ Fields (top level; all optional):
 * ``max_rms_force_error_N`` (default 10): the verdict's force-match threshold.  No clinical study
   gives one; 10 N is about a tenth of the in situ ACL force under the 110 N drawer (Sakane et al.
   1997: 44-110 N) -- a judgement, stated as such.
-* ``near_optimal_tolerance_N`` (default 1) and ``landmark_sigma_mm`` (default 1: a point placed on a
-  scan is uncertain by about 1 mm): the near-optimal zone and the recommendation (README, "Plans
-  robust to landmark error").
+* ``recommendation`` (default ``"zone_centre"``; ``"optimum"``: the point optimum, as the original
+  method), ``near_optimal_tolerance_N`` (default 1), ``landmark_sigma_mm`` (default 1: a point placed
+  on a scan is uncertain by about 1 mm) and ``landmark_samples`` (knees sampled within it; default by
+  mode): the near-optimal zone and the recommendation (:mod:`planner.planning.zone`).
 * ``[patient]``: strings that identify the case on the report (``id``, ``name``, ``surgeon``,
   ``date``, ``side_checked``...), printed as given.
 """
@@ -37,7 +38,7 @@ from ..planning.clinical import FEMORAL, TIBIAL, notch_clips, plateau_clips
 
 MM = 1e-3
 KEYS = {"clinical_constraints", "roof_flexion_deg", "back_wall_mm", "max_shortening_mm", "max_rms_force_error_N",
-        "near_optimal_tolerance_N", "landmark_sigma_mm", "patient"}
+        "near_optimal_tolerance_N", "landmark_sigma_mm", "landmark_samples", "recommendation", "patient"}
 PATIENT_KEYS = 12  # at most this many identification fields
 
 
@@ -54,6 +55,8 @@ def clinical_fields(top: Fields) -> dict:
             "max_rms_force_error": top.number("max_rms_force_error_N", 10.0, minimum=0.0, maximum=1000.0),
             "near_optimal_tolerance": top.number("near_optimal_tolerance_N", 1.0, minimum=0.0, maximum=100.0),
             "landmark_sigma": top.number("landmark_sigma_mm", 1.0, minimum=0.0, maximum=5.0, scale=MM),
+            "landmark_samples": top.integer("landmark_samples", None, 1, 200),
+            "recommendation": top.string("recommendation", "zone_centre", choices=("zone_centre", "optimum")),
             "patient": ident}
 
 

@@ -128,6 +128,31 @@ def limits_doc(result) -> dict:
             "graft_diameter_mm": round(lim["graft_diameter"] * 1e3, 6)} if lim else {}
 
 
+def optimum_doc(result) -> dict:
+    o = result.point_optimum
+    if not o:
+        return {}
+    return {"tibial_insertion_tibia_mm": mm(o["tibial_insertion_tibia"]), "femoral_insertion_femur_mm": mm(o["femoral_insertion_femur"]),
+            "tibial_plane_mm": mm(o["tibial_uv"]), "femoral_plane_mm": mm(o["femoral_uv"]), "deviation": o["deviation"],
+            "rms_force_error_N": o["rms_force_error"],
+            "is_the_recommendation": bool(np.allclose(o["tibial_uv"], result.tibial_uv) and
+                                          np.allclose(o["femoral_uv"], result.femoral_uv))}
+
+
+def zone_doc(result) -> dict | None:
+    z = result.zone
+    if not z:
+        return None
+    e = z.get("expected")
+    return {"tolerance_N": z["tolerance"], "best_rms_N": z["best_rms"], "bound_rms_N": z["bound"], "pairs": z["pairs"],
+            "samples": z["samples"], "recommended_rms_N": z["recommended_rms"], "method": z["method"],
+            "centre_plane_mm": mm(z["centre"]), "extent_from_recommendation_mm": [round(v * 1e3, 6) for v in z["extent"]],
+            "tibial_plane_mm": mm_rows(z["tibial_uv"]), "femoral_plane_mm": mm_rows(z["femoral_uv"]),
+            "expected_under_landmark_error": None if e is None else {
+                "sigma_mm": e["sigma"] * 1e3, "knees": e["samples"], "failed": e["failed"], "reason": e["reason"],
+                "optimum_rms_N": e["optimum_rms"], "recommended_rms_N": e["recommended_rms"]}}
+
+
 def to_dict(result) -> dict:
     """The plan as one JSON-ready document (no NaN or inf: a failure is null with a message)."""
     g = result.graft
@@ -152,6 +177,7 @@ def to_dict(result) -> dict:
            "objective": dict(result.objective, weights=result.weights.tolist(), rms_force_error_N=rms_force_error(result, g.force)),
            "placement_error": _pe(result.placement_error), "robust_plan": _robust(result.robust),
            "solver": _solver(result), "native": curve_doc(result, result.native),
+           "point_optimum": optimum_doc(result), "near_optimal_zone": zone_doc(result),
            "candidates": [curve_doc(result, c) for c in result.candidates], "warnings": list(result.warnings),
            "cautions": [w for w in result.warnings if w not in diag and w not in {c.text for c in result.checks}],
            "diagnostics": list(result.diagnostics), "clinical_limits": limits_doc(result),

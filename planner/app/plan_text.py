@@ -63,6 +63,25 @@ def how(doc) -> str:
             f"{c['fixation_deg']:.1f} deg{chosen}")
 
 
+def recommendation_lines(doc) -> list[str]:
+    z, o = doc.get("near_optimal_zone"), doc.get("point_optimum") or {}
+    if not z:
+        return ["recommendation: the point optimum (recommendation = \"optimum\")"]
+    lines = [f"recommendation (robust to landmark error): {z['method']}; its RMS force error {z['recommended_rms_N']:.2f} N",
+             f"  near-optimal zone: {z['pairs']} sampled pairs within {z['tolerance_N']:g} N RMS of the best ({z['best_rms_N']:.2f} N), "
+             f"spanning {z['extent_from_recommendation_mm'][0]:.1f} mm (tibia) and {z['extent_from_recommendation_mm'][1]:.1f} mm "
+             "(femur) around the recommendation"]
+    if o and not o["is_the_recommendation"]:
+        lines.append(f"  point optimum: tibial {np.round(o['tibial_insertion_tibia_mm'], 2).tolist()} mm, femoral "
+                     f"{np.round(o['femoral_insertion_femur_mm'], 2).tolist()} mm (RMS {o['rms_force_error_N']:.2f} N)")
+    e = z.get("expected_under_landmark_error")
+    if e:
+        lines.append(f"  under landmark error ({e['sigma_mm']:g} mm SD, {e['knees'] - e['failed']} of {e['knees']} sampled knees): "
+                     f"expected RMS force error {_fmt(e['recommended_rms_N'], '.2f')} N at the recommendation, "
+                     f"{_fmt(e['optimum_rms_N'], '.2f')} N at the point optimum")
+    return lines
+
+
 def _evidence(doc) -> list[str]:
     pe, s = doc["placement_error"], doc["solver"]
     lines = [f"placement error, {pe['radius_mm']:g} mm disc on both bones ({pe['samples_per_bone']} points each): "
@@ -126,7 +145,7 @@ def text(doc) -> str:
                                   f"{doc['objective']['kind']} over {degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]
     lines += _insertions(doc) + ["", _table(doc), ""]
     lines.append(f"deviation J = {doc['deviation']:.4g} (RMS force error {_fmt(doc['objective']['rms_force_error_N'], '.2f')} N)")
-    lines += _evidence(doc)
+    lines += recommendation_lines(doc) + _evidence(doc)
     for cand in doc["candidates"]:
         if cand["success"]:
             lines.append(f"candidate '{cand['name']}': J {cand['deviation']:.4g}, RMS force error {cand['rms_force_error_N']:.2f} N")

@@ -221,6 +221,13 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
         uv_t, uv_f = best.tibial_uv, best.femoral_uv
     if not fallback and problem.graft.decided:  # the surgeon's other choices: placement and robust plan use them
         model = decided_model(model, best)
+    optimum = (np.asarray(uv_t), np.asarray(uv_f))
+    zone = None
+    if problem.recommendation == "zone_centre":
+        t5 = time.perf_counter()
+        zone = recommend(model, uv_t, uv_f)
+        uv_t, uv_f = zone["recommended"][:2], zone["recommended"][2:]
+        times["recommendation_s"] = time.perf_counter() - t5
     t3 = time.perf_counter()
     pe = placement_error(model, uv_t, uv_f)
     times["placement_s"] = time.perf_counter() - t3
@@ -230,4 +237,12 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
         robust = robust_plan(model, uv_t, uv_f, pe)
         times["robust_s"] = time.perf_counter() - t4
     times["total_s"] = time.perf_counter() - t0
-    return summarise(model, scr, optima, best, fallback, uv_t, uv_f, pe, robust, times)
+    return summarise(model, scr, optima, best, fallback, uv_t, uv_f, pe, robust, times, optimum, zone)
+
+
+def recommend(model: PlanModel, uv_t, uv_f) -> dict:
+    """The near-optimal zone, the expected errors under landmark uncertainty and the recommended pair
+    (:mod:`planner.planning.zone`)."""
+    from .zone import zone_and_recommendation
+
+    return zone_and_recommendation(model, np.asarray(uv_t), np.asarray(uv_f))

@@ -97,6 +97,8 @@ class PlanProblem:
     graft_diameter: float | None = None  # [m] the graft's own (default: the tibial tunnel's)
     near_optimal_tolerance: float = 1.0  # [N] RMS force error above the best that still counts as near-optimal
     landmark_sigma: float = 1e-3  # [m] landmark uncertainty (per coordinate) for the recommendation
+    landmark_samples: int | None = None  # knees sampled within it (default by mode: planning.uncertainty.SAMPLES)
+    recommendation: str = "zone_centre"  # or "optimum": recommend the point optimum itself
     patient: dict = field(default_factory=dict)  # identification: patient id, surgeon, date, ... (strings)
 
     def tunnel_radius(self, which: str) -> float:

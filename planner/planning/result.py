@@ -192,6 +192,8 @@ class PlanResult(_Frozen):
     diagnostics: tuple = ()  # the model's own diagnostics (sign flags, active boundaries, the search)
     patient: dict = field(default_factory=dict)  # the case's identification fields, as given
     limits: dict = field(default_factory=dict)  # the clinical thresholds applied (SI)
+    point_optimum: dict = field(default_factory=dict)  # the local searches' best pair (the plan recommends the zone's centre)
+    zone: dict = field(default_factory=dict)  # the near-optimal zone (planning.zone); empty when the optimum is recommended
 
     @property
     def acceptable(self) -> bool:

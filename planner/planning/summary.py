@@ -197,7 +197,34 @@ def _evidence(prob, optima, best, fallback, best_scr, status) -> SolverEvidence:
                           (len(prob.tibial_region.pieces()), len(prob.femoral_region.pieces())))
 
 
-def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, robust, times) -> PlanResult:
+def _optimum(model, knee, optimum, zone) -> dict:
+    """The point optimum (when the plan recommends another pair: SI, file frame)."""
+    prob = model.problem
+    uv_t, uv_f = optimum
+    t, f = prob.tibial_region.plane.to_bone(uv_t), prob.femoral_region.plane.to_bone(uv_f)
+    dev = finite_or_none(model.deviation(t[None], f[None])[0])
+    return {"tibial_uv": uv_t, "femoral_uv": uv_f, "tibial_insertion_tibia": knee.to_file_frame(t),
+            "femoral_insertion_femur": knee.to_file_frame(f), "deviation": dev,
+            "rms_force_error": None if zone is None else zone["best_rms"]}
+
+
+def _zone(zone) -> dict:
+    """What the outputs show of the near-optimal zone (SI; plane coordinates, the same in either frame)."""
+    if zone is None:
+        return {}
+    m = zone["members"]
+    out = {k: zone[k] for k in ("best_rms", "bound", "tolerance", "recommended_rms", "method", "extent", "samples")}
+    out.update(tibial_uv=np.unique(np.round(m[:, :2], 12), axis=0), femoral_uv=np.unique(np.round(m[:, 2:], 12), axis=0),
+               centre=zone["centre"], pairs=len(m))
+    e = zone.get("expected")
+    if e is not None:
+        out["expected"] = {"optimum_rms": finite_or_none(e["mean"][0]), "recommended_rms": finite_or_none(e["mean"][1]),
+                           "samples": e["samples"], "sigma": e["sigma"], "failed": e["failed"], "reason": e["reason"]}
+    return out
+
+
+def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, robust, times, optimum=None,
+              zone=None) -> PlanResult:
     prob, knee = model.problem, model.problem.knee
     rt, rf = prob.tibial_region, prob.femoral_region
     t, f = rt.plane.to_bone(uv_t), rf.plane.to_bone(uv_f)
@@ -229,7 +256,8 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
         {k: knee.to_file_frame(fp.centre) for k, fp in knee.footprints.items()},
         dict(explore_payload(model, scr), isometry=isometry_map(model, t),
              landmarks={k: knee.to_file_frame(v).tolist() for k, v in knee.landmarks.items()}),
-        checks, tuple(diag), dict(prob.patient), _limits(prob))
+        checks, tuple(diag), dict(prob.patient), _limits(prob),
+        _optimum(model, knee, optimum if optimum is not None else (uv_t, uv_f), zone), _zone(zone))
 
 
 def _limits(prob) -> dict:

@@ -23,7 +23,7 @@ import numpy as np
 HERE = Path(__file__).parent
 FLEXION_DEG, NOISE_MM, SEED = 5.0, 0.2, 2026
 ORIGIN_MM = np.array([-95.0, 30.0, -420.0])  # where the knee sits in the scanner (LPS)
-REGIONS_MM = {"tibial": (20.0, 12.0), "femoral": (18.0, 10.0)}  # allowed ellipses that hold a 9 mm tunnel
+REGIONS_MM = {"tibial": (20.0, 14.0), "femoral": (16.0, 13.0)}  # allowed ellipses that hold a 9 mm tunnel (as the demo)
 
 CASE = '''# Example patient case (synthetic): the demo situation on a knee built from scan landmarks.
 # Build the knee first:  aclplan knee build patient.mrk.json --out patient.toml

@@ -1,0 +1,108 @@
+"""The near-optimal zone, the knees within landmark uncertainty and the recommendation chosen with them."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.app.case import load_case
+from planner.graft.exact import davies_forces, solve_graft
+from planner.model.kinematics import KneeMotion
+from planner.planning.apertures import fits
+from planner.planning.model import PlanModel
+from planner.planning.multistart import solve_plan
+from planner.planning.uncertainty import expected_rms, perturbed_knee
+
+
+@pytest.fixture(scope="module")
+def demo():
+    prob = load_case().problem
+    return prob, solve_plan(prob)
+
+
+def _exact_rms(knee, prob, t, f):
+    """RMS force error of one pair by Davies on the intact motion (native mode), against the knee's own ACL."""
+    motion = KneeMotion(knee)
+    flex = np.asarray(prob.flexion)
+    ref = davies_forces(knee, motion.poses(flex), prob.load)[0][:, 0]
+    g = solve_graft(knee, t, f, flex, intact=motion)
+    return float(np.sqrt(np.mean((g.graft_force - ref) ** 2)))
+
+
+def test_zone_members_are_feasible_and_near_optimal_by_the_exact_path(demo):
+    prob, res = demo
+    z = res.zone
+    assert z["pairs"] > 20 and z["bound"] == pytest.approx(z["best_rms"] + 1.0)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    assert np.all(fits(rt, z["tibial_uv"], 4.5e-3, 1e-9)) and np.all(fits(rf, z["femoral_uv"], 4.5e-3, 1e-9))
+    from planner.planning.zone import zone_and_recommendation
+
+    model = PlanModel(prob)
+    full = zone_and_recommendation(model, res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+    for x in full["members"][np.linspace(0, len(full["members"]) - 1, 5).astype(int)]:
+        t, f = rt.plane.to_bone(x[:2]), rf.plane.to_bone(x[2:])
+        assert _exact_rms(prob.knee, prob, t, f) <= z["bound"] + 1e-6
+        _, broken = model.checked(t[None], f[None])
+        assert not any(m[0] for m in broken.values())
+    # the point optimum is the zone's best, and its RMS is what the plan reports for it
+    t, f = (prob.knee.from_file_frame(res.point_optimum[k]) for k in ("tibial_insertion_tibia", "femoral_insertion_femur"))
+    assert _exact_rms(prob.knee, prob, t, f) == pytest.approx(z["best_rms"], abs=1e-6)
+
+
+def test_the_recommendation_keeps_every_limit_and_is_no_worse_in_expectation(demo):
+    prob, res = demo
+    assert res.acceptable and all(c.passed for c in res.checks)
+    e = res.zone["expected"]
+    assert e["samples"] == 16 and e["failed"] == 0
+    assert e["recommended_rms"] <= e["optimum_rms"] + 1e-12
+    # the recommendation is not the optimum here (the valley is flat enough to matter)
+    assert np.linalg.norm(res.tibial_uv - res.point_optimum["tibial_uv"]) > 1e-4
+
+
+def test_expected_rms_equals_the_exact_path_in_each_sampled_knee(demo):
+    """The planner's expected error (native batch in each sampled knee) against Davies on each knee's own
+    intact motion, knee by knee."""
+    prob, res = demo
+    t = np.array([prob.knee.from_file_frame(res.tibial_insertion_tibia), prob.knee.from_file_frame(res.point_optimum["tibial_insertion_tibia"])])
+    f = np.array([prob.knee.from_file_frame(res.femoral_insertion_femur), prob.knee.from_file_frame(res.point_optimum["femoral_insertion_femur"])])
+    got = expected_rms(prob, t, f, 1e-3, 3, seed=5)
+    for s in range(3):
+        knee = perturbed_knee(prob.knee, 1e-3, 5 * 7919 + s)
+        for p in range(2):
+            assert got["per_knee"][s, p] == pytest.approx(_exact_rms(knee, prob, t[p], f[p]), abs=1e-6)
+    assert got["mean"] == pytest.approx(got["per_knee"].mean(axis=0))
+
+
+def test_perturbed_knees_move_every_point_by_sigma():
+    knee = load_case().problem.knee
+    moves = []
+    for s in range(40):
+        k = perturbed_knee(knee, 1e-3, s)
+        for a, b in zip(k.ligaments, knee.ligaments):
+            moves += [a.femur - b.femur, a.tibia - b.tibia]
+            assert a.length == pytest.approx(np.linalg.norm(a.femur - a.tibia), abs=1e-15)
+        for a, b in zip(k.contacts, knee.contacts):
+            moves.append(a.sphere_centre_femur - b.sphere_centre_femur)
+            assert a.radius == pytest.approx(a.plane_normal_tibia @ (a.sphere_centre_femur - a.plane_point_tibia), abs=1e-15)
+    moves = np.array(moves)
+    assert np.std(moves) == pytest.approx(1e-3, rel=0.1) and abs(np.mean(moves)) < 2e-4
+    assert perturbed_knee(knee, 1e-3, 7).ligaments[0].femur.tolist() == perturbed_knee(knee, 1e-3, 7).ligaments[0].femur.tolist()
+
+
+def test_without_landmark_uncertainty_the_recommendation_is_the_zones_centre(demo):
+    prob, _ = demo
+    res = solve_plan(replace(prob, landmark_sigma=0.0))
+    assert "expected" not in res.zone and "no landmark uncertainty" in res.zone["method"]
+    opt = solve_plan(replace(prob, recommendation="optimum"))
+    assert not opt.zone and np.allclose(opt.tibial_uv, opt.point_optimum["tibial_uv"])
+
+
+@pytest.mark.slow
+def test_landmark_noise_study_smoke():
+    from studies.landmark_noise import run
+
+    res = run({"cases": ["demo"], "seeds": 2})
+    c = res["cases"]["demo"]
+    assert len(c["rows"]) == 3 and c["noise_free_acceptable"]
+    assert all(r["expected_recommended_rms_N"] <= r["expected_optimum_rms_N"] + 1e-12 for r in c["rows"])
+    assert c["recommended_tibial_mm"]["max"] >= c["recommended_tibial_mm"]["median"] >= 0

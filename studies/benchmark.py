@@ -116,10 +116,19 @@ def bench_processes(figures, quick=False):
     figures["process_plan_s"] = _process_time([exe, "plan"], n)
     import tempfile
 
+    from planner.app.case import demo_case_path
+
+    with tempfile.TemporaryDirectory() as tmp:  # the demo recommending its point optimum: the plan without the
+        case = Path(tmp) / "demo_optimum.toml"  # robust recommendation (clinical limits included)
+        case.write_text(demo_case_path().read_text().replace("seed = 0", 'seed = 0\nrecommendation = "optimum"'))
+        figures["process_plan_optimum_s"] = _process_time([exe, "plan", str(case)], n)
+
     example = Path(__file__).parent / "example_patient" / "data" / "patient.mrk.json"
     with tempfile.TemporaryDirectory() as tmp:
         figures["process_knee_build_s"] = _process_time([exe, "knee", "build", str(example), "--out",
                                                          str(Path(tmp) / "patient.toml")], n)
+    say(f"whole process: aclplan plan on the demo recommending its point optimum {figures['process_plan_optimum_s']:.2f} s "
+        f"(clinical limits included), with the recommendation robust to landmark error {figures['process_plan_s']:.2f} s")
     say(f"whole process: aclplan simulate {figures['process_simulate_s']:.2f} s, aclplan plan {figures['process_plan_s']:.2f} s, "
         f"aclplan knee build (example patient: fits + assembly check 0-90 deg) {figures['process_knee_build_s']:.2f} s; "
         f"baseline python -c 'import numpy, scipy' {figures['process_import_numpy_scipy_s']:.2f} s")

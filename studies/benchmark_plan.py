@@ -80,11 +80,17 @@ def bench_plans(figures, say, quick):
     from planner.app.case import load_case
     from planner.planning.multistart import solve_plan
 
+    from dataclasses import replace
+
     case = load_case()
-    plan_times = [_timed(lambda: solve_plan(case.problem)) for _ in range(1 if quick else 3)]
-    figures["plan_s"] = min(plan_times)
-    say(f"whole plan of the bundled demo case (screening + multistart IPOPT + placement + robust): "
-        f"{figures['plan_s']:.2f} s (best of {len(plan_times)})")
+    runs = [solve_plan(case.problem) for _ in range(1 if quick else 3)]
+    figures["plan_s"] = min(r.timings["total_s"] for r in runs)
+    figures["plan_recommendation_s"] = min(r.timings["recommendation_s"] for r in runs)
+    opt = replace(case.problem, recommendation="optimum")
+    figures["plan_optimum_s"] = min(_timed(lambda: solve_plan(opt)) for _ in range(1 if quick else 3))
+    say(f"whole plan of the bundled demo case (screening + multistart IPOPT + clinical limits + placement): "
+        f"{figures['plan_optimum_s']:.2f} s recommending the point optimum; {figures['plan_s']:.2f} s with the recommendation "
+        f"robust to landmark error, which takes {figures['plan_recommendation_s']:.2f} s of it")
     if not quick:
         figures["plan_reconstructed_s"] = _timed(lambda: solve_plan(load_case(mode="reconstructed").problem))
         say(f"whole plan of the demo case in reconstructed mode: {figures['plan_reconstructed_s']:.2f} s")

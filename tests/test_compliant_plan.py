@@ -14,8 +14,18 @@ from planner.planning.problem import ObjectiveSpec, PlanError
 
 from conftest import run_cli
 
-DEMO_PATH = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
-DEMO = DEMO_PATH.read_text()
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+# the compliant demo with its graft fixed (90 N at 30 deg) rather than chosen by the optimiser: what these tests edit
+DEMO = BUNDLED.read_text().replace("pretension_bounds_N = [20.0, 90.0]", "# pretension_bounds_N = [40.0, 120.0]").replace(
+    "fixation_bounds_deg = [0.0, 30.0]", "# fixation_bounds_deg = [0.0, 45.0]")
+DEMO_PATH = __import__("pathlib").Path(__import__("tempfile").mkdtemp()) / "demo_compliant_fixed.toml"
+DEMO_PATH.write_text(DEMO)
+
+
+def test_the_bundled_compliant_demo_lets_the_optimiser_choose_the_graft_in_the_surgeons_ranges():
+    p = load_case(BUNDLED).problem
+    assert p.graft.decided and p.graft.pretension_bounds == (20.0, 90.0)
+    assert np.degrees(p.graft.fixation_bounds) == pytest.approx((0.0, 30.0)) and p.tunnel_apertures
 
 
 def write(tmp_path, text):
@@ -128,7 +138,7 @@ def test_pretension_and_fixation_as_decision_variables(small):
 
     prob, _ = small
     prob = replace(prob, graft=replace(prob.graft, pretension_bounds=(40.0, 120.0),
-                                       fixation_bounds=(0.0, math.radians(45.0))), max_starts=1)
+                                       fixation_bounds=(0.0, math.radians(45.0))), max_starts=1, recommendation="optimum")
     res = solve_plan(prob)
     m = res.graft_mechanics
     assert m["decided"] and 40.0 <= m["pretension"] <= 120.0 and 0.0 <= m["fixation"] <= math.radians(45.0) + 1e-12

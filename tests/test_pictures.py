@@ -15,18 +15,23 @@ def planned():
     return solve_plan(prob, model), model
 
 
-def test_views_place_the_plan_at_its_clinical_position(planned):
-    from planner.app.anatomy_figures import _View
+def test_views_place_the_plan_at_its_clinical_position_isotropically(planned):
+    """The pictures are in mm on the bone (a tunnel is a circle there) and their grid is the clinical one."""
+    from planner.app.anatomy_figures import View
 
     res, _ = planned
-    tib, fem = _View(res, "tibial"), _View(res, "femoral")
+    tib, fem = View(res, "tibial"), View(res, "femoral")
     c = res.clinical
-    x, y = tib.uv_xy(res.tibial_uv)[0]
+    x, y = tib.percent(tib.uv_xy(res.tibial_uv))[0]
     assert x == pytest.approx(c["tibial"]["ml_width_percent_from_medial"], abs=1e-9)
-    assert -y == pytest.approx(c["tibial"]["ap_depth_percent_from_anterior"], abs=1e-9)
-    x, y = fem.uv_xy(res.femoral_uv)[0]
+    assert y == pytest.approx(c["tibial"]["ap_depth_percent_from_anterior"], abs=1e-9)
+    x, y = fem.percent(fem.uv_xy(res.femoral_uv))[0]
     assert x == pytest.approx(c["femoral"]["depth_percent_from_deep"], abs=1e-9)
-    assert -y == pytest.approx(c["femoral"]["height_percent_from_blumensaat"], abs=1e-9)
+    assert y == pytest.approx(c["femoral"]["height_percent_from_blumensaat"], abs=1e-9)
+    for view, uv in ((tib, res.tibial_uv), (fem, res.femoral_uv)):  # a 4.5 mm circle stays a 4.5 mm circle
+        pts = view.circle(uv, 4.5e-3)
+        r = np.linalg.norm(pts - view.uv_xy(uv)[0], axis=1)
+        assert np.allclose(r, 4.5, atol=0.05)
 
 
 def test_isometry_map_equals_the_batch_length_change(planned):

@@ -120,3 +120,88 @@ def test_other_modes_answer_with_the_nearest_screened_pair(tmp_path):
         assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         d.quit()
+
+
+def _page_for(tmp_path, case, name="report.html"):
+    from planner.app import plan_doc
+    from planner.app.plan_figures import plan_files
+    from planner.planning.model import PlanModel
+    from planner.planning.multistart import solve_plan
+
+    model = PlanModel(case.problem)
+    result = solve_plan(case.problem, model)
+    doc = plan_doc.to_dict(result)
+    page = tmp_path / name
+    page.write_text(plan_files(result, doc)["report.html"])
+    return page, result, doc, model
+
+
+@pytest.mark.parametrize("which", ["demo", "reconstructed", "points"])
+def test_at_load_the_page_shows_the_plan_as_the_summary_does(tmp_path, which):
+    """The plan's own tunnels are never labelled outside their regions by the page's map (the planner's
+    exact test and tolerance), the figures shown at load are the summary's, and the maps speak anatomy."""
+    from dataclasses import replace
+
+    from selenium.webdriver.common.by import By
+
+    from planner.app.case import load_case, points_case_path
+
+    case = load_case(points_case_path()) if which == "points" else load_case(mode="reconstructed" if which == "reconstructed" else None)
+    case = replace(case, problem=replace(case.problem, robust=False, screening_points=24, max_starts=4))
+    page, result, doc, _ = _page_for(tmp_path, case)
+    d = _browser()
+    try:
+        d.get(page.as_uri())
+        for w in ("tibial", "femoral"):
+            fit = d.find_element(By.ID, f"explore-fit-{w}")
+            want = doc["tunnel"]["outside_fraction"][w]
+            assert fit.get_attribute("data-inside") == ("1" if want == 0 else "0"), (w, fit.text)
+            assert float(fit.get_attribute("data-fraction")) == pytest.approx(want, abs=1e-12)
+        shown = float(d.find_element(By.ID, "explore-rms").get_attribute("data-rms"))
+        assert shown == pytest.approx(doc["objective"]["rms_force_error_N"], abs=1e-9)
+        assert "the plan itself" in d.find_element(By.ID, "explore-note").text
+        tib = d.find_element(By.ID, "map-tibial").text
+        fem = d.find_element(By.ID, "map-femoral").text
+        for word in ("anterior", "posterior", "medial", "lateral", "10 mm"):
+            assert word in tib
+        for word in ("deep", "shallow", "Blumensaat", "10 mm"):
+            assert word in fem
+        assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        d.quit()
+
+
+def test_clicks_evaluate_the_tunnel_and_other_modes_say_which_pair_answers(tmp_path):
+    """A click near the region's edge: the page's breach share equals the planner's count (400 points of
+    the disc) at the clicked centre; in reconstructed mode the note names the answering screened pair."""
+    from dataclasses import replace
+
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    from planner.app.case import load_case
+    from planner.planning.apertures import fits
+    from planner.planning.summary import tunnel_outside
+
+    case = load_case(mode="reconstructed")
+    case = replace(case, problem=replace(case.problem, robust=False, screening_points=16, max_starts=2))
+    page, result, doc, model = _page_for(tmp_path, case)
+    prob = model.problem
+    d = _browser()
+    try:
+        d.get(page.as_uri())
+        for dx, dy in ((-120, 0), (60, 40), (0, -110)):
+            ActionChains(d).move_to_element_with_offset(d.find_element(By.ID, "map-tibial"), dx, dy).click().perform()
+            e = d.find_element(By.ID, "explore-uv-tibial")
+            uv = np.array([float(e.get_attribute("data-u")), float(e.get_attribute("data-v"))])
+            fit = d.find_element(By.ID, "explore-fit-tibial")
+            inside = bool(fits(prob.tibial_region, uv, prob.tunnel_radius("tibial"), 1e-9)[0])
+            assert fit.get_attribute("data-inside") == ("1" if inside else "0")
+            frac = 0.0 if inside else tunnel_outside(prob, "tibial", prob.tibial_region, uv)
+            assert float(fit.get_attribute("data-fraction")) == pytest.approx(frac, abs=1e-12), fit.text
+            if not inside:
+                assert "breaches" in fit.text and "% of it outside" in fit.text
+            note = d.find_element(By.ID, "explore-note").text
+            assert "not this pair: the nearest screened pair answers" in note and "mm from the click" in note
+    finally:
+        d.quit()

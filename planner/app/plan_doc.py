@@ -58,7 +58,10 @@ def curve_doc(result, c) -> dict:
 def _compliant(result) -> dict:
     """Compliant mode: the graft's mechanics and the laxity it restores, intact vs graft."""
     m, g = result.graft_mechanics, result.graft
-    return {"graft_stiffness_N_per_mm": m["stiffness"] * 1e-3, "pretension_N": m["pretension"],
+    diff = None if g.att is None else (g.att - result.intact_att) * 1e3
+    return {"att_difference_max_mm": None if diff is None else float(np.max(np.abs(diff))),
+            "att_difference_rms_mm": None if diff is None else float(np.sqrt(np.mean(diff ** 2))),
+            "graft_stiffness_N_per_mm": m["stiffness"] * 1e-3, "pretension_N": m["pretension"],
             "fixation_deg": math.degrees(m["fixation"]), "decided_by_optimiser": m["decided"],
             "pretension_bounds_N": None if m["pretension_bounds"] is None else list(m["pretension_bounds"]),
             "fixation_bounds_deg": None if m["fixation_bounds"] is None else [math.degrees(b) for b in m["fixation_bounds"]],
@@ -182,8 +185,9 @@ def to_dict(result) -> dict:
            "cautions": [w for w in result.warnings if w not in diag and w not in {c.text for c in result.checks}],
            "diagnostics": list(result.diagnostics), "clinical_limits": limits_doc(result),
            "screening": _screening(result.screening), "screening_widened": result.screening.exact_fallback,
-           "tunnel": {"diameter_mm": result.tunnel.get("diameter", 0.0) * 1e3,
-                      "femoral_diameter_mm": result.tunnel.get("femoral_diameter", 0.0) * 1e3,
+           "tunnel": {"diameter_mm": _num(result.tunnel.get("diameter", 0.0) * 1e3),
+                      "outside_fraction": {c.key.split("_")[1]: _num(c.value, 6) for c in result.checks if c.key.startswith("tunnel_")},
+                      "femoral_diameter_mm": _num(result.tunnel.get("femoral_diameter", 0.0) * 1e3),
                       "apertures": result.tunnel.get("apertures", False), "native_footprint": result.tunnel.get("native_fits", {}),
                       "note": ("apertures: the whole tunnel lies in each allowed region, clear of its excluded areas"
                                if result.tunnel.get("apertures") else
@@ -197,10 +201,39 @@ def to_dict(result) -> dict:
     return doc
 
 
+def _num(v, digits=9):
+    """A number as the user reads it: rounded to ``digits`` significant figures (no float noise)."""
+    return None if v is None else float(f"{float(v):.{digits}g}")
+
+
+def parameters(prob) -> dict:
+    """Every parameter of the problem in the user's units (mm, deg, N, N/mm), by name."""
+    g, o, deg = prob.graft, prob.objective, math.degrees
+    return {
+        "mode": prob.mode, "flexion_deg": [_num(deg(x)) for x in prob.flexion], "fixation_deg": _num(deg(prob.fixation)),
+        "load_N": _num(prob.load.force), "load_point_tibia_mm": [_num(x * 1e3) for x in prob.knee.to_file_frame(np.asarray(prob.load.point_tibia))],
+        "reference": prob.reference_label, "objective": o.kind, "isometry_weight": _num(o.isometry_weight),
+        "tension_only": o.tension_only, "att_weight": _num(o.att_weight),
+        "weights": None if o.weights is None else [_num(w) for w in o.weights],
+        "tunnel_diameter_mm": [_num(2e3 * prob.tunnel_radius(w)) for w in ("tibial", "femoral")],
+        "tunnel_apertures": prob.tunnel_apertures, "graft_diameter_mm": _num(2e3 * prob.graft_radius),
+        "clinical_constraints": prob.clinical_constraints, "roof_clearance_mm": _num(prob.roof_clearance * 1e3),
+        "roof_flexion_deg": _num(deg(prob.roof_flexion)), "back_wall_mm": _num(prob.back_wall * 1e3),
+        "max_shortening_mm": _num(prob.max_shortening * 1e3), "length_change_warn_mm": _num(prob.length_change_limit * 1e3),
+        "max_rms_force_error_N": _num(prob.max_rms_force_error), "recommendation": prob.recommendation,
+        "near_optimal_tolerance_N": _num(prob.near_optimal_tolerance), "landmark_sigma_mm": _num(prob.landmark_sigma * 1e3),
+        "landmark_samples": prob.landmark_samples, "placement_radius_mm": _num(prob.placement_radius * 1e3),
+        "placement_samples": prob.placement_samples, "robust_drilling_plan": prob.robust, "robust_samples": prob.robust_samples,
+        "robust_tunnel_inside": prob.robust_tunnel_inside, "seed": prob.seed, "screening_points": prob.screening_points,
+        "max_starts": prob.max_starts, "graft_stiffness_N_per_mm": _num(g.stiffness * 1e-3), "graft_pretension_N": _num(g.pretension),
+        "graft_pretension_bounds_N": None if g.pretension_bounds is None else [_num(b) for b in g.pretension_bounds],
+        "graft_fixation_bounds_deg": None if g.fixation_bounds is None else [_num(deg(b)) for b in g.fixation_bounds],
+        "candidates": [c.name for c in prob.candidates], "name": prob.name}
+
+
 def provenance(case) -> dict:
-    """The tool's version, the input files with their SHA-256, and every parameter of the problem."""
+    """The tool's version, the input files with their SHA-256, and every parameter of the problem (user units)."""
     import hashlib
-    from dataclasses import fields
     from importlib.metadata import PackageNotFoundError, version
     from pathlib import Path
 
@@ -213,12 +246,7 @@ def provenance(case) -> dict:
         p = Path(path)
         if p.is_file():
             files.append({"role": role, "path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()})
-    prob = case.problem
-    skip = {"knee", "tibial_region", "femoral_region", "candidates", "flexion", "reference"}
-    params = {f.name: getattr(prob, f.name) for f in fields(prob) if f.name not in skip}
-    params = {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v)) for k, v in params.items()}
-    params["flexion_deg"] = np.round(np.degrees(prob.flexion), 9).tolist()
-    return {"version": ver, "files": files, "parameters": params}
+    return {"version": ver, "files": files, "parameters": parameters(case.problem)}
 
 
 def csv_files(doc) -> dict:

@@ -22,26 +22,31 @@ def _curves(ax, degs, result, attr, scale=1.0):
 def force_plot(result, doc) -> bytes:
     """Graft force vs the reference over flexion (and, in compliant mode, ATT intact vs graft)."""
     plt = report.pyplot()
+    with plt.rc_context({"font.size": 9}):
+        return _force_figure(plt, result, doc)
+
+
+def _force_figure(plt, result, doc) -> bytes:
     compliant = result.intact_att is not None
-    fig, axes = plt.subplots(1, 2 if compliant else 1, figsize=(12 if compliant else 7, 4.5), squeeze=False)
+    fig, axes = plt.subplots(2 if compliant else 1, 1, figsize=(7.5, 9.0 if compliant else 4.8), squeeze=False)
     ax, degs = axes[0, 0], doc["flexion_deg"]
     ax.plot(degs, doc["reference_force_N"], "k-", lw=2, label=f"reference: {result.reference_label}")
     _curves(ax, degs, result, "force")
     ax.set_xlabel("flexion [deg]")
     ax.set_ylabel("force [N] (tension +)")
-    ax.set_title(f"{result.knee}, {result.mode} mode: graft force vs reference, J = {doc['deviation']:.3g}")
+    ax.set_title(f"{result.knee}, {result.mode} mode: graft force vs reference, J = {doc['deviation']:.3g}", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)  # never over the data
+    ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)  # never over the data
     if compliant:
-        ax = axes[0, 1]
+        ax = axes[1, 0]
         ax.plot(degs, result.intact_att * 1e3, "k-", lw=2, label="intact knee")
         _curves(ax, degs, result, "att", 1e3)
         ax.set_xlabel("flexion [deg]")
         ax.set_ylabel(f"anterior tibial translation [mm] under {result.load_force:g} N")
-        ax.set_title("laxity: intact vs graft")
+        ax.set_title("laxity: intact vs graft", fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)
-    fig.subplots_adjust(bottom=0.3)
+        ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
+    fig.subplots_adjust(bottom=0.16 if compliant else 0.3, hspace=0.55)
     return report.figure_png(fig)
 
 

@@ -131,6 +131,19 @@ def _value(c) -> str:
         f"shortens {c['value']:.2f} mm, at most {c['limit']:g} mm"
 
 
+def compliant_lines(doc) -> list[str]:
+    c = doc.get("compliant")
+    if not c:
+        return []
+    out = [f"graft {c['graft_stiffness_N_per_mm']:g} N/mm fixed with {c['pretension_N']:.1f} N at {c['fixation_deg']:.1f} deg"
+           + (" (chosen by the optimiser)" if c["decided_by_optimiser"] else "")]
+    if c["graft_att_mm"] is not None:
+        i, g = c["intact_att_mm"], c["graft_att_mm"]
+        out.append(f"laxity (ATT under the drawer): intact {min(i):.2f}-{max(i):.2f} mm, reconstructed {min(g):.2f}-{max(g):.2f} mm: "
+                   f"restored within {c['att_difference_max_mm']:.2f} mm (RMS {c['att_difference_rms_mm']:.2f} mm)")
+    return out
+
+
 def identification(doc) -> str:
     p = doc.get("patient") or {}
     who = ", ".join(f"{k} {v}" for k, v in p.items()) if p else "no patient fields in the case file"
@@ -139,7 +152,7 @@ def identification(doc) -> str:
 
 def text(doc) -> str:
     degs = doc["flexion_deg"]
-    lines = verdict_lines(doc) + [identification(doc), "",
+    lines = verdict_lines(doc) + compliant_lines(doc) + [identification(doc), "",
                                   f"ACL graft plan: {doc['case']}", f"knee {doc['knee']} ({doc['side']}), mode {doc['mode']} "
                                   f"({how(doc)}), drawer {doc['load_N']:g} N", f"reference: {doc['reference']}; objective "
                                   f"{doc['objective']['kind']} over {degs[0]:g}-{degs[-1]:g} deg ({len(degs)} angles)", ""]

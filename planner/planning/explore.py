@@ -17,11 +17,29 @@ def _plane(region) -> dict:
     return {"origin": pl.origin.tolist(), "e_u": pl.e_u.tolist(), "e_v": pl.e_v.tolist()}
 
 
+def _shape(shape) -> dict:
+    if shape.kind == "ellipse":
+        return {"kind": "ellipse", "centre": shape.centre.tolist(), "axis": shape.axis.tolist(), "semi_axes": list(shape.semi_axes)}
+    return {"kind": "polygon", "vertices": shape.vertices.tolist()}
+
+
+def region_shapes(prob, which) -> dict:
+    """A region exactly as the planner sees it, for the page's membership tests: its outline, exclusions
+    (polygons by their convex parts, as the planner splits them), clips, and the tunnel radius."""
+    region = prob.tibial_region if which == "tibial" else prob.femoral_region
+    ex = [_shape(p) for e in region.exclusions for p in (e.parts if e.kind == "polygon" else (e,))]
+    return {"base": _shape(region.base), "exclusions": ex, "exclusion_labels": [
+        f"excluded area {k + 1}" for k, e in enumerate(region.exclusions) for _ in (e.parts if e.kind == "polygon" else (e,))],
+            "clips": [{"normal": c.normal.tolist(), "offset": c.offset, "label": c.label} for c in region.clips],
+            "radius": prob.tunnel_radius(which), "apertures": prob.tunnel_apertures}
+
+
 def explore_payload(model, scr) -> dict:
     prob = model.problem
     out = {"mode": prob.mode, "flexion_deg": np.degrees(model.flexion).tolist(), "reference_N": model.reference.tolist(),
            "weights": model.weights.tolist(), "planes": {"tibial": _plane(prob.tibial_region),
-                                                           "femoral": _plane(prob.femoral_region)}}
+                                                           "femoral": _plane(prob.femoral_region)},
+           "shapes": {w: region_shapes(prob, w) for w in ("tibial", "femoral")}}
     if prob.mode == "native":
         angles = []
         for pose, scale in zip(model.poses, model.batch.scale):

@@ -78,8 +78,8 @@ BOUNDARY_TOL = 1e-5
 def tunnel_fits(prob) -> dict:
     """Whether each bone's tunnel fits its native footprint: a disc of radius r fits an ellipse of
     short semi-axis b exactly when r <= b."""
-    return {k: {"fits": bool(prob.tunnel_radius(k) <= fp.semi_axes[1]), "short_semi_axis_mm": fp.semi_axes[1] * 1e3,
-                "tunnel_diameter_mm": 2e3 * prob.tunnel_radius(k)} for k, fp in prob.knee.footprints.items()}
+    return {k: {"fits": bool(prob.tunnel_radius(k) <= fp.semi_axes[1]), "short_semi_axis_mm": round(fp.semi_axes[1] * 1e3, 9),
+                "tunnel_diameter_mm": round(2e3 * prob.tunnel_radius(k), 9)} for k, fp in prob.knee.footprints.items()}
 
 
 def tunnel_warnings(prob) -> list[str]:

@@ -49,8 +49,9 @@ def perturbed_knee(knee, sigma: float, seed: int):
     return replace(knee, name=f"{knee.name}~{seed}", ligaments=tuple(ligs), contacts=tuple(cons), fibres=tuple(fibres))
 
 
-def _forces(problem, t, f):
-    """(graft force (P, n), reference (n,), weights) of pairs in the problem's knee (exact paths)."""
+def _forces(problem, t, f, cache=None, key=None):
+    """(graft force (P, n), reference (n,), weights) of pairs in the problem's knee (exact paths); ``cache``
+    keeps each sampled knee's model for the next call."""
     from .model import PlanModel
 
     if problem.mode == "reconstructed":
@@ -65,12 +66,16 @@ def _forces(problem, t, f):
                for a, b in zip(t, f)]
         w = np.ones(len(flex)) if problem.objective.weights is None else np.asarray(problem.objective.weights)
         return np.array(out), ref, w
-    model = PlanModel(problem)
+    model = cache.get(key) if cache is not None else None
+    if model is None:
+        model = PlanModel(problem)
+        if cache is not None:
+            cache[key] = model
     force = model.forces(t, f)[0]
     return force, model.reference, model.weights
 
 
-def expected_rms(problem, t, f, sigma, samples, seed) -> dict:
+def expected_rms(problem, t, f, sigma, samples, seed, cache=None) -> dict:
     """RMS force error [N] of the pairs (rows of t, f: bone frames, computation frame) in ``samples`` knees
     perturbed by ``sigma`` [m]: ``mean`` (P,) over the knees where the model held, ``per_knee`` (S, P)
     (NaN where it failed), ``failed`` the count and first reason."""
@@ -79,7 +84,7 @@ def expected_rms(problem, t, f, sigma, samples, seed) -> dict:
     base = replace(problem, robust=False, candidates=())
     for s in range(samples):
         try:
-            force, ref, w = _forces(replace(base, knee=perturbed_knee(problem.knee, sigma, seed * 7919 + s)), t, f)
+            force, ref, w = _forces(replace(base, knee=perturbed_knee(problem.knee, sigma, seed * 7919 + s)), t, f, cache, s)
             rows.append(np.sqrt(np.sum(w * (force - ref) ** 2, axis=1) / np.sum(w)))
         except AclplanError as exc:
             reason = reason or str(exc).splitlines()[0]

@@ -81,7 +81,9 @@ def _tunnel(model, which, uv) -> Check:
     r = prob.tunnel_radius(which)
     inside = bool(fits(region, uv, r, INSIDE_TOL)[0])
     frac = 0.0 if inside else tunnel_outside(prob, which, region, uv)
-    text = (f"the {2e3 * r:g} mm {which} tunnel leaves its region: {frac:.0%} of it lies outside the allowed area, "
+    text = (f"the {2e3 * r:g} mm {which} tunnel lies wholly inside its region (within the bone's limits, clear of the "
+            "excluded areas)" if inside else
+            f"the {2e3 * r:g} mm {which} tunnel leaves its region: {frac:.0%} of it lies outside the allowed area, "
             "beyond the bone's limits or in an excluded area" + ("" if prob.tunnel_apertures else
                                                                 " (this case plans points: tunnel_apertures = false)"))
     return Check(f"tunnel_{which}", f"{which} tunnel inside its region", inside, frac, 0.0, "%", text)
@@ -96,6 +98,8 @@ def _slack(model, curve) -> Check | None:
         short = float(-np.min(curve.length_change, initial=0.0))
         ok = short <= prob.max_shortening + INSIDE_TOL
         return Check("slack", label, ok, short, prob.max_shortening, "mm",
+                     f"the graft shortens by {_mm(short)} at most from its fixation length over the grid (allowed "
+                     f"{prob.max_shortening * 1e3:g} mm)" if ok else
                      f"the graft shortens by {_mm(short)} from its fixation length over the grid: fixed with a "
                      f"pretension it would go slack (at most {prob.max_shortening * 1e3:g} mm)")
     if prob.mode == "compliant" and curve.force is not None:

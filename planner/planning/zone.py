@@ -101,6 +101,22 @@ def _nearest_centre(x, w):
     return x[int(np.argmin(np.linalg.norm(x - centre, axis=1)))], centre
 
 
+def _centre_if_better(model, centre, member, e_opt, n, cache):
+    """The centre itself when it keeps every constraint and its expected error is no larger than the point
+    optimum's (evaluated in the same sampled knees), else the member nearest it."""
+    from .uncertainty import expected_rms
+
+    prob = model.problem
+    rt, rf = prob.tibial_region, prob.femoral_region
+    inside = all(fits(r, centre[s], prob.aperture(w), 0.0)[0] if prob.tunnel_apertures else r.contains(centre[s])
+                 for r, s, w in ((rt, slice(0, 2), "tibial"), (rf, slice(2, 4), "femoral")))
+    if not inside or not np.isfinite(rms_errors(model, centre[None])[0]):
+        return member, None
+    e = expected_rms(prob, rt.plane.to_bone(centre[:2])[None], rf.plane.to_bone(centre[2:])[None], prob.landmark_sigma, n,
+                     prob.seed, cache)["mean"][0]
+    return (centre, e) if np.isfinite(e) and e <= e_opt + 1e-12 else (member, None)
+
+
 def zone_and_recommendation(model, uv_t, uv_f) -> dict:
     """The near-optimal zone about the point optimum (uv_t, uv_f), the expected errors and the recommended
     pair (see the module docstring); computation frame, SI."""
@@ -117,27 +133,33 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
     member = crms <= bound
     rec, centre = _nearest_centre(cand[member], cw[member])
     n = prob.landmark_samples or SAMPLES[prob.mode]
-    expected, how = None, "the near-optimal zone's member nearest its centre (no landmark uncertainty given)"
+    expected, e_centre, how = None, None, "the near-optimal zone's member nearest its centre (no landmark uncertainty given)"
     if prob.landmark_sigma > 0 and n > 0:
         rt, rf = prob.tibial_region, prob.femoral_region
+        cache = {}
         expected = expected_rms(prob, rt.plane.to_bone(cand[:, :2]), rf.plane.to_bone(cand[:, 2:]), prob.landmark_sigma,
-                                n, prob.seed)
+                                n, prob.seed, cache)
         e = expected["mean"]
         if np.all(np.isfinite(e)):
-            keep = (e <= min(np.min(e) + prob.near_optimal_tolerance, e[-1]) + 1e-12)
-            rec, centre = _nearest_centre(cand[keep], cw[keep] + 1e-300)
-            how = (f"of the {int(keep.sum())} candidates whose expected RMS force error under landmark error is within "
-                   f"{prob.near_optimal_tolerance:g} N of the least and no larger than the point optimum's, the one nearest "
-                   "their centre")
+            lim = min(np.min(e) + prob.near_optimal_tolerance, e[-1])
+            keep = e <= lim + 1e-12
+            # weights fall to zero at the set's edge, so that the centre moves continuously with the anatomy
+            rec, centre = _nearest_centre(cand[keep], (cw[keep] + 1e-300) * (lim - e[keep] + 1e-3))
+            rec, e_centre = _centre_if_better(model, centre, rec, e[-1], n, cache)
+            how = (("the centre" if e_centre is not None else "the sampled pair nearest the centre") +
+                   f" of the {int(keep.sum())} sampled pairs whose expected RMS force error under landmark error is within "
+                   f"{prob.near_optimal_tolerance:g} N of the least and no larger than the point optimum's")
         else:
             how += "; the expected error could not be computed in every sampled knee"
     k = int(np.argmin(np.linalg.norm(cand - rec, axis=1)))
     members = cand[member]
+    rec_rms = float(rms_errors(model, rec[None])[0])
     per_bone = [np.linalg.norm(members[:, s] - rec[s], axis=1) for s in (slice(0, 2), slice(2, 4))]
     out = {"best_rms": best, "bound": bound, "members": members, "member_rms": crms[member], "centre": centre,
-           "recommended": rec, "recommended_rms": float(crms[k]), "method": how, "candidates": len(cand),
+           "recommended": rec, "recommended_rms": rec_rms, "method": how, "candidates": len(cand),
            "extent": (float(np.max(per_bone[0])), float(np.max(per_bone[1]))), "samples": len(x),
            "tolerance": prob.near_optimal_tolerance}
     if expected is not None:
-        out["expected"] = dict(expected, mean=np.array([expected["mean"][-1], expected["mean"][k]]))
+        e_rec = e_centre if e_centre is not None else expected["mean"][k]
+        out["expected"] = dict(expected, mean=np.array([expected["mean"][-1], e_rec]))
     return out

@@ -52,7 +52,8 @@ def in_compliant_knee(evaluator, model, plan) -> dict:
     """The plan's graft by the exact path in the compliant knee, against the intact compliant knee."""
     knee = model.problem.knee
     t, f = knee.from_file_frame(plan.tibial_insertion_tibia), knee.from_file_frame(plan.femoral_insertion_femur)
-    res, why = evaluator.exact(t, f)
+    m = plan.graft_mechanics  # a compliant plan's own graft (its pretension and fixation, if the optimiser chose them)
+    res, why = evaluator.exact(t, f, m.get("pretension"), m.get("fixation"))
     if res is None:
         return {"ok": False, "message": why}
     n = len(res.graft_force)

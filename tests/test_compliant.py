@@ -109,6 +109,9 @@ def test_calibration_fits_laxity_and_writes_a_knee(tmp_path):
     doc = json.loads(r.stdout)
     for p in doc["points"]:
         assert abs(p["residual_mm"]) < 1.0 and abs(p["residual_mm"]) < abs(p["default_att_mm"] - p["measured_att_mm"])
+    # a target missed by more than 0.25 mm is said, with its figures, prominently
+    assert doc["targets_met"] is False and "at 0 deg / 110 N it gives" in doc["misses"]
+    assert "aclplan: warning: TARGETS MISSED" in r.stderr and "TARGETS MISSED" in out.read_text()
     # the written knee loads and its forward model gives the reported ATT
     sim = json.loads(run_cli("simulate", "--model", "compliant", "--knee", str(out), "--flexion-deg", "0,30,90",
                              "--json").stdout)

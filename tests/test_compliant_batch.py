@@ -26,8 +26,10 @@ def _random_states(rng, m):
 @pytest.mark.parametrize("name", ["feikes2003", "sancisi2017"])
 def test_kkt_terms_equal_casadi_automatic_derivatives(name):
     """Residual, Hessian of the Lagrangian, gaps, their Jacobian and strains of random states (a
-    reference flexion that is not zero, a graft as the extra fibre) equal the CasADi model's."""
+    reference flexion that is not zero, a graft as the extra fibre, the load off the tibia-frame origin so
+    that its moment counts) equal the CasADi model's."""
     knee = replace(load_quiet(name), reference_flexion=0.2)
+    knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=(0.012, -0.1, 0.02)))  # off the origin
     gk = _graft_knee(knee, np.array([1e-3, -0.015, 2e-3]), np.array([-0.027, 0.012, 4e-3]), 171e3, 0.035)
     ck = CompliantKnee(gk)
     graft = ck.fibres[-1]

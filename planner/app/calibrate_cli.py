@@ -66,13 +66,19 @@ def cmd_calibrate(args) -> int:
     knee = load_knee(args.knee)
     cal = calibrate(knee, points, args.fit_stiffness)
     doc = _doc(cal, args.knee)
-    if not cal.success or any(p["residual_mm"] is None for p in doc["points"]):
-        raise CalibrationError(f"calibration of {args.knee} failed ({cal.status}); no file written")
+    why = cal.failure()
+    if why is not None:
+        raise CalibrationError(f"calibration of {args.knee} failed: {why}; no file written")
+    miss = cal.misses()
+    doc["targets_met"], doc["misses"] = miss is None, miss
     comments = [f"Calibrated by aclplan calibrate on {date.today().isoformat()} from {args.knee}:",
                 "reference strains fitted to laxity " + ", ".join(args.laxity) + " (FLEXION_DEG:LOAD_N:ATT_MM)",
                 f"stiffness scale {cal.stiffness_scale:.6g}; residuals (mm) "
                 + ", ".join(f"{p['residual_mm']:+.3f}" for p in doc["points"])]
-    sys.stdout.write(json_text(doc) if args.json else _text(doc) + "\n")
+    if miss:
+        comments.insert(0, "WARNING: TARGETS MISSED -- " + miss)
+        print(f"aclplan: warning: TARGETS MISSED: {miss}", file=sys.stderr)
+    sys.stdout.write(json_text(doc) if args.json else ("WARNING: TARGETS MISSED: " + miss + "\n" if miss else "") + _text(doc) + "\n")
     write_file(out, knee_toml(cal.knee, comments))
     print(f"wrote {out}", file=sys.stderr)
     return 0

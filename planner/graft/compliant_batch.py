@@ -50,7 +50,7 @@ class CompliantBatchResult:
     fixation_length: np.ndarray  # (N,) [m]: the graft's length in the fixation state
     ok: np.ndarray  # (N,) bool
     reason: np.ndarray  # (N,) int, index into REASONS
-    states: np.ndarray  # (N, 13 + 14 n): the unknowns of planner.graft.compliant_functions (a guess for its Newton)
+    states: np.ndarray  # (N, head + per n, compliant_functions.state_sizes): the unknowns of planner.graft.compliant_functions (a guess for its Newton)
 
     def reasons(self) -> dict:
         """{reason: number of pairs} of the failed pairs."""

@@ -21,6 +21,12 @@ from ..model.compliant import LOAD_SIZE, CompliantKnee, parameters
 _CACHE: dict = {}
 
 
+def state_sizes(nc: int) -> tuple[int, int]:
+    """(unknowns of the fixation part: q, lambda (nc), L0, the passive pose (5); unknowns per grid angle: the
+    unloaded and the loaded q and lambda) for a knee of nc contacts."""
+    return 11 + nc, 2 * (5 + nc)
+
+
 def _key(knee, flexion, load, fixed):
     geom = np.concatenate([np.concatenate([f.femur, f.tibia, [f.stiffness, f.slack_length]]) for f in fixed])
     return (knee.name, geom.tobytes(), np.asarray(flexion).tobytes(), float(load), knee.compliance)
@@ -52,7 +58,9 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
     from ..model.kinematics import KneeMotion
     from .functions import functions_for, geometry_vector
 
-    qf, lf, l0, xp = x[0:5], x[5:7], x[7], x[8:13]
+    nc = len(knee.contacts)
+    head, per = state_sizes(nc)
+    qf, lf, l0, xp = x[0:5], x[5:5 + nc], x[5 + nc], x[6 + nc:11 + nc]
     rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
     c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
     r, g, eps, _, _ = _state(ca, ck.evaluate, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf)
@@ -61,8 +69,8 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
     motion = KneeMotion(knee)
     for j, theta in enumerate(flexion):
         c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
-        o = 13 + 14 * j
-        q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 7], x[o + 7:o + 12], x[o + 12:o + 14]
+        o = head + per * j
+        q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 5 + nc], x[o + 5 + nc:o + 10 + nc], x[o + 10 + nc:o + per]
         r0, g0_, _, xp0, rot0 = _state(ca, ck.evaluate, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s)
         r1, g1, eps1, xp1, _ = _state(ca, ck.evaluate, p_of(theta, load, rot0[:, 0], c, l0), q1, l1s)
         eqs += [r0, g0_, r1, g1]
@@ -90,7 +98,8 @@ def build(knee, flexion, load=110.0):
                                                                  ("stiffness", 1)))
     p_of = _parameters(ca, template, ck, np.asarray(knee.compliance.load_point_tibia), knee.compliance.joint_compression,
                        knee.compliance.contact_stiffness, t, f, stiff)
-    x = ca.MX.sym("x", 13 + 14 * n)
+    head, per = state_sizes(len(knee.contacts))
+    x = ca.MX.sym("x", head + per * n)
     eqs, forces, atts, lams = _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff)
     params = ca.vertcat(t, f, tens, fix, stiff)
     # one SX graph (expanded from the calls of the state Functions): its Jacobian is several times
@@ -98,7 +107,7 @@ def build(knee, flexion, load=110.0):
     residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)]).expand()
     rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
                                                                        "max_iter": 30, "show_eval_warnings": False})
-    guess = ca.MX.sym("guess", 13 + 14 * n)
+    guess = ca.MX.sym("guess", head + per * n)
     sol = rf(guess, params)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,
                                                 ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))])

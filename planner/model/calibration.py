@@ -24,6 +24,9 @@ from .drawer import drawer
 from .kinematics import KneeMotion
 
 STRAIN_BOUND = 0.15  # |eps_r - default| <= this, and |eps_r| < 0.5
+#: a fitted knee whose forward-model ATT misses a measured point by more than this is a failed calibration [m]
+#: (measured laxity is reported to 0.1 mm; the scatter between knees is 1-3 mm, KSSTA 2020 Table 1)
+ATT_TOLERANCE = 0.25e-3
 REGULARISATION = 1e-2  # weight of ((eps - eps_default) / 0.01)^2 against (ATT error / 1 mm)^2
 COMPLEMENTARITY = 1e-10
 
@@ -50,15 +53,41 @@ class Calibration:
     success: bool
     status: str
     nit: int
+    forward_status: tuple = ()  # the fitted knee's forward model at each point: "ok" or why it failed
+
+    def failure(self) -> str | None:
+        """Why there is no calibrated knee (the refitted knee's forward model fails at a point, or IPOPT found
+        no fit), in one line naming what failed; None when there is one."""
+        bad = [f"at {math.degrees(p.flexion):g} deg / {p.load:g} N the refitted knee fails ({why})"
+               for p, m, why in zip(self.points, self.model_att, self.forward_status or ("ok",) * len(self.points))
+               if not np.isfinite(m)]
+        if bad:
+            return "; ".join(bad) + f" (IPOPT: {self.status})"
+        if not self.success:
+            return f"IPOPT found no fit ({self.status})"
+        return None
+
+    def misses(self, tolerance=ATT_TOLERANCE) -> str | None:
+        """The laxity targets the refitted knee misses by more than ``tolerance``, with the figures (None: all met)."""
+        bad = [f"at {math.degrees(p.flexion):g} deg / {p.load:g} N it gives {m * 1e3:.2f} mm against the measured "
+               f"{p.att * 1e3:.2f} mm ({(m - p.att) * 1e3:+.2f} mm)" for p, m in zip(self.points, self.model_att)
+               if np.isfinite(m) and abs(m - p.att) > tolerance]
+        if not bad:
+            return None
+        return (f"the fitted reference strains miss the laxity targets by more than {tolerance * 1e3:g} mm: " + "; ".join(bad)
+                + " (the strains are held within 0.15 of their defaults and pulled gently towards them)")
 
 
-def _forward(knee, points):
+def _forward(knee, points, reasons=None):
+    """The forward model's ATT at each point [m] (NaN where it fails; the reason appended to ``reasons``)."""
     ck = CompliantKnee(knee)
     motion = KneeMotion(knee)
     out = []
     for p in points:
         sim = drawer(ck, [p.flexion], [p.load], motion=motion)
         out.append(sim.att[0, 0] if sim.ok[0, 0] else np.nan)
+        if reasons is not None:
+            reasons.append("ok" if sim.ok[0, 0] else sim.status[0][0])
     return np.array(out)
 
 
@@ -146,6 +175,8 @@ def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibr
                         slack_length=f.slack_length * (1 + f.reference_strain) / (1 + by_name[f.name]))
                 if f.name in by_name else f for f in knee.fibres)
     fitted_knee = replace(knee, fibres=new)
-    return Calibration(fitted_knee, tuple(points), _forward(fitted_knee, points), _forward(knee, points),
+    reasons = []
+    fitted_att = _forward(fitted_knee, points, reasons)
+    return Calibration(fitted_knee, tuple(points), fitted_att, _forward(knee, points),
                        {f.name: (f.reference_strain, by_name[f.name]) for f in ck.fibres}, s, bool(stats["success"]),
-                       stats["return_status"], int(stats.get("iter_count", 0)))
+                       stats["return_status"], int(stats.get("iter_count", 0)), tuple(reasons))

@@ -34,8 +34,11 @@ from .backend import casadi_ops
 
 #: translations are scaled by this in the reported stiffness eigenvalue [m]
 LENGTH_SCALE = 0.05
-#: an equilibrium whose stationarity residual exceeds this is not converged [N or N m]
+#: an equilibrium whose stationarity residual exceeds this is not converged [N or N m]; one within it is
+#: accepted whatever status IPOPT reports (it may stop on "search direction too small" at an equilibrium)
 RESIDUAL_TOL = 1e-6
+#: an accepted state's contacts: gap >= -GAP_TOL [m], force x gap <= COMPLEMENTARITY_TOL [N m]
+GAP_TOL, COMPLEMENTARITY_TOL = 1e-9, 1e-9
 #: entries of the load part of the parameter vector: force, point (3), direction (3), compression,
 #: its direction (3), contact stiffness
 LOAD_SIZE = 12
@@ -196,7 +199,8 @@ class CompliantKnee:
         jac = np.array(out["gap_jacobian"]).reshape(nc, 5) if nc else np.zeros((0, 5))
         mineig = _reduced_min_eigenvalue(np.array(out["hessian"]), jac, active)
         residual = float(np.max(np.abs(np.array(out["residual"]))))
-        converged = bool(stats["success"]) and residual < RESIDUAL_TOL
+        feasible = not (self.rigid and nc) or (np.min(gap) >= -GAP_TOL and np.max(lam * np.abs(gap)) <= COMPLEMENTARITY_TOL)
+        converged = bool(residual < RESIDUAL_TOL and feasible)  # by the equilibrium itself, not by IPOPT's status
         k = np.array([f.stiffness for f in self.fibres])
         return State(theta, q, np.array(out["R"]), converged, stats["return_status"], residual, mineig, mineig > 0.0,
                      law.force(eps, k), eps, forces, gap, np.array(out["load_point"]).ravel(),

@@ -66,6 +66,9 @@ class CompliantSimulation:
     rest_fibre_forces: np.ndarray  # (n, nf) [N]
     rest_q: np.ndarray  # (n, 5): the unloaded states' coordinates (beta, gamma, px, py, pz)
     q: np.ndarray  # (n, m, 5): the loaded states' coordinates (NaN where not ok)
+    fibre_strains: np.ndarray = None  # (n, m, nf)
+    slack_lengths: np.ndarray = None  # (nf,) [m]
+    theta_ref: float = 0.0  # the knee's reference flexion [rad] (R of a state from its coordinates)
 
 
 def _ligament_resultants(ck, state: State) -> dict:
@@ -110,7 +113,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     n, m, nf, nc = len(flexion), len(loads), len(ck.fibres), len(knee.contacts)
     ligs = tuple(dict.fromkeys(f.ligament for f in ck.fibres))
     arr = {k: np.full((n, m) + s, np.nan) for k, s in (("att", ()), ("rot", ()), ("fib", (nf,)), ("con", (nc,)),
-                                                          ("mz", ()), ("res", ()), ("eig", ()), ("q", (5,)))}
+                                                          ("mz", ()), ("res", ()), ("eig", ()), ("q", (5,)), ("eps", (nf,)))}
     ligf = {lig: np.full((n, m), np.nan) for lig in ligs}
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
     rest_off, rest_con, rest_fib, rest_q = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf)), np.zeros((n, 5))
@@ -134,6 +137,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
             arr["att"][i, j] = d @ (s1.load_point - s0.load_point)
             arr["rot"][i, j] = _wrap(s1.q[1] - s0.q[1])
             arr["fib"][i, j], arr["con"][i, j], arr["mz"][i, j], arr["q"][i, j] = s1.fibre_forces, s1.contact_forces, s1.mz, s1.q
+            arr["eps"][i, j] = s1.fibre_strains
             lift[i, j] = s1.gaps > LIFTOFF_GAP
             for lig, v in _ligament_resultants(ck, s1).items():
                 ligf[lig][i, j] = v
@@ -141,12 +145,33 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     return CompliantSimulation(knee.name, knee.mirrored, flexion, loads, point, comp, tuple(f.name for f in ck.fibres),
                                tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
-                               arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"])
+                               arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"], arr["eps"],
+                               np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion)
 
 
 def _nullable(a):
     a = np.asarray(a, dtype=float)
     return [None if not np.isfinite(v) else float(v) for v in a.ravel()] if a.ndim <= 1 else [_nullable(r) for r in a]
+
+
+def _poses(sim: CompliantSimulation, q, sign) -> list:
+    """Each state's pose (R, p_mm) in the knee file's frame, null where it failed."""
+    from .elements import rotation
+    from .backend import NUMPY
+
+    out = []
+    for theta, row in zip(sim.flexion, q):
+        cells = []
+        for x in np.atleast_2d(row):
+            if not np.all(np.isfinite(x)):
+                cells.append(None)
+                continue
+            r, p = rotation(NUMPY, theta, x[0], x[1], sim.theta_ref), x[2:5]
+            if sim.mirrored:
+                r, p = MIRROR @ r @ MIRROR, MIRROR @ p
+            cells.append({"R": np.round(r, 12).tolist(), "p_mm": np.round(p * 1e3, 9).tolist()})
+        out.append(cells)
+    return out
 
 
 def to_dict(sim: CompliantSimulation) -> dict:
@@ -164,10 +189,14 @@ def to_dict(sim: CompliantSimulation) -> dict:
         "fibre_forces_N": {name: _nullable(sim.fibre_forces[:, :, i]) for i, name in enumerate(sim.fibre_names)},
         "contact_forces_N": {name: _nullable(sim.contact_forces[:, :, i]) for i, name in enumerate(sim.contact_names)},
         "contact_liftoff": {name: sim.liftoff[:, :, i].tolist() for i, name in enumerate(sim.contact_names)},
+        "pose": _poses(sim, sim.q, sign), "fibre_lengths_mm": {
+            name: _nullable((1.0 + sim.fibre_strains[:, :, i]) * sim.slack_lengths[i] * 1e3) for i, name in enumerate(sim.fibre_names)},
+        "fibre_slack_lengths_mm": (sim.slack_lengths * 1e3).tolist(),
         "Mz_Nm": _nullable(sim.mz), "equilibrium_residual": _nullable(sim.residual),
         "min_stiffness_eigenvalue": _nullable(sim.min_eigenvalue),
         "rest": {"offset_from_passive_mm": (sim.rest_offset[:, 0] * 1e3).tolist(),
                  "offset_from_passive_deg": np.degrees(sim.rest_offset[:, 1]).tolist(),
                  "contact_forces_N": {n: sim.rest_contact_forces[:, i].tolist() for i, n in enumerate(sim.contact_names)},
-                 "fibre_forces_N": {n: sim.rest_fibre_forces[:, i].tolist() for i, n in enumerate(sim.fibre_names)}},
+                 "fibre_forces_N": {n: sim.rest_fibre_forces[:, i].tolist() for i, n in enumerate(sim.fibre_names)},
+                 "pose": [c[0] for c in _poses(sim, sim.rest_q[:, None, :], sign)]},
     }

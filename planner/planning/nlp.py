@@ -91,7 +91,10 @@ class PlanNLP:
         pret, fix, ys, lb, ub = _graft_variables(prob, decide)
         self.n_y, p = len(ys), ca.MX.sym("guess", 0)
         if self.compliant:
-            self.n_states = 13 + 14 * len(model.flexion)
+            from ..graft.compliant_functions import state_sizes
+
+            head, per = state_sizes(len(prob.knee.contacts))
+            self.n_states = head + per * len(model.flexion)
             p = ca.MX.sym("guess", self.n_states * k)
             guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
             force, att = model.compliant.expressions(t, f, pret, fix, guesses)

@@ -131,6 +131,8 @@ class Fibre:
     reference_strain: float
     slack_length: float  # L0 [m]
     source: str = ""
+    bundle: str = ""  # the bundle it belongs to (e.g. "ACLam"); "" -- the ligament's only bundle
+    wrap: str = ""  # the wrap object its path goes around (a name in KneeGeometry.wraps), "" -- straight
 
     kind = "fibre"
 
@@ -147,6 +149,25 @@ class Compliance:
     contact_stiffness: float = 0.0  # [N/m]; 0 = rigid unilateral contacts
     load_point_tibia: tuple = (0.0, 0.0, 0.0)  # default drawer load point [m]
     source: str = ""
+
+
+@dataclass(frozen=True)
+class Wrap:
+    """A wrap object of fibre paths (OpenSim's WrapEllipsoid / WrapCylinder), fixed in the femur or the tibia:
+    ``centre`` and ``axes`` (rows: the object's x, y, z in that bone's frame) [m]; an ellipsoid's semi-axes
+    along them, or a cylinder's radius and length (its axis along z)."""
+
+    name: str
+    kind: str  # "ellipsoid" | "cylinder"
+    side: str  # "femur" | "tibia"
+    centre: np.ndarray
+    axes: np.ndarray  # (3, 3), orthonormal rows
+    dimensions: tuple  # ellipsoid (a, b, c); cylinder (radius, length) [m]
+    source: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "centre", _frozen(self.centre))
+        object.__setattr__(self, "axes", _frozen(self.axes))
 
 
 Contact = Union[SphereOnPlane, SphereOnSphere]
@@ -174,6 +195,7 @@ class KneeGeometry:
     fibres: tuple = ()  # optional elastic fibres of the compliant knee (Fibre)
     compliance: Compliance = Compliance()
     scan: dict | None = None  # where the file frame sits in the scan it was built from (see anatomy.io._scan)
+    wraps: dict = field(default_factory=dict)  # name -> Wrap (the paths of wrapped fibres)
 
     def to_file_frame(self, x):
         """Points or directions (..., 3) from the computation frame to the data file's own frame."""
@@ -210,8 +232,8 @@ class KneeGeometry:
         names = self.element_names
         if element.name not in names:
             raise KeyError(element.name)
+        from dataclasses import replace
+
         ligs = tuple(element if e.name == element.name else e for e in self.ligaments)
         cons = tuple(element if e.name == element.name else e for e in self.contacts)
-        return KneeGeometry(self.name, self.side, self.reference_flexion, ligs, cons,
-                            self.source, self.mirrored, self.landmarks, self.footprints, self.fibres, self.compliance,
-                            self.scan)
+        return replace(self, ligaments=ligs, contacts=cons)

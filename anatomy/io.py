@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import AclplanError
 from .fields import Fields, read_toml
-from .geometry import Compliance, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere, mirror
+from .geometry import Compliance, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere, Wrap, mirror
 
 SCHEMA = "knee/1"
 LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -77,8 +77,10 @@ def load_knee(name_or_path: str | Path = "feikes2003") -> KneeGeometry:
 
 
 TOP_KEYS = {"schema", "name", "side", "length_unit", "reference_flexion_deg", "ligament",
-            "contact", "landmarks", "footprint", "source", "fibre", "compliance", "scan"}
-FIBRE_KEYS = {"name", "ligament", "femur", "tibia", "stiffness_N", "reference_strain", "slack_length", "source"}
+            "contact", "landmarks", "footprint", "source", "fibre", "compliance", "scan", "wrap"}
+FIBRE_KEYS = {"name", "ligament", "femur", "tibia", "stiffness_N", "reference_strain", "slack_length", "source", "bundle",
+              "wrap"}
+WRAP_KEYS = {"name", "kind", "side", "centre", "axes", "semi_axes", "radius", "length", "source"}
 FOOTPRINT_FRAMES = {"tibial": "tibia", "femoral": "femur"}
 
 
@@ -226,7 +228,35 @@ def _fibre(rd: _Reader, table, i) -> Fibre:
     lo, hi = LIGAMENT_LENGTH_RANGE
     if not lo <= dist <= hi:
         f.fail(f"length {dist * 1e3:.4g} mm is outside the plausible {lo * 1e3:g}-{hi * 1e3:g} mm (a wrong unit?)")
-    return Fibre(name, f.string("ligament", name), fem, tib, k, eps, slack, f.string("source", ""))
+    if "slack_length" in f and "reference_strain" not in f:
+        eps = dist / slack - 1.0
+    return Fibre(name, f.string("ligament", name), fem, tib, k, eps, slack, f.string("source", ""), f.string("bundle", ""),
+                 f.string("wrap", ""))
+
+
+def _wrap(rd: _Reader, table, i) -> Wrap:
+    """[[wrap]]: a wrap object of fibre paths, fixed in the femur or the tibia."""
+    name, f = rd.element_fields(table, "wrap", i, WRAP_KEYS)
+    kind = f.string("kind", required=True, choices=("ellipsoid", "cylinder"))
+    side = f.string("side", required=True, choices=("femur", "tibia"))
+    centre = rd.point(f, "centre")
+    axes = f.table.get("axes")
+    try:
+        axes = np.array(axes, dtype=float)
+    except (TypeError, ValueError):
+        axes = None
+    if axes is None or axes.shape != (3, 3) or not np.all(np.isfinite(axes)) or not np.allclose(axes @ axes.T, np.eye(3), atol=1e-6):
+        f.fail("field 'axes' must be three orthonormal rows (the object's x, y, z axes in its bone's frame)")
+    if rd.mirrored:
+        axes = axes * np.array([1.0, 1.0, -1.0])
+    if kind == "ellipsoid":
+        semi = f.numbers("semi_axes", required=True, min_length=3)
+        if len(semi) != 3 or np.any(semi <= 0):
+            f.fail("field 'semi_axes' must be three positive numbers")
+        dims = tuple(float(v) * rd.scale for v in semi)
+    else:
+        dims = (_length(f, rd, "radius", None), _length(f, rd, "length", None))
+    return Wrap(name, kind, side, centre, axes, dims, f.string("source", ""))
 
 
 def _compliance(rd: _Reader, top: Fields) -> Compliance:
@@ -277,5 +307,9 @@ def parse_knee(data: dict, where: str = "<knee>") -> KneeGeometry:
         top.fail(f"the knee mechanism needs exactly 5 constraints (ligaments + contacts), got {n_constraints}")
     source = top.string("source", "") if data.get("source", "") != "" else ""
     fibres = tuple(_fibre(rd, t, i) for i, t in enumerate(top.tables("fibre")))
+    wraps = {w.name: w for w in (_wrap(rd, t, i) for i, t in enumerate(top.tables("wrap")))}
+    for fb in fibres:
+        if fb.wrap and fb.wrap not in wraps:
+            raise KneeDataError(f"{where}: fibre '{fb.name}': field 'wrap' names '{fb.wrap}', which is no [[wrap]] of the file")
     return KneeGeometry(name, side, ref, ligaments, contacts, source, rd.mirrored, _landmarks(rd, top),
-                        _footprints(rd, top), fibres, _compliance(rd, top), _scan(top))
+                        _footprints(rd, top), fibres, _compliance(rd, top), _scan(top), wraps)

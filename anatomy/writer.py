@@ -39,9 +39,23 @@ def _extras(knee) -> list[str]:
     c = knee.compliance
     lines += ["[compliance]", f"joint_compression_N = {c.joint_compression:.9g}",
               f"contact_stiffness_N_per_mm = {c.contact_stiffness * 1e-3:.9g}", f"load_point_mm = {_v(knee, c.load_point_tibia)}", ""]
+    for w in knee.wraps.values():
+        axes = knee.to_file_frame(w.axes) if knee.mirrored else w.axes
+        dims = (f"semi_axes = [{', '.join(f'{d * 1e3:.12g}' for d in w.dimensions)}]" if w.kind == "ellipsoid" else
+                f"radius = {w.dimensions[0] * 1e3:.12g}\nlength = {w.dimensions[1] * 1e3:.12g}")
+        lines += ["[[wrap]]", f'name = "{w.name}"', f'kind = "{w.kind}"', f'side = "{w.side}"', f"centre = {_v(knee, w.centre)}",
+                  "axes = [" + ", ".join("[" + ", ".join(f"{v:.15g}" for v in row) + "]" for row in axes) + "]", dims]
+        if w.source:
+            lines.append(f"source = {w.source!r}".replace("'", '"'))
+        lines.append("")
     for f in knee.fibres:
         lines += ["[[fibre]]", f'name = "{f.name}"', f'ligament = "{f.ligament}"', f"femur = {_v(knee, f.femur)}",
-                  f"tibia = {_v(knee, f.tibia)}", f"stiffness_N = {f.stiffness:.9g}", f"reference_strain = {f.reference_strain:.9g}"]
+                  f"tibia = {_v(knee, f.tibia)}", f"stiffness_N = {f.stiffness:.9g}", f"reference_strain = {f.reference_strain:.12g}",
+                  f"slack_length = {f.slack_length * 1e3:.12g}"]
+        if f.bundle:
+            lines.append(f'bundle = "{f.bundle}"')
+        if f.wrap:
+            lines.append(f'wrap = "{f.wrap}"')
         if f.source:
             lines.append(f"source = {f.source!r}".replace("'", '"'))
         lines.append("")

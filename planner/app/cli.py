@@ -128,7 +128,8 @@ class Parser(argparse.ArgumentParser):
 
     #: a missing sub-command, in user words
     MISSING = {"COMMAND": "name a command: simulate, plan, calibrate or knee (aclplan --help lists them)",
-               "KNEE_COMMAND": "say what to do with knees: build (aclplan knee build MARKUPS --out KNEE.toml)"}
+               "KNEE_COMMAND": "say what to do with knees: build (aclplan knee build MARKUPS --out KNEE.toml) or import "
+                                   "(aclplan knee import MODEL.osim --contacts FILE --out KNEE.toml)"}
 
     def error(self, message):
         for metavar, words in self.MISSING.items():

@@ -98,10 +98,39 @@ def cmd_knee_build(args) -> int:
     return 0
 
 
+def cmd_knee_import(args) -> int:
+    """``aclplan knee import``: an OpenSim model's knee as a knee/1 file (see anatomy.osim, anatomy.knee_import)."""
+    from anatomy.fields import read_toml
+    from anatomy.knee_import import KneeImportError, comments, document
+    from anatomy.osim import read_osim
+
+    out = check_out_file(args.out)
+    imp = read_osim(args.model, args.joint, args.bundles, tuple(args.exclude or ()))
+    extra = read_toml(Path(args.contacts), "contacts file", KneeImportError)
+    name = args.name or Path(args.model).name.split(".")[0]
+    doc = document(imp, extra, name)
+    knee = parse_knee(doc, str(out))
+    text = knee_toml(knee, comments(imp, f"{Path(args.contacts).name}" + (f" ({extra['source']})" if "source" in extra else "")))
+    knee = parse_knee(tomllib.loads(text), str(out))  # the file as the loader will read it
+    lo, hi = check_assembly(knee)
+    write_file(out, text)
+    summary = {"knee": knee.name, "joint": imp.joint, "strands": len(imp.strands), "wraps": sorted(imp.wraps),
+               "left_out": [n for n, _ in imp.left_out], "reachable_deg": [math.degrees(lo), math.degrees(hi)],
+               "sha256": imp.source["sha256"], "written": str(out)}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"knee '{knee.name}' from {Path(args.model).name} (joint {imp.joint}): {len(imp.strands)} strands, wraps "
+              f"{', '.join(sorted(imp.wraps)) or 'none'}; rigid five-link version reachable "
+              f"{math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg; left out: {', '.join(summary['left_out']) or 'none'}\n"
+              f"wrote {out}")
+    return 0
+
+
 def add_parser(sub) -> None:
     knee = sub.add_parser("knee", help="patient-specific knees")
     ksub = knee.add_subparsers(dest="knee_command", required=True, metavar="KNEE_COMMAND",
-                               help="build: a knee/1 file from scan landmarks")
+                               help="build: a knee/1 file from scan landmarks; import: from an OpenSim model")
     b = ksub.add_parser("build", help="a knee/1 file from 3D Slicer landmarks (.mrk.json) or a label,x,y,z CSV")
     b.add_argument("markups", help="Slicer markups file (.mrk.json) or CSV (label,x,y,z)")
     b.add_argument("--out", required=True, help="the knee/1 file to write")
@@ -114,3 +143,15 @@ def add_parser(sub) -> None:
     b.add_argument("--csv-units", choices=["mm", "um"], default="mm", help="CSV units (default mm)")
     b.add_argument("--json", action="store_true", help="print one JSON document instead of the summary")
     b.set_defaults(func=cmd_knee_build)
+    m = ksub.add_parser("import", help="a knee/1 file from an OpenSim model (.osim): its knee joint's ligament strands and wraps")
+    m.add_argument("model", help="OpenSim model file (.osim, XML)")
+    m.add_argument("--contacts", required=True, help="TOML with the two [[contact]] tables (knee/1 fields, mm), optional "
+                                                     "[landmarks], [compliance], [footprint.*]")
+    m.add_argument("--out", required=True, help="the knee/1 file to write")
+    m.add_argument("--joint", default=None, help="the knee's CustomJoint (default: the one the cruciates span)")
+    m.add_argument("--bundles", default=None, help="regular expression with groups 'bundle' (and 'ligament') naming each "
+                                                   "strand's bundle (default: the name without its trailing digits)")
+    m.add_argument("--exclude", action="append", metavar="NAME", help="leave this ligament out (repeatable)")
+    m.add_argument("--name", default=None, help="the knee's name (default: the model file's)")
+    m.add_argument("--json", action="store_true", help="print one JSON document instead of the summary")
+    m.set_defaults(func=cmd_knee_import)

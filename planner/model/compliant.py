@@ -175,6 +175,11 @@ class CompliantKnee:
             if name not in groups:
                 raise CompliantError(f"--remove {name}: knee '{knee.name}' has no ligament or fibre of that name "
                                      f"(it has {', '.join(sorted({f.ligament for f in knee.fibres}))})")
+        wrapped = [f.name for f in knee.fibres if f.wrap]
+        if wrapped:
+            raise CompliantError(f"knee '{knee.name}': fibre '{wrapped[0]}' wraps over '{next(f.wrap for f in knee.fibres if f.wrap)}' "
+                                 f"({len(wrapped)} wrapped fibres): wrapped paths are not modelled yet, and treating them "
+                                 "as straight lines would misstate their forces")
         self.knee = knee
         self.fibres = tuple(f for f in knee.fibres if f.ligament not in remove and f.name not in remove)
         self.removed = tuple(remove)

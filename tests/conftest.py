@@ -73,3 +73,24 @@ def knee_toml(knee, side="right", reference_flexion_deg=None, scale=1e3):
             lines += [f"tibial_centre_tibia = {_fmt(m(c.tibial_centre_tibia) * scale)}",
                       f"tibial_radius = {c.tibial_radius * scale!r}"]
     return "\n".join(lines) + "\n"
+
+
+#: trial contacts for the imported Lenhart knee until the bundled knee carries its own fits (mm, frames F and T)
+LENHART_TRIAL_CONTACTS = {"contact": [
+    {"name": "medial", "kind": "sphere_on_sphere", "sphere_centre_femur": [5.86, 4.33, -22.41], "radius": 27.26,
+     "tibial_centre_tibia": [-4.8, 28.5, -31.5], "tibial_radius": 54.1},
+    {"name": "lateral", "kind": "sphere_on_plane", "sphere_centre_femur": [5.14, 4.77, 24.35], "radius": 27.02,
+     "plane_point_tibia": [0.6, -20.52, 20.08], "plane_normal_tibia": [-0.0650, 0.9700, 0.2350]}]}
+
+
+@pytest.fixture(scope="session")
+def lenhart_imported():
+    """The knee of the vendored lenhart2015.osim as the importer makes it (55 strands, 3 wrap objects)."""
+    from anatomy.io import parse_knee
+    from anatomy.knee_import import document
+    from anatomy.osim import read_osim
+
+    imp = read_osim(Path(__file__).parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim", exclude=("ITB1",))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return parse_knee(document(imp, LENHART_TRIAL_CONTACTS, "lenhart2015"), "lenhart2015 (imported)")

@@ -221,5 +221,6 @@ def test_knee_files_carry_wraps_bundles_and_slack_lengths():
         parse_knee(_knee_doc(axes=[[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), "k")
     with pytest.raises(KneeDataError, match="'kind'"):
         parse_knee(_knee_doc(kind="torus"), "k")
-    with pytest.raises(CompliantError, match="fibre 'pCAP1' wraps over 'cap'"):
-        CompliantKnee(knee)
+    assert CompliantKnee(knee).elements[-1].kind == "cylinder_femur"
+    with pytest.raises(CompliantError, match="fibre 'pCAP1' wraps over a cylinder fixed in the tibia \\('cap'\\): only"):
+        CompliantKnee(parse_knee(_knee_doc(side="tibia"), "k"))

@@ -42,7 +42,12 @@ def _parameters(ca, template, ck, point, comp, kc, t, f, stiff):
     nf = len(ck.fibres)
     base = parameters(template, ck.fibres, 0.0, force=0.0, point=point, compression=comp, contact_stiffness=kc)
     ng = len(base) - 1 - 2 * nf - LOAD_SIZE
-    g0 = 7 * (nf - 1)  # the graft is the last fibre: (tibia, femur, length) in the geometry
+    from ..model import elements as el
+    from ..model.compliant import topology
+
+    kinds = topology(template, ck.fibres).fibre_kinds
+    assert kinds[-1] == "ligament"  # the graft is the last fibre, straight: (tibia, femur, length) in the geometry
+    g0 = el.geometry_size(kinds[:-1])
 
     def p_of(theta, force, d, c, l0):
         geom = ca.vertcat(base[1:1 + g0], t, f, 0.0, base[1 + g0 + 7:1 + ng])

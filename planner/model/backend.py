@@ -18,6 +18,16 @@ class NumpyOps:
     sin = staticmethod(math.sin)
     cos = staticmethod(math.cos)
     sqrt = staticmethod(np.sqrt)
+    # elementwise, for stacks of rows (the wrapped fibres' paths)
+    atan2 = staticmethod(np.arctan2)
+    acos = staticmethod(np.arccos)
+    fabs = staticmethod(np.abs)
+    fmax = staticmethod(np.maximum)
+    fmin = staticmethod(np.minimum)
+
+    @staticmethod
+    def if_else(cond, a, b):
+        return np.where(cond, a, b)
 
     @staticmethod
     def matrix(rows):
@@ -55,6 +65,11 @@ class NumpyOps:
         return np.concatenate(parts, axis=-1)
 
     @staticmethod
+    def columns(parts):
+        """Rows from per-row scalars: k values each -> (k, len(parts))."""
+        return np.stack(parts, axis=-1)
+
+    @staticmethod
     def gather(values, indices, n):
         """Concatenate per-group values and put them back in element order."""
         out = np.empty(n)
@@ -76,6 +91,10 @@ class CasadiOps:
     def __init__(self, ca):
         self.ca = ca
         self.sin, self.cos, self.sqrt = ca.sin, ca.cos, ca.sqrt
+        self.atan2, self.acos, self.fabs, self.fmax, self.fmin = ca.atan2, ca.acos, ca.fabs, ca.fmax, ca.fmin
+
+    def if_else(self, cond, a, b):
+        return self.ca.if_else(cond, a, b)
 
     def matrix(self, rows):
         return self.ca.vertcat(*[self.ca.horzcat(*r) for r in rows])
@@ -101,6 +120,9 @@ class CasadiOps:
         return self.ca.repmat(s, 1, a.shape[1]) * a
 
     def hstack(self, parts):
+        return self.ca.horzcat(*parts)
+
+    def columns(self, parts):
         return self.ca.horzcat(*parts)
 
     def _order(self, indices):

@@ -48,21 +48,48 @@ class CompliantError(AclplanError):
     """A compliant-model request that cannot be met (no fibres, unknown ligament to remove...)."""
 
 
-def fibre_elements(fibres):
-    """The fibres as length-measuring link elements of the element model (length 0: h = |f - t|)."""
-    return tuple(Ligament(f.name, f.femur, f.tibia, 0.0) for f in fibres)
+#: wrap objects whose fibres the model still treats as straight lines (the ellipsoids: their shortest
+#: path is not written yet); the error this makes is measured against OpenSim and printed, not assumed
+STRAIGHT_WRAPS = ("ellipsoid",)
+
+
+def fibre_elements(fibres, wraps=None):
+    """The fibres as length-measuring elements of the element model (length 0: h is the fibre's length):
+    straight links, or paths over a cylinder fixed in the femur (``cylinder_femur``)."""
+    out = []
+    for f in fibres:
+        w = (wraps or {}).get(f.wrap) if f.wrap else None
+        if f.wrap and w is None:
+            raise CompliantError(f"fibre '{f.name}' wraps over '{f.wrap}', which is not among the knee's wrap objects")
+        if w is None or w.kind in STRAIGHT_WRAPS:
+            out.append(Ligament(f.name, f.femur, f.tibia, 0.0))
+        elif w.kind == "cylinder" and w.side == "femur":
+            out.append(el.WrappedLink(f.name, f.femur, f.tibia, 0.0, w.centre, *w.axes, w.dimensions[0]))
+        else:
+            raise CompliantError(f"fibre '{f.name}' wraps over a {w.kind} fixed in the {w.side} ('{w.name}'): only "
+                                 "cylinders fixed in the femur are modelled (and ellipsoids as straight lines)")
+    return tuple(out)
+
+
+def straightened(knee, fibres) -> tuple:
+    """Names of the fibres with a wrap object that the model treats as straight lines."""
+    return tuple(f.name for f in fibres if f.wrap and knee.wraps[f.wrap].kind in STRAIGHT_WRAPS)
 
 
 @dataclass(frozen=True)
 class Topology:
-    n_fibres: int
+    fibre_kinds: tuple[str, ...]
     contact_kinds: tuple[str, ...]
+
+    @property
+    def n_fibres(self) -> int:
+        return len(self.fibre_kinds)
 
 
 def _potential(ca, topo: Topology):
     """Symbolic potential, gaps and helpers: x = q (5), p = parameters (see :func:`parameters`)."""
     ops = casadi_ops()
-    kinds = ("ligament",) * topo.n_fibres + topo.contact_kinds
+    kinds = topo.fibre_kinds + topo.contact_kinds
     n_geom = el.geometry_size(kinds) + 1
     nf, nc = topo.n_fibres, len(topo.contact_kinds)
     q, theta = ca.SX.sym("q", 5), ca.SX.sym("flexion")
@@ -112,7 +139,7 @@ def functions(topo: Topology, rigid: bool):
 def parameters(knee: KneeGeometry, fibres, theta, force=0.0, point=(0.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0),
                compression=0.0, comp_direction=(0.0, 1.0, 0.0), contact_stiffness=0.0) -> np.ndarray:
     """The parameter vector p of the Functions (SI; directions in the femur frame)."""
-    geom = el.geometry_vector(knee, fibre_elements(fibres) + tuple(knee.contacts))
+    geom = el.geometry_vector(knee, fibre_elements(fibres, knee.wraps) + tuple(knee.contacts))
     l0 = np.array([f.slack_length for f in fibres])
     k = np.array([f.stiffness for f in fibres])
     load = np.concatenate([[force], point, direction, [compression], comp_direction, [contact_stiffness]])
@@ -120,7 +147,7 @@ def parameters(knee: KneeGeometry, fibres, theta, force=0.0, point=(0.0, 0.0, 0.
 
 
 def topology(knee: KneeGeometry, fibres) -> Topology:
-    return Topology(len(fibres), tuple(c.kind for c in knee.contacts))
+    return Topology(tuple(e.kind for e in fibre_elements(fibres, knee.wraps)), tuple(c.kind for c in knee.contacts))
 
 
 @dataclass(frozen=True)
@@ -175,14 +202,11 @@ class CompliantKnee:
             if name not in groups:
                 raise CompliantError(f"--remove {name}: knee '{knee.name}' has no ligament or fibre of that name "
                                      f"(it has {', '.join(sorted({f.ligament for f in knee.fibres}))})")
-        wrapped = [f.name for f in knee.fibres if f.wrap]
-        if wrapped:
-            raise CompliantError(f"knee '{knee.name}': fibre '{wrapped[0]}' wraps over '{next(f.wrap for f in knee.fibres if f.wrap)}' "
-                                 f"({len(wrapped)} wrapped fibres): wrapped paths are not modelled yet, and treating them "
-                                 "as straight lines would misstate their forces")
         self.knee = knee
         self.fibres = tuple(f for f in knee.fibres if f.ligament not in remove and f.name not in remove)
         self.removed = tuple(remove)
+        self.straightened = straightened(knee, self.fibres)
+        self.elements = fibre_elements(self.fibres, knee.wraps)
         self.rigid = knee.compliance.contact_stiffness == 0.0
         self.solver, self.evaluate = functions(topology(knee, self.fibres), self.rigid)
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import fibres as law
+from .wrap_terms import Wrapped, angle_block as _angle_block, wrapped_terms as _wrapped_terms
 
 
 def _rx_ry(beta, gamma) -> np.ndarray:
@@ -74,15 +75,6 @@ class Rotations:
         return [out[:, k] for k in range(6)]
 
 
-def _angle_block(hess, w, rv):
-    """Add the second derivatives of w . x (w (M, 3)) to the (beta, gamma) block of hess."""
-    hess[:, 0, 0] += np.einsum("mi,mi->m", w, rv[3])
-    hess[:, 1, 1] += np.einsum("mi,mi->m", w, rv[5])
-    cross = np.einsum("mi,mi->m", w, rv[4])
-    hess[:, 0, 1] += cross
-    hess[:, 1, 0] += cross
-
-
 def plane_gap(rot: Rotations, p, centre, point, normal, radius):
     """(gap, grad, hess) of a femoral sphere on a tibial plane: gap = (R n) . (c - p) - n . point - r."""
     rn = rot.apply(normal)
@@ -99,23 +91,39 @@ def plane_gap(rot: Rotations, p, centre, point, normal, radius):
 
 @dataclass(frozen=True)
 class Fixed:
-    """The parts of the knee that every state shares: fibres (nf), contacts, load point, compression."""
+    """The parts of the knee that every state shares: fibres (nf), contacts, load point, compression.
+    The straight fibres are stacked in ``femur`` ... ``k``; those over a femoral cylinder in ``wrapped``;
+    ``order`` puts (straight, wrapped) back in the knee's fibre order."""
 
-    femur: np.ndarray  # (nf, 3)
-    tibia: np.ndarray  # (nf, 3)
-    slack: np.ndarray  # (nf,)
-    k: np.ndarray  # (nf,) [N per unit strain]
+    femur: np.ndarray  # (ns, 3)
+    tibia: np.ndarray  # (ns, 3)
+    slack: np.ndarray  # (ns,)
+    k: np.ndarray  # (ns,) [N per unit strain]
     contacts: tuple  # the knee's contact elements (sphere_on_plane / sphere_on_sphere)
     load_point: np.ndarray  # tibia frame
     compression: float
     theta_ref: float
+    wrapped: Wrapped | None = None
+    order: np.ndarray | None = None  # (nf,): fibre i of the knee is column order[i] of (straight, wrapped)
 
     @classmethod
     def of(cls, knee, fibres):
-        return cls(np.array([f.femur for f in fibres]).reshape(-1, 3), np.array([f.tibia for f in fibres]).reshape(-1, 3),
-                   np.array([f.slack_length for f in fibres]), np.array([f.stiffness for f in fibres]), tuple(knee.contacts),
+        from .compliant import fibre_elements
+
+        kinds = [e.kind for e in fibre_elements(fibres, knee.wraps)]
+        straight = [f for f, kd in zip(fibres, kinds) if kd == "ligament"]
+        over = [(f, knee.wraps[f.wrap]) for f, kd in zip(fibres, kinds) if kd == "cylinder_femur"]
+        wrapped = None
+        if over:
+            wrapped = Wrapped(np.array([f.femur for f, _ in over]), np.array([f.tibia for f, _ in over]),
+                              np.array([f.slack_length for f, _ in over]), np.array([f.stiffness for f, _ in over]),
+                              np.array([w.centre for _, w in over]), np.array([w.axes for _, w in over]),
+                              np.array([w.dimensions[0] for _, w in over]))
+        cols = {id(f): i for i, f in enumerate(straight + [f for f, _ in over])}
+        return cls(np.array([f.femur for f in straight]).reshape(-1, 3), np.array([f.tibia for f in straight]).reshape(-1, 3),
+                   np.array([f.slack_length for f in straight]), np.array([f.stiffness for f in straight]), tuple(knee.contacts),
                    np.asarray(knee.compliance.load_point_tibia, float), knee.compliance.joint_compression,
-                   knee.reference_flexion)
+                   knee.reference_flexion, wrapped, np.array([cols[id(f)] for f in fibres], dtype=int))
 
 
 @dataclass
@@ -221,6 +229,7 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
         fem = np.concatenate([extra.femur[:, :, None], fem], axis=2)
     force, stiff, slack = _laws(fixed, extra, lam, m)
     grad, hess, length, g = _distance_terms(rv, p, fem, force, stiff)
+    wl = _wrapped_terms(fixed.wrapped, rot, p, grad, hess) if fixed.wrapped is not None else np.zeros((m, 0))
     planes = _plane_contacts(fixed, rot, p, lam, grad, hess)
     rp = rot.apply(fixed.load_point)
     fd = np.asarray(load, float).reshape(-1, 1) * direction
@@ -241,11 +250,23 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
     big[:, 5:, :5] = jac_g
     out = dict(r=np.concatenate([grad, gap], axis=1), J=big, hessian=hess, gap=gap, gap_jacobian=jac_g,
-               load_point=p + rp[0], R=rot.r, strain=length[:, :nfib] / slack - 1.0,
-               fibre_forces=force(length)[:, :nfib])
+               load_point=p + rp[0], R=rot.r, **_fibre_outputs(fixed, extra, length[:, :nfib] / slack - 1.0, wl))
     if extra is not None:
         out["extra_length"], out["extra_grad"] = length[:, 0], g[:, :, 0]
     return out
+
+
+def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
+    """Strains and forces of the fibres in the knee's order (the extra fibre first)."""
+    forces = law.force(strain, np.concatenate([extra.k[:, None], np.broadcast_to(fixed.k, (len(strain), len(fixed.k)))],
+                                              axis=1) if extra is not None else fixed.k[None, :])
+    if fixed.wrapped is not None:
+        we = wrapped_lengths / fixed.wrapped.slack - 1.0
+        strain, forces = np.hstack([strain, we]), np.hstack([forces, law.force(we, fixed.wrapped.k)])
+    if fixed.order is not None:
+        cols = np.concatenate([[0], 1 + fixed.order]) if extra is not None else fixed.order
+        strain, forces = strain[:, cols], forces[:, cols]
+    return {"strain": strain, "fibre_forces": forces}
 
 
 #: residual scales: moments [N m] over LENGTH (the compliant model's 50 mm) weigh like forces [N];

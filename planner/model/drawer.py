@@ -69,16 +69,22 @@ class CompliantSimulation:
     fibre_strains: np.ndarray = None  # (n, m, nf)
     slack_lengths: np.ndarray = None  # (nf,) [m]
     theta_ref: float = 0.0  # the knee's reference flexion [rad] (R of a state from its coordinates)
+    straightened: tuple = ()  # fibres with a wrap object the model treats as straight lines
 
 
 def _ligament_resultants(ck, state: State) -> dict:
+    """Each ligament's resultant: the norm of the vector sum of its fibres' forces on the tibia (a wrapped
+    fibre pulls along its tibial free segment)."""
+    from . import elements as el
+
+    elements = ck.elements
+    _, dirs, _ = el.evaluate(el.groups_numpy(elements), state.R, state.q[2:5], len(elements))
     out = {}
     for lig in dict.fromkeys(f.ligament for f in ck.fibres):
         total = np.zeros(3)
-        for f, force in zip(ck.fibres, state.fibre_forces):
+        for f, force, u in zip(ck.fibres, state.fibre_forces, dirs):
             if f.ligament == lig:
-                t = state.q[2:5] + state.R @ f.tibia
-                total += force * (f.femur - t) / np.linalg.norm(f.femur - t)
+                total += force * u
         out[lig] = float(np.linalg.norm(total))
     return out
 
@@ -146,7 +152,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
                                tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
                                arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"], arr["eps"],
-                               np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion)
+                               np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion, ck.straightened)
 
 
 def _nullable(a):
@@ -179,6 +185,7 @@ def to_dict(sim: CompliantSimulation) -> dict:
     sign = -1.0 if sim.mirrored else 1.0  # mirroring in Z reverses the rotation gamma
     return {
         "model": "compliant", "knee": sim.knee, "removed": list(sim.removed),
+        "fibres_treated_as_straight": list(sim.straightened),
         "flexion_deg": np.round(np.degrees(sim.flexion), 9).tolist(), "load_N": sim.loads.tolist(),
         "load_point_tibia_mm": ((MIRROR @ sim.load_point if sim.mirrored else sim.load_point) * 1e3).tolist(),
         "joint_compression_N": sim.compression,

@@ -54,6 +54,57 @@ def _plane(ops, r, p, q):
     return gap, -n_f, q["centre"] - ops.scale_rows(q["radius"], n_f)
 
 
+def cylinder_path(ops, y, z, radius):
+    """The shortest path from y to z (rows, in a cylinder's frame: axis along z) that does not enter the
+    cylinder of the given radius, and its gradient in y (rows).
+
+    Where the straight segment passes through the cylinder the path is tangent segment, helix, tangent
+    segment; unrolled onto the tangent plane it is a straight line, so its length is
+    L = sqrt((a_y + R phi + a_z)^2 + dz^2), a = sqrt(rho^2 - R^2) the tangent lengths of the projections,
+    phi = |psi_y - psi_z| - acos(R / rho_y) - acos(R / rho_z) the arc on the circle, dz the axial offset.
+    phi > 0 is exactly the straight segment entering the cylinder; at phi = 0 both forms agree with their
+    first derivatives.  An end inside the cylinder gives the straight line (as OpenSim does).
+    The gradient: the unit tangent of the unrolled line, (s t, dz) / L with t = (a / rho) e_rho +
+    sign(dpsi) (R / rho) e_psi on the projection."""
+    y0, y1, y2, z0, z1, z2 = y[:, 0], y[:, 1], y[:, 2], z[:, 0], z[:, 1], z[:, 2]
+    d0, d1, d2 = y0 - z0, y1 - z1, y2 - z2
+    straight = ops.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    ry, rz = ops.sqrt(y0 * y0 + y1 * y1), ops.sqrt(z0 * z0 + z1 * z1)
+    ay, az = ops.sqrt(ops.fmax(ry * ry - radius * radius, 0.0)), ops.sqrt(ops.fmax(rz * rz - radius * radius, 0.0))
+    dpsi = ops.atan2(z0 * y1 - z1 * y0, z0 * y0 + z1 * y1)  # psi_y - psi_z in (-pi, pi]
+    phi = ops.fabs(dpsi) - ops.acos(ops.fmin(radius / ry, 1.0)) - ops.acos(ops.fmin(radius / rz, 1.0))
+    wrapped = (phi > 0.0) * (ry > radius) * (rz > radius)
+    s = ay + az + radius * phi
+    lw = ops.sqrt(s * s + d2 * d2)
+    sigma = ops.if_else(dpsi >= 0.0, 1.0, -1.0)
+    tx = (ay * y0 - sigma * radius * y1) / (ry * ry)
+    ty = (ay * y1 + sigma * radius * y0) / (ry * ry)
+    length = ops.if_else(wrapped, lw, straight)
+    grad = ops.columns([ops.if_else(wrapped, s * tx / lw, d0 / straight), ops.if_else(wrapped, s * ty / lw, d1 / straight),
+                        ops.if_else(wrapped, d2 / lw, d2 / straight)])
+    return length, grad
+
+
+def _to_object(ops, q, v):
+    """Rows v (femur frame) in the wrap object's frame (its centre and axis rows in the same frame)."""
+    w = v - q["centre"]
+    return ops.columns([ops.dot(q["axis_x"], w), ops.dot(q["axis_y"], w), ops.dot(q["axis_z"], w)])
+
+
+def _from_object(ops, q, g):
+    """Directions g (rows, the object's frame) back in the frame of its axes."""
+    return (ops.scale_rows(g[:, 0], q["axis_x"]) + ops.scale_rows(g[:, 1], q["axis_y"]) +
+            ops.scale_rows(g[:, 2], q["axis_z"]))
+
+
+def _cylinder_femur(ops, r, p, q):
+    """A fibre wrapping over a cylinder fixed in the femur: h = path length - L; the tibia feels the
+    tension along its own free segment, at its insertion (the unit force is -dL/dx)."""
+    x = ops.transform(r, p, q["tibial"])
+    length, g = cylinder_path(ops, _to_object(ops, q, x), _to_object(ops, q, q["femoral"]), q["radius"])
+    return length - q["length"], -_from_object(ops, q, g), x
+
+
 @dataclass(frozen=True)
 class Kind:
     """One element kind: (role, attribute of the anatomy type, size) per parameter, and the model."""
@@ -79,7 +130,28 @@ KINDS = {
     "sphere_on_plane": Kind("sphere_on_plane", (("centre", "sphere_centre_femur", 3), ("point", "plane_point_tibia", 3),
                                                 ("normal", "plane_normal_tibia", 3), ("radius", "radius", 1)),
                             _plane, -1.0, False),
+    # an elastic fibre's path over a wrap object (the compliant knee's fibres only; not a Davies link)
+    "cylinder_femur": Kind("cylinder_femur", LINK + (("centre", "wrap_centre", 3), ("axis_x", "wrap_x", 3),
+                                                     ("axis_y", "wrap_y", 3), ("axis_z", "wrap_z", 3),
+                                                     ("radius", "wrap_radius", 1)), _cylinder_femur, +1.0, False),
 }
+
+
+@dataclass(frozen=True)
+class WrappedLink:
+    """A fibre whose path goes around a wrap object (an element of kind ``cylinder_femur``): its insertions,
+    ``length`` (0: h is the path length), and the object in the femur frame (centre, axis rows, radius)."""
+
+    name: str
+    femur: np.ndarray
+    tibia: np.ndarray
+    length: float
+    wrap_centre: np.ndarray
+    wrap_x: np.ndarray
+    wrap_y: np.ndarray
+    wrap_z: np.ndarray
+    wrap_radius: float
+    kind: str = "cylinder_femur"
 
 
 def kind_of(element) -> Kind:

@@ -3,14 +3,13 @@
 * fibres: every strand as a ``[[fibre]]`` (name, bundle, ligament, insertions, ``stiffness_N`` = the
   model's linear_stiffness, ``slack_length`` as published -- never retuned), with its wrap object;
 * wrap objects as ``[[wrap]]`` tables (centre, axes, semi-axes or radius and length);
-* the five-link rigid version (the seed method): one isometric fibre per ligament, the line between the
-  centroids of its strands' femoral and tibial insertions (ACL: both bundles; PCL: both; MCL: the
-  superficial bundle ``MCLs`` when there is one, since the classical mechanism's MCL is the superficial
-  one), its length the distance at the model's default pose (all coordinates zero: the reference pose);
-  and the two condyle contacts from the contacts file;
+* the five-link rigid version (the seed method): given, or provisional -- per ligament the line between the
+  centroids of its strands' insertions (the importer then replaces it by the isometric fibres of
+  :mod:`planner.model.isometric`) -- and the two condyle contacts from the contacts file;
 * the native ACL footprints: the ellipses of the ACL strands' insertions on each bone (centroid, the
   plane and principal axes of the points, semi-axes two standard deviations -- those of an evenly filled
-  ellipse);
+  ellipse): the spread of a dozen strand ends, not a traced footprint outline (on lenhart2015 the tibial one
+  comes out long medio-laterally);
 * provenance in the file's comments: the model file and its SHA-256, the joint, the strands left out.
 """
 
@@ -49,19 +48,22 @@ def rigid_links(imp: Imported) -> list[dict]:
 def footprints(imp: Imported) -> dict:
     acl = [s for s in imp.strands if s.ligament == "ACL"]
     out = {}
-    for key, pts in (("tibial", [s.tibia for s in acl]), ("femoral", [s.femur for s in acl])):
+    for key, pts, up in (("tibial", [s.tibia for s in acl], 1), ("femoral", [s.femur for s in acl], 2)):
         p = np.array(pts)
         c = p.mean(axis=0)
         w, v = np.linalg.eigh(np.cov((p - c).T, bias=True))
+        v[:, 0] *= np.sign(v[up, 0]) or 1.0  # normals as the bundled knees have them: tibial proximal, femoral lateral
         out[key] = {"centre": _mm(c), "axis_long": [round(float(x), 12) for x in v[:, 2]],
                     "normal": [round(float(x), 12) for x in v[:, 0]],
                     "semi_axes": [round(2e3 * float(np.sqrt(max(w[2], 0.0))), 9), round(2e3 * float(np.sqrt(max(w[1], 0.0))), 9)]}
     return out
 
 
-def document(imp: Imported, extra: dict, name: str) -> dict:
-    """The knee/1 document (mm): the imported strands and wraps, the rigid links, and what ``extra`` (the
-    contacts file: ``[[contact]]``, optional ``[landmarks]``, ``[compliance]``, ``[footprint.*]``) adds."""
+def document(imp: Imported, extra: dict, name: str, links=None) -> dict:
+    """The knee/1 document (mm): the imported strands and wraps, the rigid links (``links``: knee/1 [[ligament]]
+    tables in mm; default the strand-centroid lines, a provisional version to compute the isometric one from),
+    and what ``extra`` (the contacts file: ``[[contact]]``, optional ``[landmarks]``, ``[compliance]``,
+    ``[footprint.*]``) adds."""
     if len(extra.get("contact", [])) != 2:
         raise KneeImportError("the contacts file must give the two condyle contacts ([[contact]] tables, knee/1 fields, mm)")
     fibres = []
@@ -85,26 +87,30 @@ def document(imp: Imported, extra: dict, name: str) -> dict:
         wraps.append(d)
     doc = {"schema": "knee/1", "name": name, "side": "right", "length_unit": "mm", "reference_flexion_deg": 0.0,
            "source": f"{imp.source['file']} (SHA-256 {imp.source['sha256']}), joint {imp.joint}",
-           "ligament": rigid_links(imp), "contact": extra["contact"], "fibre": fibres, "wrap": wraps,
+           "ligament": links if links is not None else rigid_links(imp), "contact": extra["contact"], "fibre": fibres, "wrap": wraps,
            "footprint": extra.get("footprint") or footprints(imp)}
     for key in ("landmarks", "compliance"):
         if key in extra:
             doc[key] = extra[key]
-    unknown = sorted(set(extra) - {"contact", "landmarks", "compliance", "footprint", "source"})
+    unknown = sorted(set(extra) - {"contact", "landmarks", "compliance", "footprint", "source", "comments"})
     if unknown:
         raise KneeImportError(f"the contacts file has a field the importer does not take: '{unknown[0]}' (allowed: contact, "
                            "landmarks, compliance, footprint, source)")
     return doc
 
 
-def comments(imp: Imported, extra_source: str = "") -> list[str]:
+def comments(imp: Imported, extra_source: str = "", rigid: str = "") -> list[str]:
     lines = [f"Imported by aclplan knee import from {imp.source['file']} (SHA-256 {imp.source['sha256']}), joint "
              f"'{imp.joint}' ({imp.femur_body} -> {imp.tibia_body}, coordinates {', '.join(imp.coordinates)}).",
              f"{len(imp.strands)} Blankevoort1991Ligament strands spanning the joint, as published (stiffness, slack "
              "length); units converted from the model's metres to mm.",
-             "Rigid five-link version: per ligament the line between its strands' insertion centroids (ACL, PCL; the "
-             "superficial MCL), length at the default pose; contacts from the contacts file.",
+             "Rigid five-link version (planner.model.isometric): per ligament (ACL, PCL, MCL) the 5 most nearly isometric "
+             "fibres between its strands' insertion points and bundle centroids along the compliant knee's passive "
+             "motion 0-90 deg, lengths at its 0 deg rest; of their combinations the one whose mechanism moves over "
+             "0-90 deg closest to that motion.",
              "Left out (not spanning the joint, or excluded): " + (", ".join(f"{n} ({why})" for n, why in imp.left_out) or "none")]
+    if rigid:
+        lines.append(rigid)
     if extra_source:
         lines.append(f"Contacts and landmarks: {extra_source}")
     return lines

@@ -224,3 +224,34 @@ def test_knee_files_carry_wraps_bundles_and_slack_lengths():
     assert CompliantKnee(knee).elements[-1].kind == "cylinder_femur"
     with pytest.raises(CompliantError, match="fibre 'pCAP1' wraps over a cylinder fixed in the tibia \\('cap'\\): only"):
         CompliantKnee(parse_knee(_knee_doc(side="tibia"), "k"))
+
+
+@pytest.mark.slow
+def test_knee_import_writes_the_measured_knee(tmp_path):
+    """The CLI on lenhart2015.osim with the mesh fits as its contacts file: the knee/1 file loads, keeps the 55
+    strands and wraps, and its rigid version (derived by the isometric rule) is the bundled knee's."""
+    import json
+
+    from conftest import load_quiet, run_cli
+    from anatomy import load_knee
+    from studies.lenhart2015.make_knee import fits
+
+    extra, _ = fits()
+    lines = []
+    for c in extra["contact"]:
+        lines.append("[[contact]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in c.items()]
+    lines.append("[landmarks]")
+    lines += [f"{k} = {json.dumps(v)}" for k, v in extra["landmarks"].items()]
+    contacts = tmp_path / "contacts.toml"
+    contacts.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "lenhart.toml"
+    r = run_cli("knee", "import", str(LENHART), "--exclude", "ITB1", "--contacts", str(contacts), "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["strands"] == 55 and summary["wraps"] == ["Capsule_r", "Med_LigP_r", "Med_Lig_r"]
+    assert summary["reachable_deg"][0] <= 0 and summary["reachable_deg"][1] >= 90
+    mine, bundled = load_knee(str(out)), load_quiet("lenhart2015")
+    assert len(mine.fibres) == 55 and set(mine.wraps) == set(bundled.wraps)
+    for a, b in zip(mine.ligaments, bundled.ligaments):
+        assert a.name == b.name and np.allclose(a.femur, b.femur, atol=1e-12) and abs(a.length - b.length) < 1e-9

@@ -98,32 +98,58 @@ def cmd_knee_build(args) -> int:
     return 0
 
 
+def import_knee(model, extra: dict, name: str, joint=None, bundles=None, exclude=(), extra_source: str = ""):
+    """(knee/1 text, knee, the import, the rigid version) of an OpenSim model's knee with the contacts (and
+    optional landmarks, compliance, footprints) of ``extra``; the rigid links are ``extra``'s [[ligament]]
+    tables, or derived by :func:`planner.model.isometric.isometric_links`."""
+    from anatomy.knee_import import comments, document
+    from anatomy.osim import read_osim
+    from planner.model.isometric import isometric_links
+
+    imp = read_osim(model, joint, bundles, tuple(exclude))
+    given = extra.get("ligament")
+    body = {k: v for k, v in extra.items() if k not in ("ligament", "comments")}
+    knee = parse_knee(document(imp, body, name, given), name)
+    rigid, note = None, "Rigid five-link version: the [[ligament]] tables of the contacts file."
+    if given is None:
+        rigid = isometric_links(knee)
+        links = [{"name": lig.name, "femur": [round(float(v) * 1e3, 9) for v in lig.femur],
+                  "tibia": [round(float(v) * 1e3, 9) for v in lig.tibia], "length": round(lig.length * 1e3, 9)}
+                 for lig in rigid.ligaments]
+        knee = parse_knee(document(imp, body, name, links), name)
+        note = ("Rigid version chosen: " + "; ".join(f"{lig} {n} (length change {d * 1e3:.2f} mm)" for lig, n, d in
+                                                    zip(("ACL", "PCL", "MCL"), rigid.names, rigid.length_change))
+                + f"; reachable {math.degrees(rigid.reachable[0]):.1f} to {math.degrees(rigid.reachable[1]):.1f} deg, at most "
+                f"{rigid.max_distance * 1e3:.2f} mm from the compliant passive motion.")
+    text = knee_toml(knee, comments(imp, extra_source, note) + list(extra.get("comments", [])))
+    return text, parse_knee(tomllib.loads(text), name), imp, rigid
+
+
 def cmd_knee_import(args) -> int:
     """``aclplan knee import``: an OpenSim model's knee as a knee/1 file (see anatomy.osim, anatomy.knee_import)."""
     from anatomy.fields import read_toml
-    from anatomy.knee_import import KneeImportError, comments, document
-    from anatomy.osim import read_osim
+    from anatomy.knee_import import KneeImportError
 
     out = check_out_file(args.out)
-    imp = read_osim(args.model, args.joint, args.bundles, tuple(args.exclude or ()))
     extra = read_toml(Path(args.contacts), "contacts file", KneeImportError)
     name = args.name or Path(args.model).name.split(".")[0]
-    doc = document(imp, extra, name)
-    knee = parse_knee(doc, str(out))
-    text = knee_toml(knee, comments(imp, f"{Path(args.contacts).name}" + (f" ({extra['source']})" if "source" in extra else "")))
-    knee = parse_knee(tomllib.loads(text), str(out))  # the file as the loader will read it
+    source = f"{Path(args.contacts).name}" + (f" ({extra['source']})" if "source" in extra else "")
+    text, knee, imp, rigid = import_knee(args.model, extra, name, args.joint, args.bundles, args.exclude or (), source)
     lo, hi = check_assembly(knee)
     write_file(out, text)
     summary = {"knee": knee.name, "joint": imp.joint, "strands": len(imp.strands), "wraps": sorted(imp.wraps),
                "left_out": [n for n, _ in imp.left_out], "reachable_deg": [math.degrees(lo), math.degrees(hi)],
+               "rigid_links": list(rigid.names) if rigid else "given",
+               "rigid_vs_compliant_max_distance_mm": rigid.max_distance * 1e3 if rigid else None,
                "sha256": imp.source["sha256"], "written": str(out)}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         print(f"knee '{knee.name}' from {Path(args.model).name} (joint {imp.joint}): {len(imp.strands)} strands, wraps "
               f"{', '.join(sorted(imp.wraps)) or 'none'}; rigid five-link version reachable "
-              f"{math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg; left out: {', '.join(summary['left_out']) or 'none'}\n"
-              f"wrote {out}")
+              f"{math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg"
+              + (f", {rigid.max_distance * 1e3:.1f} mm at most from the compliant passive motion" if rigid else "")
+              + f"; left out: {', '.join(summary['left_out']) or 'none'}\nwrote {out}")
     return 0
 
 

@@ -191,6 +191,9 @@ def main(argv=None) -> int:
 
         benchmark_compliant.bench(figures, say, quick=args.quick)
         benchmark_compliant.bench_graft(figures, say, quick=args.quick)
+        from . import benchmark_lenhart
+
+        benchmark_lenhart.bench_lenhart(figures, say, quick=args.quick)
         from . import benchmark_studies
 
         benchmark_studies.bench(figures, say, quick=args.quick)

@@ -103,3 +103,4 @@ def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
     say(f"compliant graft, sancisi2017, 19 angles: {figures['compliant_graft_pairs_per_s']:8,.0f} pairs/s  (batch of {n:,}, "
         f"{100 * res.ok.mean():.0f} % held; set-up {figures['compliant_graft_setup_s']:.2f} s)   baseline, the exact path "
         f"(IPOPT per state): {figures['baseline_compliant_graft_pairs_per_s']:.2f} pairs/s")
+

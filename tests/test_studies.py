@@ -215,3 +215,56 @@ def test_three_modes_study(tmp_path):
     assert comp["in_compliant_knee"]["deviation"] == pytest.approx(comp["deviation_own_mode"], rel=1e-6)
     assert comp["in_compliant_knee"]["deviation"] < nat["in_compliant_knee"]["deviation"]
     assert "compliant" in table(res) and (tmp_path / "tm" / "three_modes.png").is_file()
+
+
+def test_lenhart2015_study_reproduces_its_pinned_figures(tmp_path):
+    """The measured knee against its peer and the experiments (studies/lenhart2015/expected.toml): every figure,
+    the failed states in the same places; the targets' verdicts follow from the figures and the peer's table."""
+    import json
+    import tomllib
+    from pathlib import Path
+
+    from studies.lenhart2015.run import document, run as run_lenhart, text
+
+    exp = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "lenhart2015" / "expected.toml").read_text())
+    res = run_lenhart({"out": str(tmp_path / "out")})
+    doc = document(res)
+
+    def same(mine, pinned, tol):
+        mine = np.array([np.nan if v is None else v for v in mine], float)
+        assert np.array_equal(np.isnan(mine), np.isnan(pinned))
+        np.testing.assert_allclose(mine[~np.isnan(mine)], np.array(pinned)[~np.isnan(pinned)], atol=tol)
+
+    d = exp["drawer_25deg"]
+    for key, tol in (("att_mm", exp["tolerance_mm"]), ("acl_N", exp["tolerance_N"]), ("am_N", exp["tolerance_N"]),
+                     ("pl_N", exp["tolerance_N"]), ("rotation_deg", exp["tolerance_deg"])):
+        same(doc["drawer_25deg"][key], d[key], tol)
+    assert doc["acl_deficient_increase_100N_mm"] == pytest.approx(d["acl_deficient_increase_100N_mm"], abs=exp["tolerance_mm"])
+    for key in ("am_N", "pl_N"):
+        same(doc["passive"][key], exp["passive"][key], exp["tolerance_N"])
+    same(doc["sakane"]["acl_N"], exp["sakane"]["acl_N"], exp["tolerance_N"])
+    same(doc["sakane"]["att_mm"], exp["sakane"]["att_mm"], exp["tolerance_mm"])
+    same(doc["kssta"]["intact"], exp["kssta"]["intact_mm"], exp["tolerance_mm"])
+    same(doc["kssta"]["acl_cut"], exp["kssta"]["acl_cut_mm"], exp["tolerance_mm"])
+    for name, (att, acl, rot) in exp["sensitivity"].items():
+        s = doc["sensitivity"][name]
+        assert (s["att_mm"], s["acl_N"], s["rotation_deg"]) == (pytest.approx(att, abs=exp["tolerance_mm"]),
+                                                                pytest.approx(acl, abs=exp["tolerance_N"]),
+                                                                pytest.approx(rot, abs=exp["tolerance_deg"]))
+    peer = res["peer"]
+    for key, ref in (("att_mm", peer["drawer"]["att_mm"][-1]), ("acl_N", peer["drawer"]["acl_resultant_N"][-1]),
+                     ("rotation_deg", peer["drawer"]["rotation_deg"][-1])):
+        t = doc["targets"][key]
+        assert t["met"] == (abs(doc["drawer_25deg"][key][-1] - ref) <= peer["targets"][key])
+    assert "NOT met" in text(res) and (tmp_path / "out" / "lenhart2015_vs_peer.png").exists()
+    assert json.loads((tmp_path / "out" / "lenhart2015.json").read_text())["knee"] == "lenhart2015"
+
+
+def test_lenhart2015_study_bad_config_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("sensitivty = false\n")
+    r = subprocess.run([sys.executable, "-m", "studies.lenhart2015", "--config", str(cfg)], capture_output=True, text=True)
+    assert r.returncode == 2 and "unknown config key 'sensitivty'" in r.stderr and len(r.stderr.strip().splitlines()) == 1

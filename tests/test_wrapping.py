@@ -193,3 +193,19 @@ def test_wrapped_lengths_against_opensim(lenhart_imported):
         cols = np.array([f.bundle == bundle for f in fibres])
         e = np.abs(diff[:, cols]) * 1e3
         print(f"{bundle} over its ellipsoid, treated as straight: |error| median {np.median(e):.3f}, max {e.max():.3f} mm")
+
+
+def test_vectorised_fibre_lengths_equal_the_element_model(lenhart_imported):
+    """The benchmark's vectorised lengths (every strand, every pose at once) equal the element model per pose."""
+    from planner.model.compliant import CompliantKnee, fibre_elements
+    from planner.model.elements import evaluate, groups_numpy
+
+    knee = lenhart_imported
+    fibres = CompliantKnee(knee).fibres
+    poses = random_poses(25, seed=3)
+    q = np.column_stack([poses[:, 1:3], poses[:, 3:]])
+    got = kkt.fibre_lengths(kkt.Fixed.of(knee, fibres), poses[:, 0], q)
+    elements = fibre_elements(fibres, knee.wraps)
+    groups = groups_numpy(elements)
+    ref = np.array([evaluate(groups, rotation(NUMPY, t[0], t[1], t[2]), t[3:], len(elements))[0] for t in poses])
+    np.testing.assert_allclose(got, ref, atol=1e-15)

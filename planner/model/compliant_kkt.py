@@ -269,6 +269,33 @@ def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
     return {"strain": strain, "fibre_forces": forces}
 
 
+def fibre_lengths(fixed: Fixed, theta, q) -> np.ndarray:
+    """Every fibre's length (M, nf), in the knee's fibre order, at M states (theta (M,), q (M, 5)): the batch's
+    vectorised form of the element model's lengths (straight lines and paths over femoral cylinders)."""
+    from .wrap_terms import wrapped_lengths
+
+    r = rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref)
+    p = q[:, 2:5]
+    d = fixed.femur.T[None] - p[:, :, None] - r @ fixed.tibia.T  # (M, 3, F): one batched gemm
+    out = np.sqrt(np.einsum("mkf,mkf->mf", d, d))
+    if fixed.wrapped is not None:
+        out = np.hstack([out, wrapped_lengths(fixed.wrapped, r, p)])
+    return out[:, fixed.order] if fixed.order is not None else out
+
+
+def rotation_matrices(theta, beta, gamma, theta_ref=0.0) -> np.ndarray:
+    """R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma) for M states (M, 3, 3), without its derivatives."""
+    a = -(np.asarray(theta, float) - theta_ref)
+    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
+    r = np.empty((len(a), 3, 3))
+    rx_ry = ((cg, 0.0 * cg, sg), (sb * sg, cb, -sb * cg), (-cb * sg, sb, cb * cg))
+    for j in range(3):
+        r[:, 0, j] = ca * rx_ry[0][j] - sa * rx_ry[1][j]
+        r[:, 1, j] = sa * rx_ry[0][j] + ca * rx_ry[1][j]
+        r[:, 2, j] = rx_ry[2][j]
+    return r
+
+
 #: residual scales: moments [N m] over LENGTH (the compliant model's 50 mm) weigh like forces [N];
 #: a gap [m] times GAP_STIFFNESS [N/m] is a force
 GAP_STIFFNESS = 1e5

@@ -102,3 +102,13 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
         hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
         lengths[:, j] = length
     return lengths
+
+
+def wrapped_lengths(wr: Wrapped, r, p) -> np.ndarray:
+    """The path lengths (M, nw) alone (no derivatives); r (M, 3, 3) the states' rotations."""
+    m, nw = len(p), len(wr.slack)
+    x = p[:, None, :] + np.swapaxes(r @ wr.tibia.T, 1, 2)  # (M, nw, 3)
+    y = np.einsum("wij,mwj->mwi", wr.axes, x - wr.centre[None])
+    z = np.broadcast_to(np.einsum("wij,wj->wi", wr.axes, wr.femur - wr.centre)[None], (m, nw, 3))
+    length, _ = cylinder_path(NUMPY, y.reshape(-1, 3), z.reshape(-1, 3), np.tile(wr.radius, m))
+    return length.reshape(m, nw)

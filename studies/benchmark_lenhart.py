@@ -1,0 +1,75 @@
+"""The measured knee's speed figures (called by ``python -m studies.benchmark``)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
+    """The measured knee: its 55 strands' lengths at random poses, next to OpenSim 4.6 on the same model and poses
+    (where the wheel is installed: run in its own process, see tests/opensim_peer.py) and next to the element model
+    evaluated pose by pose; and the compliant drawer 0-90 deg by 5."""
+    import sys
+    import warnings
+    from pathlib import Path
+
+    from anatomy import load_knee
+    from planner.model import compliant_kkt as kkt
+    from planner.model.compliant import CompliantKnee, fibre_elements
+    from planner.model.backend import NUMPY
+    from planner.model.elements import evaluate, groups_numpy, rotation
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee("lenhart2015")
+    ck = CompliantKnee(knee)
+    n = 2000 if quick else 20000
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([np.radians(rng.uniform(0, 100, n)), np.radians(rng.uniform(-5, 5, n)),
+                             np.radians(rng.uniform(-15, 15, n)), rng.uniform(-6e-3, 6e-3, (n, 3))])
+    q = np.column_stack([poses[:, 1:3], poses[:, 3:]])
+    fixed = kkt.Fixed.of(knee, ck.fibres)
+    kkt.fibre_lengths(fixed, poses[:10, 0], q[:10])
+    t0 = time.perf_counter()
+    kkt.fibre_lengths(fixed, poses[:, 0], q)
+    figures["lenhart_lengths_poses_per_s"] = n / (time.perf_counter() - t0)
+    elements = fibre_elements(ck.fibres, knee.wraps)
+    groups = groups_numpy(elements)
+    m = 200
+    t0 = time.perf_counter()
+    for t in poses[:m]:
+        evaluate(groups, rotation(NUMPY, t[0], t[1], t[2]), t[3:], len(elements))
+    figures["baseline_lenhart_lengths_per_pose_loop_poses_per_s"] = m / (time.perf_counter() - t0)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    peer_note = ""
+    try:
+        import opensim_peer
+
+        m_peer = 1000 if quick else 2000
+        ans = opensim_peer.ask(Path(__file__).resolve().parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim",
+                               ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r"),
+                               poses[:m_peer], [f.name for f in ck.fibres], repeat=3)
+        figures["opensim_lengths_poses_per_s"] = m_peer / ans["seconds"]
+        ratio = figures["lenhart_lengths_poses_per_s"] / figures["opensim_lengths_poses_per_s"]
+        peer_note = (f"   OpenSim 4.6 (its own process, setValue + realizePosition + getLength): "
+                     f"{figures['opensim_lengths_poses_per_s']:,.0f} poses/s -> {ratio:.0f}x")
+    except (ImportError, RuntimeError) as exc:  # PeerMissing is a RuntimeError
+        peer_note = f"   (OpenSim peer not measured: {exc})"
+    say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder): {figures['lenhart_lengths_poses_per_s']:,.0f} poses/s "
+        f"vectorised   baseline, the element model pose by pose: "
+        f"{figures['baseline_lenhart_lengths_per_pose_loop_poses_per_s']:,.0f} poses/s" + peer_note)
+    _drawer(ck, figures, say)
+
+
+def _drawer(ck, figures, say):
+    from planner.model.drawer import drawer
+
+    grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
+    drawer(ck, grid[:1], [110.0])
+    t0 = time.perf_counter()
+    sim = drawer(ck, grid, [110.0])
+    figures["compliant_drawer_lenhart_0_90_s"] = time.perf_counter() - t0
+    say(f"compliant drawer, lenhart2015 0-90 deg by 5: {figures['compliant_drawer_lenhart_0_90_s']:.3f} s "
+        f"({int(sim.ok.sum())} of {sim.ok.size} angles held; the others are reported as failures)")

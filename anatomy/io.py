@@ -245,8 +245,13 @@ def _wrap(rd: _Reader, table, i) -> Wrap:
         axes = np.array(axes, dtype=float)
     except (TypeError, ValueError):
         axes = None
-    if axes is None or axes.shape != (3, 3) or not np.all(np.isfinite(axes)) or not np.allclose(axes @ axes.T, np.eye(3), atol=1e-6):
+    if axes is None or axes.shape != (3, 3) or not np.all(np.isfinite(axes)) or np.abs(axes @ axes.T - np.eye(3)).max() > 1e-3:
         f.fail("field 'axes' must be three orthonormal rows (the object's x, y, z axes in its bone's frame)")
+    off = float(np.abs(axes @ axes.T - np.eye(3)).max())
+    if off > 1e-9:  # rounded by hand: the nearest orthonormal rows (polar decomposition), said
+        u, _, vt = np.linalg.svd(axes)
+        axes = u @ vt
+        warnings.warn(f"{f.where}: wrap '{name}' axes are {off:.2g} off orthonormal; orthonormalised", stacklevel=4)
     if rd.mirrored:
         axes = axes * np.array([1.0, 1.0, -1.0])
     if kind == "ellipsoid":

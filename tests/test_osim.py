@@ -219,6 +219,11 @@ def test_knee_files_carry_wraps_bundles_and_slack_lengths():
         parse_knee(doc, "k")
     with pytest.raises(KneeDataError, match="'axes' must be three orthonormal rows"):
         parse_knee(_knee_doc(axes=[[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), "k")
+    with pytest.warns(UserWarning, match="wrap 'cap' axes are 9.4e-05 off orthonormal; orthonormalised"):
+        rounded = parse_knee(_knee_doc(axes=[[0.9453, 0.3249, -0.0286], [-0.3255, 0.9453, -0.0218], [0.0200, 0.0299, 0.9994]]), "k")
+    a = rounded.wraps["cap"].axes
+    np.testing.assert_allclose(a @ a.T, np.eye(3), atol=1e-15)
+    assert np.abs(a - [[0.9453, 0.3249, -0.0286], [-0.3255, 0.9453, -0.0218], [0.0200, 0.0299, 0.9994]]).max() < 1e-4
     with pytest.raises(KneeDataError, match="'kind'"):
         parse_knee(_knee_doc(kind="torus"), "k")
     assert CompliantKnee(knee).elements[-1].kind == "cylinder_femur"

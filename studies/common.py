@@ -74,4 +74,9 @@ def main(parser, body, argv=None) -> int:
     except UsageError as exc:
         print(f"aclplan: error: {exc}", file=sys.stderr)
         return 2
-    return guarded(body, args, prog=parser.prog)
+    status = guarded(body, args, prog=parser.prog)
+    if argv is None:  # run from the command line
+        from planner.app.entry import finish
+
+        return finish(status)
+    return status

@@ -25,11 +25,27 @@ def install_early_handler() -> None:
         signal.signal(signal.SIGINT, _quiet_exit)
 
 
+def finish(status: int) -> int:
+    """The exit status of a command-line run; an interrupted run ends here with 130 at once.
+
+    CPython marks a KeyboardInterrupt that passed through code run by ``PyRun_*`` (some extension
+    modules' imports do) as unhandled even when the command caught it, and then kills itself with
+    SIGINT at exit (status -2 instead of 130); ending the process directly keeps the promised 130."""
+    if status == 130:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # pragma: no cover - a closed pipe
+                pass
+        os._exit(130)
+    return status
+
+
 def main(argv=None) -> int:
     install_early_handler()
     from .cli import main as cli_main
 
-    return cli_main(argv)
+    return finish(cli_main(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

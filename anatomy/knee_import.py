@@ -107,7 +107,7 @@ def comments(imp: Imported, extra_source: str = "", rigid: str = "") -> list[str
              "Rigid five-link version (planner.model.isometric): per ligament (ACL, PCL, MCL) the 5 most nearly isometric "
              "fibres between its strands' insertion points and bundle centroids along the compliant knee's passive "
              "motion 0-90 deg, lengths at its 0 deg rest; of their combinations the one whose mechanism moves over "
-             "0-90 deg closest to that motion.",
+             "-5-90 deg (5 deg to spare in extension) closest to that motion.",
              "Left out (not spanning the joint, or excluded): " + (", ".join(f"{n} ({why})" for n, why in imp.left_out) or "none")]
     if rigid:
         lines.append(rigid)

@@ -157,7 +157,8 @@ def test_wrapped_lengths_against_opensim(lenhart_imported):
     does not wrap they agree to 1e-6 mm; where it wraps, OpenSim's path (tangent points from each end's own
     perpendicular foot on the axis, its tangency adjustment skipped outside visualisation) is never shorter
     than the exact shortest path and longer by the residual printed (median ~0.001 mm, max ~0.1 mm).  The
-    ellipsoid-wrapped MCL strands are straight lines in the model: their error is printed, not assumed."""
+    ellipsoid-wrapped MCL strands (the least planar path, :mod:`planner.model.ellipsoid_wrap`) agree to < 0.05 mm
+    (measured max ~0.01 mm), and exactly where neither wraps."""
     from planner.model import fibres as law
     from planner.model.compliant import fibre_elements
     from planner.model.elements import evaluate, groups_numpy
@@ -189,10 +190,14 @@ def test_wrapped_lengths_against_opensim(lenhart_imported):
     np.testing.assert_allclose(f_mine[:, straight], np.array(peer["forces"])[:, straight], rtol=1e-9, atol=1e-6)
     df = np.abs(np.array(peer["forces"]) - f_mine)[:, cyl]
     assert np.all(df <= (k / l0)[cyl] * np.abs(diff[:, cyl]) + 1e-6)  # forces differ by at most k / L0 x the length
-    for bundle in ("MCLs", "MCLd", "MCLp"):
-        cols = np.array([f.bundle == bundle for f in fibres])
-        e = np.abs(diff[:, cols]) * 1e3
-        print(f"{bundle} over its ellipsoid, treated as straight: |error| median {np.median(e):.3f}, max {e.max():.3f} mm")
+    ell = np.array([f.wrap in ("Med_Lig_r", "Med_LigP_r") for f in fibres])
+    wraps = ell[None] & (mine > line + 1e-12)
+    assert wraps.sum() > 300 and np.max(np.abs(diff[ell[None] & ~wraps])) < 1e-9  # MCLs, MCLp wrap; MCLd never here
+    e = diff[wraps] * 1e3
+    assert np.max(np.abs(e)) < 0.05  # the issue's bound
+    print(f"MCL strands over the tibial ellipsoids: {wraps.sum()} wrapped states, OpenSim - ours median "
+          f"{np.median(e):.4f}, max |.| {np.max(np.abs(e)):.4f} mm (straight lines would be off by up to "
+          f"{np.max(np.abs(theirs - line)[wraps]) * 1e3:.2f} mm)")
 
 
 def test_vectorised_fibre_lengths_equal_the_element_model(lenhart_imported):

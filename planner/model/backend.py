@@ -19,6 +19,8 @@ class NumpyOps:
     cos = staticmethod(math.cos)
     sqrt = staticmethod(np.sqrt)
     # elementwise, for stacks of rows (the wrapped fibres' paths)
+    esin = staticmethod(np.sin)
+    ecos = staticmethod(np.cos)
     atan2 = staticmethod(np.arctan2)
     acos = staticmethod(np.arccos)
     fabs = staticmethod(np.abs)
@@ -61,6 +63,11 @@ class NumpyOps:
         return np.asarray(s)[..., None] * a
 
     @staticmethod
+    def untransform(r, p, a):
+        """Rows a (k, 3) of the fixed frame in the moving one: x -> R'(x - p)."""
+        return (a - p) @ r
+
+    @staticmethod
     def hstack(parts):
         return np.concatenate(parts, axis=-1)
 
@@ -91,6 +98,7 @@ class CasadiOps:
     def __init__(self, ca):
         self.ca = ca
         self.sin, self.cos, self.sqrt = ca.sin, ca.cos, ca.sqrt
+        self.esin, self.ecos = ca.sin, ca.cos
         self.atan2, self.acos, self.fabs, self.fmax, self.fmin = ca.atan2, ca.acos, ca.fabs, ca.fmax, ca.fmin
 
     def if_else(self, cond, a, b):
@@ -118,6 +126,9 @@ class CasadiOps:
 
     def scale_rows(self, s, a):
         return self.ca.repmat(s, 1, a.shape[1]) * a
+
+    def untransform(self, r, p, a):
+        return self.ca.mtimes(a - self.ca.repmat(p.T, a.shape[0], 1), r)
 
     def hstack(self, parts):
         return self.ca.horzcat(*parts)

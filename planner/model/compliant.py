@@ -48,26 +48,29 @@ class CompliantError(AclplanError):
     """A compliant-model request that cannot be met (no fibres, unknown ligament to remove...)."""
 
 
-#: wrap objects whose fibres the model still treats as straight lines (the ellipsoids: their shortest
-#: path is not written yet); the error this makes is measured against OpenSim and printed, not assumed
-STRAIGHT_WRAPS = ("ellipsoid",)
+#: wrap objects whose fibres the model treats as straight lines (none: cylinders fixed in the femur and
+#: ellipsoids fixed in the tibia are wrapped); kept so that a study can measure what straight lines cost
+STRAIGHT_WRAPS: tuple = ()
 
 
-def fibre_elements(fibres, wraps=None):
+def fibre_elements(fibres, wraps=None, straight=None):
     """The fibres as length-measuring elements of the element model (length 0: h is the fibre's length):
-    straight links, or paths over a cylinder fixed in the femur (``cylinder_femur``)."""
+    straight links, paths over a cylinder fixed in the femur (``cylinder_femur``) or over an ellipsoid fixed
+    in the tibia (``ellipsoid_tibia``).  ``straight``: the kinds of wrap object treated as straight lines."""
     out = []
     for f in fibres:
         w = (wraps or {}).get(f.wrap) if f.wrap else None
         if f.wrap and w is None:
             raise CompliantError(f"fibre '{f.name}' wraps over '{f.wrap}', which is not among the knee's wrap objects")
-        if w is None or w.kind in STRAIGHT_WRAPS:
+        if w is None or w.kind in (STRAIGHT_WRAPS if straight is None else straight):
             out.append(Ligament(f.name, f.femur, f.tibia, 0.0))
         elif w.kind == "cylinder" and w.side == "femur":
             out.append(el.WrappedLink(f.name, f.femur, f.tibia, 0.0, w.centre, *w.axes, w.dimensions[0]))
+        elif w.kind == "ellipsoid" and w.side == "tibia":
+            out.append(el.EllipsoidLink(f.name, f.femur, f.tibia, 0.0, w.centre, *w.axes, np.array(w.dimensions, float)))
         else:
             raise CompliantError(f"fibre '{f.name}' wraps over a {w.kind} fixed in the {w.side} ('{w.name}'): only "
-                                 "cylinders fixed in the femur are modelled (and ellipsoids as straight lines)")
+                                 "cylinders fixed in the femur and ellipsoids fixed in the tibia are modelled")
     return tuple(out)
 
 

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import fibres as law
-from .wrap_terms import Wrapped, angle_block as _angle_block, wrapped_terms as _wrapped_terms
+from . import wrap_terms as _wraps
+from .wrap_terms import Ellipsoids, Wrapped, angle_block as _angle_block
 
 
 def _rx_ry(beta, gamma) -> np.ndarray:
@@ -104,7 +105,8 @@ class Fixed:
     compression: float
     theta_ref: float
     wrapped: Wrapped | None = None
-    order: np.ndarray | None = None  # (nf,): fibre i of the knee is column order[i] of (straight, wrapped)
+    order: np.ndarray | None = None  # (nf,): fibre i of the knee is column order[i] of (straight, wrapped, ellipsoids)
+    ellipsoids: Ellipsoids | None = None
 
     @classmethod
     def of(cls, knee, fibres):
@@ -119,11 +121,14 @@ class Fixed:
                               np.array([f.slack_length for f, _ in over]), np.array([f.stiffness for f, _ in over]),
                               np.array([w.centre for _, w in over]), np.array([w.axes for _, w in over]),
                               np.array([w.dimensions[0] for _, w in over]))
-        cols = {id(f): i for i, f in enumerate(straight + [f for f, _ in over])}
+        ell = [(f, knee.wraps[f.wrap]) for f, kd in zip(fibres, kinds) if kd == "ellipsoid_tibia"]
+        ellipsoids = Ellipsoids(*(np.array(v, float) for v in zip(*[
+            (f.femur, f.tibia, f.slack_length, f.stiffness, w.centre, w.axes, w.dimensions) for f, w in ell]))) if ell else None
+        cols = {id(f): i for i, f in enumerate(straight + [f for f, _ in over] + [f for f, _ in ell])}
         return cls(np.array([f.femur for f in straight]).reshape(-1, 3), np.array([f.tibia for f in straight]).reshape(-1, 3),
                    np.array([f.slack_length for f in straight]), np.array([f.stiffness for f in straight]), tuple(knee.contacts),
                    np.asarray(knee.compliance.load_point_tibia, float), knee.compliance.joint_compression,
-                   knee.reference_flexion, wrapped, np.array([cols[id(f)] for f in fibres], dtype=int))
+                   knee.reference_flexion, wrapped, np.array([cols[id(f)] for f in fibres], dtype=int), ellipsoids)
 
 
 @dataclass
@@ -229,7 +234,7 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
         fem = np.concatenate([extra.femur[:, :, None], fem], axis=2)
     force, stiff, slack = _laws(fixed, extra, lam, m)
     grad, hess, length, g = _distance_terms(rv, p, fem, force, stiff)
-    wl = _wrapped_terms(fixed.wrapped, rot, p, grad, hess) if fixed.wrapped is not None else np.zeros((m, 0))
+    wl = _wraps.all_terms(fixed, rot, p, grad, hess)
     planes = _plane_contacts(fixed, rot, p, lam, grad, hess)
     rp = rot.apply(fixed.load_point)
     fd = np.asarray(load, float).reshape(-1, 1) * direction
@@ -260,9 +265,10 @@ def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
     """Strains and forces of the fibres in the knee's order (the extra fibre first)."""
     forces = law.force(strain, np.concatenate([extra.k[:, None], np.broadcast_to(fixed.k, (len(strain), len(fixed.k)))],
                                               axis=1) if extra is not None else fixed.k[None, :])
-    if fixed.wrapped is not None:
-        we = wrapped_lengths / fixed.wrapped.slack - 1.0
-        strain, forces = np.hstack([strain, we]), np.hstack([forces, law.force(we, fixed.wrapped.k)])
+    groups = _wraps.groups_of(fixed)
+    for g, wl in zip(groups, np.split(wrapped_lengths, np.cumsum([len(g.slack) for g in groups])[:-1], axis=1)):
+        we = wl / g.slack - 1.0
+        strain, forces = np.hstack([strain, we]), np.hstack([forces, law.force(we, g.k)])
     if fixed.order is not None:
         cols = np.concatenate([[0], 1 + fixed.order]) if extra is not None else fixed.order
         strain, forces = strain[:, cols], forces[:, cols]
@@ -271,15 +277,13 @@ def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
 
 def fibre_lengths(fixed: Fixed, theta, q) -> np.ndarray:
     """Every fibre's length (M, nf), in the knee's fibre order, at M states (theta (M,), q (M, 5)): the batch's
-    vectorised form of the element model's lengths (straight lines and paths over femoral cylinders)."""
-    from .wrap_terms import wrapped_lengths
-
+    vectorised form of the element model's lengths (straight lines, paths over femoral cylinders and tibial
+    ellipsoids)."""
     r = rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref)
     p = q[:, 2:5]
     d = fixed.femur.T[None] - p[:, :, None] - r @ fixed.tibia.T  # (M, 3, F): one batched gemm
     out = np.sqrt(np.einsum("mkf,mkf->mf", d, d))
-    if fixed.wrapped is not None:
-        out = np.hstack([out, wrapped_lengths(fixed.wrapped, r, p)])
+    out = np.hstack([out, _wraps.all_lengths(fixed, r, p)])
     return out[:, fixed.order] if fixed.order is not None else out
 
 

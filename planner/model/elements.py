@@ -105,6 +105,19 @@ def _cylinder_femur(ops, r, p, q):
     return length - q["length"], -_from_object(ops, q, g), x
 
 
+def _ellipsoid_tibia(ops, r, p, q):
+    """A fibre wrapping over an ellipsoid fixed in the tibia (:mod:`planner.model.ellipsoid_wrap`): h = path
+    length - L, the path found in the ellipsoid's frame from the tibial insertion and the femoral one seen
+    from the tibia; the tibia (with its ellipsoid) feels the tension along the femoral free segment, at the
+    femoral insertion: the unit force is dL/df."""
+    from .ellipsoid_wrap import path_terms, symbolic_path
+
+    a = _to_object(ops, q, q["tibial"])
+    b = _to_object(ops, q, ops.untransform(r, p, q["femoral"]))
+    length, g = path_terms(a, b, q["semi"]) if ops.name == "numpy" else symbolic_path(ops, a, b, q["semi"])
+    return length - q["length"], ops.rotate(r, _from_object(ops, q, g)), q["femoral"]
+
+
 @dataclass(frozen=True)
 class Kind:
     """One element kind: (role, attribute of the anatomy type, size) per parameter, and the model."""
@@ -134,7 +147,27 @@ KINDS = {
     "cylinder_femur": Kind("cylinder_femur", LINK + (("centre", "wrap_centre", 3), ("axis_x", "wrap_x", 3),
                                                      ("axis_y", "wrap_y", 3), ("axis_z", "wrap_z", 3),
                                                      ("radius", "wrap_radius", 1)), _cylinder_femur, +1.0, False),
+    "ellipsoid_tibia": Kind("ellipsoid_tibia", LINK + (("centre", "wrap_centre", 3), ("axis_x", "wrap_x", 3),
+                                                       ("axis_y", "wrap_y", 3), ("axis_z", "wrap_z", 3),
+                                                       ("semi", "wrap_semi_axes", 3)), _ellipsoid_tibia, +1.0, False),
 }
+
+
+@dataclass(frozen=True)
+class EllipsoidLink:
+    """A fibre over an ellipsoid fixed in the tibia (an element of kind ``ellipsoid_tibia``): its insertions,
+    ``length`` (0: h is the path length), and the ellipsoid in the tibia frame (centre, axis rows, semi-axes)."""
+
+    name: str
+    femur: np.ndarray
+    tibia: np.ndarray
+    length: float
+    wrap_centre: np.ndarray
+    wrap_x: np.ndarray
+    wrap_y: np.ndarray
+    wrap_z: np.ndarray
+    wrap_semi_axes: np.ndarray
+    kind: str = "ellipsoid_tibia"
 
 
 @dataclass(frozen=True)

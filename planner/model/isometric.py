@@ -10,7 +10,7 @@ Rule (fixed before any comparison):
    length change (max - min) along that motion;
 3. per ligament the ``TOP`` most nearly isometric candidates, each fibre's length its length at the compliant
    knee's 0 deg rest state; of their combinations, those whose five-link mechanism (with the knee's two contacts)
-   moves over the whole of 0-90 deg, and of these the one whose passive motion stays closest to the compliant one
+   moves over the whole of 0-90 deg with 5 deg to spare below 0, and of these the one whose passive motion stays closest to the compliant one
    (the least largest distance of the tibial origin over the angles).
 
 The rigid passive motion runs near, not on, the compliant one (three fibres and two spheres cannot follow 55
@@ -31,6 +31,10 @@ from anatomy import AclplanError, Ligament
 FLEXION = np.radians(np.arange(0.0, 95.0, 5.0))
 LIGAMENTS = ("ACL", "PCL", "MCL")
 TOP = 5
+#: the mechanism must move this far below 0 deg, so that it still assembles at 0 deg when a study moves the
+#: contacts by a cartilage thickness (the fibre lengths are the 0 deg rest's: a combination at the edge of its
+#: range there fails with the slightest change)
+RANGE_MARGIN = math.radians(5.0)
 
 
 class IsometricError(AclplanError):
@@ -100,7 +104,7 @@ def isometric_links(knee, flexion=FLEXION) -> RigidVersion:
         try:
             motion = KneeMotion(replace(knee, ligaments=links))
             r = motion.reachable_range
-            if not (r[0] <= lo + 1e-9 and r[1] >= hi - 1e-9):
+            if not (r[0] <= lo - RANGE_MARGIN and r[1] >= hi - 1e-9):
                 continue
             poses = motion.poses(flexion)
         except KinematicsError:
@@ -110,5 +114,6 @@ def isometric_links(knee, flexion=FLEXION) -> RigidVersion:
             best = RigidVersion(links, tuple(c[1] for c in combo), tuple(c[0] for c in combo), tuple(r), dist, len(combos))
     if best is None:
         raise IsometricError(f"no combination of the {TOP} most nearly isometric ACL, PCL and MCL fibres gives a mechanism "
-                             f"that moves over {math.degrees(lo):g}-{math.degrees(hi):g} deg ({len(combos)} tried)")
+                             f"that moves over {math.degrees(lo - RANGE_MARGIN):g}-{math.degrees(hi):g} deg "
+                             f"({len(combos)} tried)")
     return best

@@ -112,3 +112,94 @@ def wrapped_lengths(wr: Wrapped, r, p) -> np.ndarray:
     z = np.broadcast_to(np.einsum("wij,wj->wi", wr.axes, wr.femur - wr.centre)[None], (m, nw, 3))
     length, _ = cylinder_path(NUMPY, y.reshape(-1, 3), z.reshape(-1, 3), np.tile(wr.radius, m))
     return length.reshape(m, nw)
+
+
+@dataclass(frozen=True)
+class Ellipsoids:
+    """The fibres that wrap over an ellipsoid fixed in the tibia (nw): insertions, law, the ellipsoid (tibia frame)."""
+
+    femur: np.ndarray  # (nw, 3)
+    tibia: np.ndarray  # (nw, 3)
+    slack: np.ndarray  # (nw,)
+    k: np.ndarray  # (nw,)
+    centre: np.ndarray  # (nw, 3)
+    axes: np.ndarray  # (nw, 3, 3): rows, the ellipsoid's x, y, z in the tibia frame
+    semi: np.ndarray  # (nw, 3)
+
+
+def _object_coordinates(el: Ellipsoids, j, rot, p):
+    """The femoral insertion in ellipsoid j's frame, y_i = (R a_i) . (f - p) - a_i . c, and R a_i with its
+    derivatives (a_i the ellipsoid's axis rows, tibia frame)."""
+    w = el.femur[j][None] - p
+    ra = [rot.apply(el.axes[j][i]) for i in range(3)]
+    y = np.column_stack([np.einsum("mi,mi->m", ra[i][0], w) - el.axes[j][i] @ el.centre[j] for i in range(3)])
+    return y, ra, w
+
+
+def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
+    """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw).
+    The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
+    :func:`planner.model.ellipsoid_wrap.path_terms`; y's own derivatives in q = (beta, gamma, p) by hand."""
+    from .ellipsoid_wrap import path_terms
+
+    m, nw = len(p), len(el.slack)
+    lengths = np.empty((m, nw))
+    for j in range(nw):
+        y, ra, w = _object_coordinates(el, j, rot, p)
+        length, gy, hy = path_terms(el.axes[j] @ (el.tibia[j] - el.centre[j]), y, el.semi[j], hessian=True)
+        jac = np.zeros((m, 3, 5))
+        for i in range(3):
+            jac[:, i, 0] = np.einsum("mi,mi->m", ra[i][1], w)
+            jac[:, i, 1] = np.einsum("mi,mi->m", ra[i][2], w)
+            jac[:, i, 2:5] = -ra[i][0]
+        gq = np.einsum("mi,mik->mk", gy, jac)
+        hq = np.einsum("mik,mij,mjl->mkl", jac, hy, jac)
+        for i in range(3):
+            gi = gy[:, i:i + 1]
+            angle_block(hq, gi * w, ra[i])
+            hq[:, 0, 2:5] -= gi * ra[i][1]
+            hq[:, 2:5, 0] -= gi * ra[i][1]
+            hq[:, 1, 2:5] -= gi * ra[i][2]
+            hq[:, 2:5, 1] -= gi * ra[i][2]
+        eps = length / el.slack[j] - 1.0
+        f = law.force(eps, el.k[j])
+        fs = law.stiffness(eps, el.k[j]) / el.slack[j]
+        grad += f[:, None] * gq
+        hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
+        lengths[:, j] = length
+    return lengths
+
+
+def ellipsoid_lengths(el: Ellipsoids, r, p) -> np.ndarray:
+    """The path lengths (M, nw) alone; r (M, 3, 3) the states' rotations."""
+    from .ellipsoid_wrap import path_lengths
+
+    m, nw = len(p), len(el.slack)
+    xt = np.einsum("mji,mwj->mwi", r, el.femur[None] - p[:, None, :])  # the femoral insertions, tibia frame
+    y = np.einsum("wij,mwj->mwi", el.axes, xt - el.centre[None])
+    a = np.broadcast_to(np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)[None], (m, nw, 3))
+    return path_lengths(a.reshape(-1, 3), y.reshape(-1, 3), np.tile(el.semi, (m, 1))).reshape(m, nw)
+
+
+def groups_of(fixed) -> list:
+    """The batch's wrapped groups (cylinders, then ellipsoids), those present."""
+    return [g for g in (fixed.wrapped, getattr(fixed, "ellipsoids", None)) if g is not None]
+
+
+def all_terms(fixed, rot, p, grad, hess) -> np.ndarray:
+    """Every wrapped fibre's energy terms added; their lengths (M, nw) in (cylinders, ellipsoids) order."""
+    parts = [np.zeros((len(p), 0))]
+    if fixed.wrapped is not None:
+        parts.append(wrapped_terms(fixed.wrapped, rot, p, grad, hess))
+    if fixed.ellipsoids is not None:
+        parts.append(ellipsoid_terms(fixed.ellipsoids, rot, p, grad, hess))
+    return np.hstack(parts)
+
+
+def all_lengths(fixed, r, p) -> np.ndarray:
+    parts = [np.zeros((len(p), 0))]
+    if fixed.wrapped is not None:
+        parts.append(wrapped_lengths(fixed.wrapped, r, p))
+    if fixed.ellipsoids is not None:
+        parts.append(ellipsoid_lengths(fixed.ellipsoids, r, p))
+    return np.hstack(parts)

@@ -3,7 +3,8 @@ simulations on the same knee, peer.toml) and the experiments (Sakane et al. 1997
 
 Modelling choices, fixed before the comparison (studies/lenhart2015/make_knee.py, anatomy.mesh_fits): the 55
 published strands as published; the pCAP over its femoral cylinder (exact shortest path); the MCL strands over
-their tibial ellipsoids as straight lines (measured error printed where OpenSim is installed); one sphere per
+their tibial ellipsoids (the least planar path; its difference from OpenSim's, and what straight lines would
+cost, printed where OpenSim is installed); one sphere per
 condyle fitted to its distal and posterior subchondral surface plus 1.7 mm of cartilage; a concave medial and a
 flat lateral plateau fitted to the cartilage; rigid unilateral contacts; 10 N joint compression along the tibia.
 
@@ -64,15 +65,16 @@ def _hold(remove):
     return GRAFT_HOLD_DISTANCE if remove else HOLD_DISTANCE
 
 
-def peer_drawer(knee, loads=None, remove=()) -> dict:
-    """The peer's drawer on the compliant knee: 25 deg, its load point, its loads."""
+def peer_drawer(knee, loads=None, remove=(), motion=None) -> dict:
+    """The peer's drawer on the compliant knee: 25 deg, its load point, its loads; "held at rest" judged against
+    ``motion`` (default: the knee's own rigid passive motion)."""
     from planner.model.compliant import CompliantKnee
     from planner.model.drawer import drawer
 
     d = peer()["drawer"]
     ck = CompliantKnee(knee, remove)
     sim = drawer(ck, [math.radians(d["flexion_deg"])], d["load_N"] if loads is None else loads,
-                 load_point=np.array(d["load_point_mm"]) * 1e-3, hold_distance=_hold(remove))
+                 load_point=np.array(d["load_point_mm"]) * 1e-3, hold_distance=_hold(remove), motion=motion)
     ok = sim.ok[0]
     am, pl = _bundle_sums(ck, sim.fibre_forces[0])
     return {"ok": ok.tolist(), "status": list(sim.status[0]), "loads": list(sim.loads),
@@ -141,7 +143,8 @@ def rigid_vs_compliant(knee, degs) -> dict:
 
 
 def straight_line_errors(knee, sims) -> dict | str:
-    """Where OpenSim is installed: the ellipsoid-wrapped strands' straight-line length error at the study's states."""
+    """Where OpenSim is installed: at the study's states, the ellipsoid-wrapped strands' largest length difference
+    from OpenSim's paths, per bundle: ours (``wrapped``) and straight lines' (``straight``) [mm]."""
     import sys
 
     sys.path.insert(0, str(HERE.parents[1] / "tests"))
@@ -152,22 +155,28 @@ def straight_line_errors(knee, sims) -> dict | str:
     poses = np.concatenate([np.column_stack([np.full(len(s.q[0]), s.flexion[0]), s.q[0, :, 0], s.q[0, :, 1], s.q[0, :, 2:]])
                             for s in sims])
     poses = poses[np.all(np.isfinite(poses), axis=1)]
-    names = [f.name for f in knee.fibres if f.wrap and knee.wraps[f.wrap].kind == "ellipsoid"]
+    fibres = [f for f in knee.fibres if f.wrap and knee.wraps[f.wrap].kind == "ellipsoid"]
     try:
         ans = opensim_peer.ask(HERE.parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim",
-                               ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r"), poses, names)
+                               ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r"), poses,
+                               [f.name for f in fibres])
     except opensim_peer.PeerMissing as exc:
         return str(exc)
     from planner.model.backend import NUMPY
-    from planner.model.elements import rotation
+    from planner.model.compliant import fibre_elements
+    from planner.model.elements import evaluate, groups_numpy, rotation
 
-    fib = {f.name: f for f in knee.fibres}
+    groups = groups_numpy(fibre_elements(fibres, knee.wraps))
+    rots = [rotation(NUMPY, q[0], q[1], q[2]) for q in poses]
+    mine = np.array([evaluate(groups, r, q[3:], len(fibres))[0] for r, q in zip(rots, poses)])
+    line = np.array([[np.linalg.norm(f.femur - (q[3:] + r @ f.tibia)) for f in fibres] for r, q in zip(rots, poses)])
     theirs = np.array(ans["lengths"])
     out = {}
-    for j, n in enumerate(names):
-        mine = [np.linalg.norm(fib[n].femur - (q[3:] + rotation(NUMPY, q[0], q[1], q[2]) @ fib[n].tibia)) for q in poses]
-        out.setdefault(fib[n].bundle, []).append(float(np.max(np.abs(theirs[:, j] - mine)) * 1e3))
-    return {b: max(v) for b, v in out.items()}
+    for j, f in enumerate(fibres):
+        d = out.setdefault(f.bundle, {"wrapped": 0.0, "straight": 0.0})
+        d["wrapped"] = max(d["wrapped"], float(np.max(np.abs(theirs[:, j] - mine[:, j])) * 1e3))
+        d["straight"] = max(d["straight"], float(np.max(np.abs(theirs[:, j] - line[:, j])) * 1e3))
+    return out
 
 
 def run(override: dict | None = None, config: str | None = None) -> dict:
@@ -192,8 +201,11 @@ def run(override: dict | None = None, config: str | None = None) -> dict:
     res["rigid_vs_compliant"] = rigid_vs_compliant(knee, cfg["passive_flexion_deg"])
     res["sensitivity"] = {}
     if cfg["sensitivity"]:
+        from planner.model.kinematics import KneeMotion
+
+        base = KneeMotion(knee)  # a variant changes the compliant model only: its rest is judged against the knee's
         for name, k in variants(knee).items():
-            d = peer_drawer(k, [0.0, 100.0])
+            d = peer_drawer(k, [0.0, 100.0], motion=base)
             res["sensitivity"][name] = d
         origin = replace(knee, compliance=replace(knee.compliance, load_point_tibia=np.zeros(3)))
         res["sensitivity"]["load at the tibia-frame origin"] = _at_origin(origin)
@@ -279,8 +291,10 @@ def text(res) -> str:
     lines += ["", "Rigid version's passive motion against the compliant knee's (tibial origin distance [mm])",
               "  " + ", ".join(f"{deg:g} deg {dist:.1f}" for deg, dist in zip(rv["flexion_deg"], rv["distance_mm"]))]
     se = res["straight_error_mm"]
-    lines.append("Ellipsoid-wrapped strands taken as straight lines, largest length error at the drawer's states: "
-                 + (", ".join(f"{b} {v:.2f} mm" for b, v in se.items()) if isinstance(se, dict) else se))
+    lines.append("Strands over the tibial ellipsoids against OpenSim's paths at the drawer's states, largest length "
+                 "difference (ours; straight lines'): "
+                 + (", ".join(f"{b} {v['wrapped']:.3f} mm ({v['straight']:.2f} mm)" for b, v in se.items())
+                    if isinstance(se, dict) else se))
     return "\n".join(lines)
 
 

@@ -1,0 +1,204 @@
+"""A straight two-point fibre over an ellipsoid: the shortest path in a plane through both ends.
+
+In the ellipsoid's frame (semi-axes s along x, y, z) the map x -> x / s turns the ellipsoid into the
+unit sphere and keeps lines, planes and tangency.  Where the segment a-b passes through the ellipsoid,
+every plane that contains the segment cuts it in an ellipse, and the shortest path in that plane is
+tangent segment, elliptic arc, tangent segment: the tangent points are where the plane's small circle
+(in sphere space) is seen tangentially from each end, and the arc's length is a 10-point Gauss-Legendre
+sum of |s * dx/dt| over the circle's angle.  The planes containing the segment form a one-parameter
+family (the angle psi about the segment); the path is the one of the plane of least length, found by
+Newton's method on psi (central differences of the length, step 1e-3 rad) from the plane that contains
+the surface normal under the segment's deepest point (a geodesic's osculating plane holds the surface
+normal).  This is the path OpenSim's WrapEllipsoid settles on (the tests measure the difference) and, the
+wraps of a knee being gentle, within a few micrometres of the surface's true shortest path (the tests
+measure that too, against a discretised shortest path).  Ends inside the ellipsoid, or a segment clear
+of it, give the straight line.
+
+The code is written once in the element model's vocabulary (:mod:`planner.model.backend`): numpy
+evaluates lengths; the derivatives come from CasADi's automatic differentiation of the same code, two
+Newton steps from the converged plane (so that the plane's dependence on the ends enters as the implicit
+function theorem has it, to second order)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from anatomy import AclplanError
+
+from .backend import NUMPY
+
+
+class WrapError(AclplanError, ArithmeticError):
+    """A numerical failure: the plane of a path over an ellipsoid did not settle."""
+
+GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(10)
+FD_STEP = 1e-3  # rad: the central differences in psi
+NEWTON_STEPS = 5  # unrolled in CasADi expressions (at the knee's 3,200 sampled wraps: 1e-14 mm from 14 steps)
+NUMERIC_STEPS = 12  # in numbers
+MAX_STEP = 0.3  # rad per Newton step
+MIN_CURVATURE = 1e-7  # m / rad^2: below it a Newton step is a bounded gradient step
+SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
+TINY = 1e-30
+
+
+def _norm(ops, v):
+    return ops.sqrt(ops.fmax(ops.dot(v, v), TINY))
+
+
+def _unit(ops, v):
+    return ops.scale_rows(1.0 / _norm(ops, v), v)
+
+
+def _frame(ops, big_a, big_b):
+    """(n0, m0): the unit normal of the plane through both ends and the centre, and the one across it."""
+    n0 = _unit(ops, ops.cross(big_a, big_b))
+    return n0, ops.cross(_unit(ops, big_b - big_a), n0)
+
+
+def planar_length(ops, a, b, semi, psi, frame):
+    """The length of the shortest path from a to b (rows, the ellipsoid's frame) in the plane at angle psi
+    about the segment (psi = 0: the plane through the centre), for segments that pass through the ellipsoid."""
+    big_a, big_b = a / semi, b / semi
+    n0, m0 = frame
+    n = ops.scale_rows(ops.ecos(psi), n0) + ops.scale_rows(ops.esin(psi), m0)
+    dpl = ops.dot(n, big_a)  # the plane's distance from the centre (sphere space)
+    c = ops.scale_rows(dpl, n)
+    r = ops.sqrt(ops.fmax(1.0 - dpl * dpl, TINY))  # its circle's radius
+    pa, qb = big_a - c, big_b - c
+    rp, rq = _norm(ops, pa), _norm(ops, qb)
+    e1 = ops.scale_rows(1.0 / rp, pa)
+    e2 = ops.cross(n, e1)
+    th = ops.atan2(ops.dot(qb, e2), ops.dot(qb, e1))
+    sg = ops.if_else(th >= 0.0, 1.0, -1.0)
+    ap, aq = ops.acos(ops.fmin(r / rp, 1.0)), ops.acos(ops.fmin(r / rq, 1.0))
+    phi = ops.fabs(th) - ap - aq  # the arc's angle on the circle
+    arc = 0.0
+    for x, w in zip(GL_NODES, GL_WEIGHTS):
+        t = sg * (ap + 0.5 * phi * (x + 1.0))
+        arc = arc + w * _norm(ops, (ops.scale_rows(-ops.esin(t), e1) + ops.scale_rows(ops.ecos(t), e2)) * semi)
+    ta, tb = sg * ap, th - sg * aq
+
+    def point(t):
+        return (c + ops.scale_rows(r * ops.ecos(t), e1) + ops.scale_rows(r * ops.esin(t), e2)) * semi
+
+    return _norm(ops, a - point(ta)) + 0.5 * phi * r * arc + _norm(ops, b - point(tb))
+
+
+def _deepest(ops, big_a, big_b):
+    """The point of the segment nearest the centre (sphere space)."""
+    dd = big_b - big_a
+    t = ops.fmin(ops.fmax(-ops.dot(big_a, dd) / ops.fmax(ops.dot(dd, dd), TINY), 0.0), 1.0)
+    return big_a + ops.scale_rows(t, dd)
+
+
+def plane_guess(ops, a, b, semi, frame):
+    """psi of the plane through the segment and the surface normal at the segment's deepest point."""
+    deep = _deepest(ops, a / semi, b / semi)
+    ns = ops.cross(b - a, deep / semi) * semi  # the plane's normal, mapped to sphere space
+    return ops.atan2(ops.dot(ns, frame[1]), ops.dot(ns, frame[0]))
+
+
+def newton_step(ops, a, b, semi, psi, frame):
+    """One safeguarded Newton step on d(length)/d(psi) = 0 (central differences in psi)."""
+    h = FD_STEP
+    lm, l0, lp = (planar_length(ops, a, b, semi, psi + d, frame) for d in (-h, 0.0, h))
+    slope, curvature = (lp - lm) / (2.0 * h), (lp - 2.0 * l0 + lm) / (h * h)
+    return ops.fmin(ops.fmax(-slope / ops.fmax(curvature, MIN_CURVATURE), -MAX_STEP), MAX_STEP), slope
+
+
+def crosses(ops, a, b, semi):
+    """1 where the segment a-b passes through the ellipsoid and both ends lie outside it, else 0."""
+    big_a, big_b = a / semi, b / semi
+    deep = _deepest(ops, big_a, big_b)
+    return (ops.dot(deep, deep) < 1.0) * (ops.dot(big_a, big_a) > 1.0) * (ops.dot(big_b, big_b) > 1.0)
+
+
+def wrap_length(ops, a, b, semi, steps=NEWTON_STEPS, psi=None):
+    """(length, psi, excess, crosses) of the path from a to b over the ellipsoid (rows, its frame); excess
+    estimates how much the last plane's path is longer than the least one's (half slope x step) [m]."""
+    frame = _frame(ops, a / semi, b / semi)
+    psi = plane_guess(ops, a, b, semi, frame) if psi is None else psi
+    step = slope = 0.0 * psi
+    for _ in range(steps):
+        step, slope = newton_step(ops, a, b, semi, psi, frame)
+        psi = psi + step
+    cut = crosses(ops, a, b, semi)
+    length = ops.if_else(cut, planar_length(ops, a, b, semi, psi, frame), _norm(ops, a - b))
+    return length, psi, 0.5 * ops.fabs(slope * step), cut
+
+
+def _rows(*vs):
+    shape = np.broadcast(*(np.atleast_2d(v) for v in vs)).shape
+    return tuple(np.ascontiguousarray(np.broadcast_to(np.atleast_2d(v), shape), float) for v in vs)
+
+
+def path_lengths(a, b, semi) -> np.ndarray:
+    """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3)."""
+    a, b, semi = _rows(a, b, semi)
+    out = np.linalg.norm(a - b, axis=1)
+    cut = crosses(NUMPY, a, b, semi).astype(bool)
+    if np.any(cut):
+        with np.errstate(all="ignore"):
+            length, _, _, _ = wrap_length(NUMPY, a[cut], b[cut], semi[cut], steps=NUMERIC_STEPS)
+        out[cut] = length
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _derivative_function(hessian: bool):
+    """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]), two Newton steps from psi."""
+    import casadi as ca
+
+    from .backend import casadi_ops
+
+    ops = casadi_ops()
+    a, b, semi, psi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3), ca.SX.sym("psi")
+    length, _, _, _ = wrap_length(ops, a.T, b.T, semi.T, steps=2, psi=psi)
+    grad = ca.gradient(length, b)
+    outs = [length, grad] + ([ca.jacobian(grad, b)] if hessian else [])
+    return ca.Function("ellipsoid_path", [a, b, semi, psi], outs)
+
+
+def path_terms(a, b, semi, hessian=False):
+    """Length (M,), gradient in b (M, 3) and, if asked, Hessian in b (M, 3, 3) of the paths (rows, the
+    ellipsoid's frame).  Raises WrapError where the plane's Newton iteration did not settle."""
+    a, b, semi = _rows(a, b, semi)
+    d = b - a
+    length = np.linalg.norm(d, axis=1)
+    grad = d / length[:, None]
+    hess = (np.eye(3)[None] - grad[:, :, None] * grad[:, None, :]) / length[:, None, None]
+    cut = crosses(NUMPY, a, b, semi).astype(bool)
+    if np.any(cut):
+        with np.errstate(all="ignore"):
+            _, psi, excess, _ = wrap_length(NUMPY, a[cut], b[cut], semi[cut], steps=NUMERIC_STEPS)
+        if not np.all(excess < SETTLED):
+            raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
+                                  f"shortens it by {np.max(excess) * 1e3:.1e} mm)")
+        k = int(cut.sum())
+        out = _derivative_function(hessian).map(k)(a[cut].T, b[cut].T, semi[cut].T, psi[None, :])
+        length[cut] = np.asarray(out[0]).ravel()
+        grad[cut] = np.asarray(out[1]).T
+        if hessian:
+            hess[cut] = np.asarray(out[2]).reshape(3, k, 3).transpose(1, 0, 2)
+    return (length, grad, hess) if hessian else (length, grad)
+
+
+@functools.lru_cache(maxsize=None)
+def _symbolic_function():
+    """CasADi: (a, b, semi) (3 each) -> (length, d/db (3)), the whole iteration from the guess."""
+    import casadi as ca
+
+    from .backend import casadi_ops
+
+    a, b, semi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3)
+    length, _, _, _ = wrap_length(casadi_ops(), a.T, b.T, semi.T)
+    return ca.Function("ellipsoid_path_symbolic", [a, b, semi], [length, ca.gradient(length, b)])
+
+
+def symbolic_path(ops, a, b, semi):
+    """(length (k, 1), gradient in b (k, 3)) of CasADi rows a, b, semi (k x 3 expressions)."""
+    f = _symbolic_function()
+    outs = [f(a[i, :].T, b[i, :].T, semi[i, :].T) for i in range(a.shape[0])]
+    return ops.ca.vertcat(*[o[0] for o in outs]), ops.ca.vertcat(*[o[1].T for o in outs])

@@ -1,0 +1,160 @@
+"""Fibres over an ellipsoid fixed in the tibia (planner.model.ellipsoid_wrap): the path against an independent
+discretised shortest path (IPOPT), its derivatives against differences, continuity where wrapping begins,
+invariance under a rigid motion, the element model in numbers and in CasADi expressions, and the batch."""
+
+import numpy as np
+import pytest
+
+from planner.model import ellipsoid_wrap as ew
+from planner.model.backend import NUMPY, casadi_ops
+from planner.model.elements import EllipsoidLink, evaluate, groups_numpy, groups_symbolic, rotation
+
+MED_LIG = np.array([30.0, 18.0, 12.0]) * 1e-3  # lenhart2015's Med_Lig_r semi-axes
+MED_LIGP = np.array([25.0, 5.4, 5.3]) * 1e-3  # and Med_LigP_r's, long and thin
+
+
+def _cases():
+    """(a, b, semi) in mm -> m: gentle and deep wraps over both ellipsoids, oblique ones, ends near the tips."""
+    rows = [((5, 25, 0), (-8, -25, 4), MED_LIG), ((20, 22, 3), (-15, -24, -2), MED_LIG), ((0, 30, 10), (2, -30, 12), MED_LIG),
+            ((-25, 15, 8), (25, -20, 9), MED_LIG), ((10, 8, 1), (-12, -9, 2), MED_LIGP), ((18, 6, -3), (-20, -7, 2), MED_LIGP),
+            ((2, 10, 3), (-3, -10, 4), MED_LIGP), ((28, 0, 10), (-28, 0, 9), MED_LIG)]
+    return [(np.array(a) * 1e-3, np.array(b) * 1e-3, s) for a, b, s in rows]
+
+
+def _polyline(a, b, semi, n=160):
+    """An independent shortest path: n vertices constrained outside the ellipsoid (sum (x / s)^2 >= 1),
+    minimising the discrete energy sum |d|^2 with IPOPT; its length (chords: a little below the true one)."""
+    import casadi as ca
+
+    k = 1e3  # mm
+    x = ca.SX.sym("x", 3, n)
+    pts = ca.horzcat(ca.DM(a * k), x, ca.DM(b * k))
+    seg = [pts[:, i + 1] - pts[:, i] for i in range(n + 1)]
+    g = ca.vertcat(*[ca.sumsqr(x[:, i] / ca.DM(semi * k)) for i in range(n)])
+    solver = ca.nlpsol("poly", "ipopt", {"x": ca.vec(x), "f": sum(ca.sumsqr(d) for d in seg), "g": g},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
+    t = np.linspace(0, 1, n + 2)[1:-1, None]
+    x0 = ((1 - t) * a + t * b) / semi
+    x0 *= np.maximum(1.0, 1.05 / np.linalg.norm(x0, axis=1))[:, None]
+    sol = solver(x0=(x0 * semi * k).T.ravel(order="F"), lbg=1.0, ubg=np.inf)
+    assert solver.stats()["success"]
+    length = sum(ca.sqrt(ca.sumsqr(d)) for d in seg)
+    return float(ca.Function("L", [x], [length])(ca.reshape(sol["x"], 3, n))) / k
+
+
+def test_the_path_is_the_shortest_path_outside_the_ellipsoid():
+    """Where the segment passes through the ellipsoid the path is never shorter than the independent shortest
+    path (less its chords' error) and longer by micrometres: measured 0.01-0.08 um on the gentle wraps, 1.7-18 um
+    on the deeper ones (5 mm around; the least planar path is not quite the surface's geodesic, and it is
+    the path OpenSim takes); a segment clear of it, or an end inside it, is the straight line."""
+    excess = []
+    for a, b, s in _cases():
+        length = ew.path_lengths(a, b, s)[0]
+        straight = np.linalg.norm(a - b)
+        assert length > straight + 1e-6  # every case wraps
+        poly = _polyline(a, b, s)
+        excess.append(length - poly)
+    excess = np.array(excess) * 1e3
+    print("least planar path - discretised shortest path [mm]:", np.round(excess, 5))
+    assert excess.min() > -2e-4 and excess.max() < 0.025
+    assert np.sort(excess)[3] < 1e-3  # the gentler half within a micrometre
+    clear = (np.array([40e-3, 25e-3, 0.0]), np.array([-40e-3, 25e-3, 0.0]), MED_LIG)
+    inside = (np.array([0.0, 0.0, 0.0]), np.array([0.0, 40e-3, 0.0]), MED_LIG)
+    for a, b, s in (clear, inside):
+        assert ew.path_lengths(a, b, s)[0] == pytest.approx(np.linalg.norm(a - b), abs=1e-15)
+
+
+def test_the_paths_derivatives_equal_differences():
+    """path_terms' gradient and Hessian (CasADi's derivatives two Newton steps from the converged plane) against
+    central differences of the lengths alone (numbers, the full iteration)."""
+    e = 1e-7
+    for a, b, s in _cases()[:6]:
+        length, g, h = ew.path_terms(a, b, s, hessian=True)
+        assert length[0] == pytest.approx(ew.path_lengths(a, b, s)[0], abs=1e-14)
+        gd = [(ew.path_lengths(a, b + e * u, s)[0] - ew.path_lengths(a, b - e * u, s)[0]) / (2 * e) for u in np.eye(3)]
+        hd = np.array([(ew.path_terms(a, b + e * u, s)[1][0] - ew.path_terms(a, b - e * u, s)[1][0]) / (2 * e) for u in np.eye(3)])
+        np.testing.assert_allclose(g[0], gd, atol=1e-7)
+        np.testing.assert_allclose(h[0], hd, atol=2e-5 * np.abs(h[0]).max())
+        np.testing.assert_allclose(h[0], h[0].T, atol=1e-9 * np.abs(h[0]).max())
+        # nearly a taut string's unit vector (exactly one for a geodesic; the least planar path: measured <= 1.6e-4 here)
+        assert np.linalg.norm(g[0]) == pytest.approx(1.0, abs=5e-4)
+
+
+def test_the_length_is_continuous_with_its_slope_where_wrapping_begins():
+    """b moves so that the segment goes from clear of the ellipsoid to through it: no jump, no kink."""
+    zs = np.linspace(12.6e-3, 11.6e-3, 401)  # the segment's deepest point crosses the surface (semi-axis 12 mm)
+    a = np.column_stack([np.full_like(zs, 3e-3), np.full_like(zs, 25e-3), zs])
+    bs = np.column_stack([np.full_like(zs, -4e-3), np.full_like(zs, -25e-3), zs + 0.2e-3])
+    lengths, grads = ew.path_terms(a, bs, MED_LIG)
+    straight = np.linalg.norm(bs - a, axis=1)
+    assert np.any(lengths > straight + 1e-9) and np.any(np.abs(lengths - straight) < 1e-15)
+    step = zs[0] - zs[1]
+    assert np.max(np.abs(np.diff(lengths))) < 2 * step
+    assert np.max(np.abs(np.diff(np.diff(lengths)))) < 1e-3 * step
+    assert np.max(np.linalg.norm(np.diff(grads, axis=0), axis=1)) < 2e-3
+
+
+def _link(a_t, f_femur, centre, axes, semi):
+    return EllipsoidLink("x", f_femur, a_t, 0.0, centre, *axes, semi)
+
+
+def _rot(axis, angle):
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+
+
+KNEE_LIKE = dict(a_t=np.array([-14e-3, -60e-3, -27e-3]), f_femur=np.array([2.9e-3, -0.7e-3, -38e-3]),
+                 centre=np.array([1e-3, -34.6e-3, -18.7e-3]), axes=_rot([0.2, 1.0, 0.3], 0.25), semi=MED_LIG)
+
+
+def _pose(theta=0.35, beta=0.02, gamma=-0.05, p=(2e-3, -1e-3, 0.5e-3)):
+    return rotation(NUMPY, theta, beta, gamma), np.array(p)
+
+
+def test_the_element_is_frame_invariant_and_its_line_is_the_virtual_work_of_its_length():
+    """One rigid rotation Q of everything (both frames' data, and the pose R -> Q R Q', p -> Q p) keeps h; the
+    unit force line (direction u at point x, the femur frame) gives dh = -(u . dp + (x cross u) . w) for a
+    small twist of the tibia (dp, w), checked by differences of h."""
+    r, p = _pose()
+    el = _link(**KNEE_LIKE)
+    groups = groups_numpy((el,))
+    h, u, x = (v[0] for v in evaluate(groups, r, p, 1))
+    assert h > np.linalg.norm(KNEE_LIKE["f_femur"] - (p + r @ KNEE_LIKE["a_t"])) + 1e-6  # it wraps here
+    q = _rot([0.3, -0.5, 0.8], 0.7)
+    turned = _link(q @ KNEE_LIKE["a_t"], q @ KNEE_LIKE["f_femur"], q @ KNEE_LIKE["centre"], KNEE_LIKE["axes"] @ q.T, MED_LIG)
+    assert evaluate(groups_numpy((turned,)), q @ r @ q.T, q @ p, 1)[0][0] == pytest.approx(h, abs=1e-13)
+    e = 1e-7
+    for k in range(3):
+        dp = e * np.eye(3)[k]
+        hp = evaluate(groups, r, p + dp, 1)[0][0]
+        hm = evaluate(groups, r, p - dp, 1)[0][0]
+        assert (hp - hm) / (2 * e) == pytest.approx(-u[k], abs=1e-7)
+        w = np.eye(3)[k]
+        hp = evaluate(groups, _rot(w, e) @ r, _rot(w, e) @ p, 1)[0][0]
+        hm = evaluate(groups, _rot(w, -e) @ r, _rot(w, -e) @ p, 1)[0][0]
+        assert (hp - hm) / (2 * e) == pytest.approx(-np.cross(x, u)[k], abs=1e-7)
+
+
+def test_the_element_in_casadi_expressions_equals_the_numbers():
+    import casadi as ca
+
+    el = _link(**KNEE_LIKE)
+    ops = casadi_ops()
+    geo = ca.SX.sym("g", len(geometry_vector_of(el)) + 1)  # the element's parameters, then theta_ref
+    groups, theta_ref = groups_symbolic(ops, ("ellipsoid_tibia",), geo)
+    th, be, ga, p = ca.SX.sym("th"), ca.SX.sym("be"), ca.SX.sym("ga"), ca.SX.sym("p", 3)
+    h, u, x = evaluate(groups, rotation(ops, th, be, ga, theta_ref), p, 1, ops)
+    f = ca.Function("f", [geo, th, be, ga, p], [h, u, x])
+    for pose in ((0.35, 0.02, -0.05, (2e-3, -1e-3, 0.5e-3)), (1.2, -0.03, 0.1, (-3e-3, -4e-3, 1e-3))):
+        r, pv = _pose(*pose)
+        ref = evaluate(groups_numpy((el,)), r, pv, 1)
+        got = f(np.append(geometry_vector_of(el), 0.0), *pose[:3], pv)
+        for mine, theirs in zip(got, ref):
+            np.testing.assert_allclose(np.array(mine).ravel(), np.asarray(theirs).ravel(), atol=1e-12)
+
+
+def geometry_vector_of(el):
+    from planner.model.elements import KINDS
+
+    return np.concatenate([np.atleast_1d(np.asarray(getattr(el, attr), float)) for _, attr, _ in KINDS[el.kind].params])

@@ -57,7 +57,7 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
                      f"{figures['opensim_lengths_poses_per_s']:,.0f} poses/s -> {ratio:.0f}x")
     except (ImportError, RuntimeError) as exc:  # PeerMissing is a RuntimeError
         peer_note = f"   (OpenSim peer not measured: {exc})"
-    say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder): {figures['lenhart_lengths_poses_per_s']:,.0f} poses/s "
+    say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder, 16 over the tibial ellipsoids): {figures['lenhart_lengths_poses_per_s']:,.0f} poses/s "
         f"vectorised   baseline, the element model pose by pose: "
         f"{figures['baseline_lenhart_lengths_per_pose_loop_poses_per_s']:,.0f} poses/s" + peer_note)
     _drawer(ck, figures, say)

@@ -134,6 +134,22 @@ def _rows(*vs):
     return tuple(np.ascontiguousarray(np.broadcast_to(np.atleast_2d(v), shape), float) for v in vs)
 
 
+def _settle(a, b, semi):
+    """(psi, excess) of the least planar paths in numbers: Newton on the rows not yet settled only."""
+    frame = _frame(NUMPY, a / semi, b / semi)
+    psi = plane_guess(NUMPY, a, b, semi, frame)
+    excess = np.full(len(a), np.inf)
+    live = np.arange(len(a))
+    for _ in range(NUMERIC_STEPS):
+        step, slope = newton_step(NUMPY, a[live], b[live], semi[live], psi[live], (frame[0][live], frame[1][live]))
+        psi[live] += step
+        excess[live] = 0.5 * np.abs(slope * step)
+        live = live[excess[live] > 1e-6 * SETTLED]  # quadratic convergence: the next step is nothing
+        if not len(live):
+            break
+    return psi, excess, frame
+
+
 def path_lengths(a, b, semi) -> np.ndarray:
     """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3)."""
     a, b, semi = _rows(a, b, semi)
@@ -141,8 +157,8 @@ def path_lengths(a, b, semi) -> np.ndarray:
     cut = crosses(NUMPY, a, b, semi).astype(bool)
     if np.any(cut):
         with np.errstate(all="ignore"):
-            length, _, _, _ = wrap_length(NUMPY, a[cut], b[cut], semi[cut], steps=NUMERIC_STEPS)
-        out[cut] = length
+            psi, _, frame = _settle(a[cut], b[cut], semi[cut])
+            out[cut] = planar_length(NUMPY, a[cut], b[cut], semi[cut], psi, frame)
     return out
 
 
@@ -172,7 +188,7 @@ def path_terms(a, b, semi, hessian=False):
     cut = crosses(NUMPY, a, b, semi).astype(bool)
     if np.any(cut):
         with np.errstate(all="ignore"):
-            _, psi, excess, _ = wrap_length(NUMPY, a[cut], b[cut], semi[cut], steps=NUMERIC_STEPS)
+            psi, excess, _ = _settle(a[cut], b[cut], semi[cut])
         if not np.all(excess < SETTLED):
             raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
                                   f"shortens it by {np.max(excess) * 1e3:.1e} mm)")

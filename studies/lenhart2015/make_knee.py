@@ -67,7 +67,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m studies.lenhart2015.make_knee", description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="compare with the bundled file instead of writing it")
     args = ap.parse_args(argv)
-    text = build()
+    from anatomy import AclplanError
+
+    try:
+        text = build()
+    except AclplanError as exc:  # a knee the rule cannot make: one line, nothing written
+        print(f"aclplan: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     if args.check:
         same = OUT.exists() and OUT.read_text() == text
         print(f"{OUT.relative_to(ROOT)} is {'up to date' if same else 'NOT what the builder makes: regenerate it'}")

@@ -49,20 +49,20 @@ class CompliantError(AclplanError):
 
 
 #: wrap objects whose fibres the model treats as straight lines (none: cylinders fixed in the femur and
-#: ellipsoids fixed in the tibia are wrapped); kept so that a study can measure what straight lines cost
+#: ellipsoids fixed in the tibia are wrapped; the drawer's JSON lists such fibres, none on the bundled knees)
 STRAIGHT_WRAPS: tuple = ()
 
 
-def fibre_elements(fibres, wraps=None, straight=None):
+def fibre_elements(fibres, wraps=None):
     """The fibres as length-measuring elements of the element model (length 0: h is the fibre's length):
     straight links, paths over a cylinder fixed in the femur (``cylinder_femur``) or over an ellipsoid fixed
-    in the tibia (``ellipsoid_tibia``).  ``straight``: the kinds of wrap object treated as straight lines."""
+    in the tibia (``ellipsoid_tibia``); those over a kind of wrap object in STRAIGHT_WRAPS as straight lines."""
     out = []
     for f in fibres:
         w = (wraps or {}).get(f.wrap) if f.wrap else None
         if f.wrap and w is None:
             raise CompliantError(f"fibre '{f.name}' wraps over '{f.wrap}', which is not among the knee's wrap objects")
-        if w is None or w.kind in (STRAIGHT_WRAPS if straight is None else straight):
+        if w is None or w.kind in STRAIGHT_WRAPS:
             out.append(Ligament(f.name, f.femur, f.tibia, 0.0))
         elif w.kind == "cylinder" and w.side == "femur":
             out.append(el.WrappedLink(f.name, f.femur, f.tibia, 0.0, w.centre, *w.axes, w.dimensions[0]))

@@ -116,17 +116,13 @@ def crosses(ops, a, b, semi):
 
 
 def wrap_length(ops, a, b, semi, steps=NEWTON_STEPS, psi=None):
-    """(length, psi, excess, crosses) of the path from a to b over the ellipsoid (rows, its frame); excess
-    estimates how much the last plane's path is longer than the least one's (half slope x step) [m]."""
+    """The length of the path from a to b over the ellipsoid (rows, its frame) after ``steps`` Newton steps on the
+    plane from ``psi`` (default: the guess); a fixed count, for CasADi expressions (numbers: :func:`_settle`)."""
     frame = _frame(ops, a / semi, b / semi)
     psi = plane_guess(ops, a, b, semi, frame) if psi is None else psi
-    step = slope = 0.0 * psi
     for _ in range(steps):
-        step, slope = newton_step(ops, a, b, semi, psi, frame)
-        psi = psi + step
-    cut = crosses(ops, a, b, semi)
-    length = ops.if_else(cut, planar_length(ops, a, b, semi, psi, frame), _norm(ops, a - b))
-    return length, psi, 0.5 * ops.fabs(slope * step), cut
+        psi = psi + newton_step(ops, a, b, semi, psi, frame)[0]
+    return ops.if_else(crosses(ops, a, b, semi), planar_length(ops, a, b, semi, psi, frame), _norm(ops, a - b))
 
 
 def _rows(*vs):
@@ -171,7 +167,7 @@ def _derivative_function(hessian: bool):
 
     ops = casadi_ops()
     a, b, semi, psi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3), ca.SX.sym("psi")
-    length, _, _, _ = wrap_length(ops, a.T, b.T, semi.T, steps=2, psi=psi)
+    length = wrap_length(ops, a.T, b.T, semi.T, steps=2, psi=psi)
     grad = ca.gradient(length, b)
     outs = [length, grad] + ([ca.jacobian(grad, b)] if hessian else [])
     return ca.Function("ellipsoid_path", [a, b, semi, psi], outs)
@@ -191,9 +187,9 @@ def path_terms(a, b, semi, hessian=False):
             psi, excess, _ = _settle(a[cut], b[cut], semi[cut])
         if not np.all(excess < SETTLED):
             raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
-                                  f"shortens it by {np.max(excess) * 1e3:.1e} mm)")
+                            f"shortens it by {np.max(excess) * 1e3:.1e} mm)")
         k = int(cut.sum())
-        out = _derivative_function(hessian).map(k)(a[cut].T, b[cut].T, semi[cut].T, psi[None, :])
+        out = _derivative_function(hessian)(a[cut].T, b[cut].T, semi[cut].T, psi[None, :])  # columns: mapped over rows
         length[cut] = np.asarray(out[0]).ravel()
         grad[cut] = np.asarray(out[1]).T
         if hessian:
@@ -209,7 +205,7 @@ def _symbolic_function():
     from .backend import casadi_ops
 
     a, b, semi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3)
-    length, _, _, _ = wrap_length(casadi_ops(), a.T, b.T, semi.T)
+    length = wrap_length(casadi_ops(), a.T, b.T, semi.T)
     return ca.Function("ellipsoid_path_symbolic", [a, b, semi], [length, ca.gradient(length, b)])
 
 

@@ -77,6 +77,15 @@ def cylinder_path_terms(y, z, radius):
     return length, grad, hess
 
 
+def _add_fibre(grad, hess, length, gq, hq, slack, k):
+    """Add one fibre's energy gradient f dL/dq and Hessian (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law)."""
+    eps = length / slack - 1.0
+    f = law.force(eps, k)
+    fs = law.stiffness(eps, k) / slack
+    grad += f[:, None] * gq
+    hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
+
+
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw)."""
     m, nw = len(p), len(wr.slack)
@@ -95,11 +104,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
         gq = np.einsum("mi,mik->mk", gx, dx)
         hq = np.einsum("mik,mij,mjl->mkl", dx, hx, dx)
         angle_block(hq, gx, rv)
-        eps = length / wr.slack[j] - 1.0
-        f = law.force(eps, wr.k[j])
-        fs = law.stiffness(eps, wr.k[j]) / wr.slack[j]
-        grad += f[:, None] * gq
-        hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
+        _add_fibre(grad, hess, length, gq, hq, wr.slack[j], wr.k[j])
         lengths[:, j] = length
     return lengths
 
@@ -143,30 +148,30 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     from .ellipsoid_wrap import path_terms
 
     m, nw = len(p), len(el.slack)
-    lengths = np.empty((m, nw))
-    for j in range(nw):
-        y, ra, w = _object_coordinates(el, j, rot, p)
-        length, gy, hy = path_terms(el.axes[j] @ (el.tibia[j] - el.centre[j]), y, el.semi[j], hessian=True)
+    coords = [_object_coordinates(el, j, rot, p) for j in range(nw)]
+    a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
+    # every strand at every state in one evaluation (rows strand-major)
+    length, gy, hy = path_terms(np.repeat(a, m, axis=0), np.concatenate([c[0] for c in coords]),
+                                np.repeat(el.semi, m, axis=0), hessian=True)
+    lengths = length.reshape(nw, m).T
+    for j, (_, ra, w) in enumerate(coords):
+        rows = slice(j * m, (j + 1) * m)
+        g, h = gy[rows], hy[rows]
         jac = np.zeros((m, 3, 5))
         for i in range(3):
             jac[:, i, 0] = np.einsum("mi,mi->m", ra[i][1], w)
             jac[:, i, 1] = np.einsum("mi,mi->m", ra[i][2], w)
             jac[:, i, 2:5] = -ra[i][0]
-        gq = np.einsum("mi,mik->mk", gy, jac)
-        hq = np.einsum("mik,mij,mjl->mkl", jac, hy, jac)
+        gq = np.einsum("mi,mik->mk", g, jac)
+        hq = np.einsum("mik,mij,mjl->mkl", jac, h, jac)
         for i in range(3):
-            gi = gy[:, i:i + 1]
+            gi = g[:, i:i + 1]
             angle_block(hq, gi * w, ra[i])
             hq[:, 0, 2:5] -= gi * ra[i][1]
             hq[:, 2:5, 0] -= gi * ra[i][1]
             hq[:, 1, 2:5] -= gi * ra[i][2]
             hq[:, 2:5, 1] -= gi * ra[i][2]
-        eps = length / el.slack[j] - 1.0
-        f = law.force(eps, el.k[j])
-        fs = law.stiffness(eps, el.k[j]) / el.slack[j]
-        grad += f[:, None] * gq
-        hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
-        lengths[:, j] = length
+        _add_fibre(grad, hess, lengths[:, j], gq, hq, el.slack[j], el.k[j])
     return lengths
 
 

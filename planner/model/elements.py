@@ -154,9 +154,9 @@ KINDS = {
 
 
 @dataclass(frozen=True)
-class EllipsoidLink:
-    """A fibre over an ellipsoid fixed in the tibia (an element of kind ``ellipsoid_tibia``): its insertions,
-    ``length`` (0: h is the path length), and the ellipsoid in the tibia frame (centre, axis rows, semi-axes)."""
+class _OverObject:
+    """A fibre whose path goes around a wrap object: its insertions, ``length`` (0: h is the path length), and
+    the object's centre and axis rows in the frame of the bone it is fixed to."""
 
     name: str
     femur: np.ndarray
@@ -166,23 +166,20 @@ class EllipsoidLink:
     wrap_x: np.ndarray
     wrap_y: np.ndarray
     wrap_z: np.ndarray
+
+
+@dataclass(frozen=True)
+class EllipsoidLink(_OverObject):
+    """A fibre over an ellipsoid fixed in the tibia (kind ``ellipsoid_tibia``; the ellipsoid in the tibia frame)."""
+
     wrap_semi_axes: np.ndarray
     kind: str = "ellipsoid_tibia"
 
 
 @dataclass(frozen=True)
-class WrappedLink:
-    """A fibre whose path goes around a wrap object (an element of kind ``cylinder_femur``): its insertions,
-    ``length`` (0: h is the path length), and the object in the femur frame (centre, axis rows, radius)."""
+class WrappedLink(_OverObject):
+    """A fibre over a cylinder fixed in the femur (kind ``cylinder_femur``; the cylinder in the femur frame)."""
 
-    name: str
-    femur: np.ndarray
-    tibia: np.ndarray
-    length: float
-    wrap_centre: np.ndarray
-    wrap_x: np.ndarray
-    wrap_y: np.ndarray
-    wrap_z: np.ndarray
     wrap_radius: float
     kind: str = "cylinder_femur"
 

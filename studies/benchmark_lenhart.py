@@ -24,11 +24,12 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         knee = load_knee("lenhart2015")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import opensim_peer  # the peer's client; importable without the opensim wheel
+
     ck = CompliantKnee(knee)
     n = 2000 if quick else 20000
-    rng = np.random.default_rng(0)
-    poses = np.column_stack([np.radians(rng.uniform(0, 100, n)), np.radians(rng.uniform(-5, 5, n)),
-                             np.radians(rng.uniform(-15, 15, n)), rng.uniform(-6e-3, 6e-3, (n, 3))])
+    poses = opensim_peer.random_poses(n, seed=0)
     q = np.column_stack([poses[:, 1:3], poses[:, 3:]])
     fixed = kkt.Fixed.of(knee, ck.fibres)
     kkt.fibre_lengths(fixed, poses[:10, 0], q[:10])
@@ -42,20 +43,15 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     for t in poses[:m]:
         evaluate(groups, rotation(NUMPY, t[0], t[1], t[2]), t[3:], len(elements))
     figures["baseline_lenhart_lengths_per_pose_loop_poses_per_s"] = m / (time.perf_counter() - t0)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     peer_note = ""
     try:
-        import opensim_peer
-
         m_peer = 1000 if quick else 2000
-        ans = opensim_peer.ask(Path(__file__).resolve().parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim",
-                               ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r"),
-                               poses[:m_peer], [f.name for f in ck.fibres], repeat=3)
+        ans = opensim_peer.ask_lenhart(poses[:m_peer], [f.name for f in ck.fibres], repeat=3)
         figures["opensim_lengths_poses_per_s"] = m_peer / ans["seconds"]
         ratio = figures["lenhart_lengths_poses_per_s"] / figures["opensim_lengths_poses_per_s"]
         peer_note = (f"   OpenSim 4.6 (its own process, setValue + realizePosition + getLength): "
                      f"{figures['opensim_lengths_poses_per_s']:,.0f} poses/s -> {ratio:.0f}x")
-    except (ImportError, RuntimeError) as exc:  # PeerMissing is a RuntimeError
+    except RuntimeError as exc:  # PeerMissing (no wheel) or the peer failing
         peer_note = f"   (OpenSim peer not measured: {exc})"
     say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder, 16 over the tibial ellipsoids): {figures['lenhart_lengths_poses_per_s']:,.0f} poses/s "
         f"vectorised   baseline, the element model pose by pose: "

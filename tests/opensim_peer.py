@@ -23,6 +23,9 @@ import time
 from pathlib import Path
 
 JAM_ONLY = ("Smith2018ArticularContactForce", "Smith2018ContactMesh")
+#: the vendored measured knee and its knee joint's six coordinates (flexion, ab/adduction, rotation, tx, ty, tz)
+LENHART_MODEL = Path(__file__).resolve().parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim"
+LENHART_COORDINATES = ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r")
 
 
 class PeerMissing(RuntimeError):
@@ -43,6 +46,31 @@ def ask(model, coordinates, poses, ligaments, repeat=1) -> dict:
     if out.returncode != 0:
         raise RuntimeError(f"the OpenSim peer failed: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}")
     return json.loads(out.stdout)
+
+
+def ask_lenhart(poses, ligaments, repeat=1) -> dict:
+    """:func:`ask` on the vendored lenhart2015.osim, poses as (flexion, ab/adduction, rotation, tx, ty, tz)."""
+    return ask(LENHART_MODEL, LENHART_COORDINATES, poses, ligaments, repeat)
+
+
+def lenhart_or_skip(poses, ligaments) -> dict:
+    """:func:`ask_lenhart` for a test: skipped, saying why, where the wheel is not installed."""
+    import pytest
+
+    try:
+        return ask_lenhart(poses, ligaments)
+    except PeerMissing as exc:
+        pytest.skip(str(exc))
+
+
+def random_poses(n, seed=0):
+    """Poses in the physiological range: flexion 0-100 deg, ab/adduction +-5 deg, rotation +-15 deg,
+    translations +-6 mm (a knee loaded by a drawer moves about 5-15 mm)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    return np.column_stack([np.radians(rng.uniform(0, 100, n)), np.radians(rng.uniform(-5, 5, n)),
+                            np.radians(rng.uniform(-15, 15, n)), rng.uniform(-6e-3, 6e-3, (n, 3))])
 
 
 def _serve(req) -> dict:

@@ -12,8 +12,7 @@ from anatomy.osim import OsimError, read_osim
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-LENHART = ROOT / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim"
-COORDS = ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r")
+from opensim_peer import LENHART_COORDINATES as COORDS, LENHART_MODEL as LENHART, lenhart_or_skip, random_poses  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -46,23 +45,6 @@ def test_the_lenhart_knee_is_read_as_published(lenhart):
     assert left["ITB1"].startswith("excluded") and left["PT1"] == "does not span the knee joint" and len(left) == 21
 
 
-def _peer(poses, names):
-    import opensim_peer
-
-    try:
-        return opensim_peer.ask(LENHART, COORDS, poses, names)
-    except opensim_peer.PeerMissing as exc:
-        pytest.skip(str(exc))
-
-
-def random_poses(n, seed=0):
-    """Poses in the physiological range: flexion 0-100 deg, ab/adduction +-5 deg, rotation +-15 deg,
-    translations +-6 mm (a knee loaded by a drawer moves about 5-15 mm)."""
-    rng = np.random.default_rng(seed)
-    return np.column_stack([np.radians(rng.uniform(0, 100, n)), np.radians(rng.uniform(-5, 5, n)),
-                            np.radians(rng.uniform(-15, 15, n)), rng.uniform(-6e-3, 6e-3, (n, 3))])
-
-
 def test_straight_strands_equal_opensims_lengths_and_forces_at_random_poses(lenhart):
     """Every strand OpenSim treats as a straight line (no wrap object), at 60 random poses: the imported
     insertions, the project's pose convention x_femur = p + Rz(-flex) Rx(add) Ry(rot) x_tibia, and OpenSim's
@@ -74,7 +56,7 @@ def test_straight_strands_equal_opensims_lengths_and_forces_at_random_poses(lenh
     straight = [s for s in lenhart.strands if not s.wraps]
     assert len(straight) == 31
     poses = random_poses(60)
-    peer = _peer(poses, [s.name for s in straight])
+    peer = lenhart_or_skip(poses, [s.name for s in straight])
     mine = np.array([[np.linalg.norm(s.femur - (q[3:] + rotation(NUMPY, q[0], q[1], q[2]) @ s.tibia)) for s in straight]
                      for q in poses])
     worst = float(np.max(np.abs(mine - np.array(peer["lengths"]))))

@@ -15,8 +15,8 @@ from planner.model.elements import cylinder_path, rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-LENHART = ROOT / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim"
-COORDS = ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r")
+from opensim_peer import lenhart_or_skip, random_poses  # noqa: E402
+
 R = 0.018
 
 
@@ -137,21 +137,6 @@ def test_batch_terms_of_wrapped_fibres_equal_casadi_automatic_derivatives(lenhar
     assert wrapped >= 3  # the states exercise the wrapped branch
 
 
-def _peer(poses, names):
-    import opensim_peer
-
-    try:
-        return opensim_peer.ask(LENHART, COORDS, poses, names)
-    except opensim_peer.PeerMissing as exc:
-        pytest.skip(str(exc))
-
-
-def random_poses(n, seed=0):
-    rng = np.random.default_rng(seed)
-    return np.column_stack([np.radians(rng.uniform(0, 100, n)), np.radians(rng.uniform(-5, 5, n)),
-                            np.radians(rng.uniform(-15, 15, n)), rng.uniform(-6e-3, 6e-3, (n, 3))])
-
-
 def test_wrapped_lengths_against_opensim(lenhart_imported):
     """At 60 random poses: the pCAP strands over the femoral cylinder against OpenSim's own path.  Where OpenSim
     does not wrap they agree to 1e-6 mm; where it wraps, OpenSim's path (tangent points from each end's own
@@ -166,7 +151,7 @@ def test_wrapped_lengths_against_opensim(lenhart_imported):
     knee = lenhart_imported
     fibres = knee.fibres
     poses = random_poses(60)
-    peer = _peer(poses, [f.name for f in fibres])
+    peer = lenhart_or_skip(poses, [f.name for f in fibres])
     elements = fibre_elements(fibres, knee.wraps)
     groups = groups_numpy(elements)
     mine = np.array([evaluate(groups, rotation(NUMPY, q[0], q[1], q[2]), q[3:], len(elements))[0] for q in poses])

@@ -157,9 +157,7 @@ def straight_line_errors(knee, sims) -> dict | str:
     poses = poses[np.all(np.isfinite(poses), axis=1)]
     fibres = [f for f in knee.fibres if f.wrap and knee.wraps[f.wrap].kind == "ellipsoid"]
     try:
-        ans = opensim_peer.ask(HERE.parents[1] / "anatomy" / "sources" / "lenhart2015" / "lenhart2015.osim",
-                               ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r"), poses,
-                               [f.name for f in fibres])
+        ans = opensim_peer.ask_lenhart(poses, [f.name for f in fibres])
     except opensim_peer.PeerMissing as exc:
         return str(exc)
     from planner.model.backend import NUMPY

@@ -8,9 +8,9 @@ Every ligament insertion and contact point (sphere centres, plane points) is mov
 independent normal offset of SD sigma in each coordinate; lengths and radii are those of the
 perturbed points at the reference pose, so every sample assembles there (a sample whose motion
 does not reach the grid is a named failure).  The allowed regions stay where they are on the bone
-(the surgeon's areas), the reference is the perturbed knee's own intact ACL.  Native mode; the
-compliant knee's ligament parameters are not perturbed (plans in the compliant knee are a later
-issue).  The work units are pure functions of plain data, run by :mod:`studies.scheduling`.
+(the surgeon's areas), the reference is the perturbed knee's own intact ACL.  Native mode (the knee is
+perturbed by :func:`planner.planning.uncertainty.perturbed_knee`, as the robust recommendation's sampled
+knees are; it moves the compliant fibres too, which native mode does not use).  The work units are pure functions of plain data, run by :mod:`studies.scheduling`.
 """
 
 from __future__ import annotations
@@ -31,32 +31,13 @@ from ..scheduling import client_for, map_units
 HERE = Path(__file__).parent
 
 
-def perturbed_knee(knee, sigma: float, seed: int):
-    """The knee with every insertion and contact point moved by N(0, sigma) per coordinate [m]."""
-    from anatomy import Ligament, SphereOnPlane, SphereOnSphere
-
-    rng = np.random.default_rng(seed)
-    d = lambda: rng.normal(0.0, sigma, 3)  # noqa: E731
-    ligs = []
-    for lig in knee.ligaments:
-        f, t = lig.femur + d(), lig.tibia + d()
-        ligs.append(Ligament(lig.name, f, t, float(np.linalg.norm(f - t))))
-    cons = []
-    for c in knee.contacts:
-        if isinstance(c, SphereOnPlane):
-            centre, q = c.sphere_centre_femur + d(), c.plane_point_tibia + d()
-            cons.append(SphereOnPlane(c.name, centre, q, c.plane_normal_tibia, float(c.plane_normal_tibia @ (centre - q))))
-        else:
-            centre, s = c.sphere_centre_femur + d(), c.tibial_centre_tibia + d()
-            cons.append(SphereOnSphere(c.name, centre, c.radius, s, c.radius + float(np.linalg.norm(centre - s))))
-    return replace(knee, name=f"{knee.name}~{seed}", ligaments=tuple(ligs), contacts=tuple(cons))
-
-
 def sample_unit(shared: dict, seed: int) -> dict:
     """One sample: the nominal plan's J in the perturbed knee and the re-optimised plan (plain data)."""
     from anatomy import AclplanError
     from planner.planning.model import PlanModel
     from planner.planning.multistart import solve_plan
+
+    from planner.planning.uncertainty import perturbed_knee
 
     problem = replace(shared["problem"], knee=perturbed_knee(shared["problem"].knee, shared["sigma"], seed),
                       robust=False, screening_points=shared["screening_points"], max_starts=shared["max_starts"],

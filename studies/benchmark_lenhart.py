@@ -67,5 +67,10 @@ def _drawer(ck, figures, say):
     t0 = time.perf_counter()
     sim = drawer(ck, grid, [110.0])
     figures["compliant_drawer_lenhart_0_90_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()  # the baseline: every state by IPOPT (its CasADi problem built on first use)
+    drawer(type(ck)(ck.knee), grid[:4], [110.0], newton=False)
+    figures["baseline_lenhart_drawer_ipopt_s"] = time.perf_counter() - t0
     say(f"compliant drawer, lenhart2015 0-90 deg by 5: {figures['compliant_drawer_lenhart_0_90_s']:.3f} s "
-        f"({int(sim.ok.sum())} of {sim.ok.size} angles held; the others are reported as failures)")
+        f"({int(sim.ok.sum())} of {sim.ok.size} angles held; the others are reported as failures)   baseline, IPOPT "
+        f"state by state (its problem built on first use in the process): {figures['baseline_lenhart_drawer_ipopt_s']:.1f} s for the "
+        "first 4 angles alone")

@@ -202,3 +202,19 @@ def test_reconstructed_plan_small(feikes):
                         "reconstructed")
     np.testing.assert_allclose(exact.graft_force, res.graft.force, atol=1e-9)
     assert res.deviation <= res.screening.deviation.min()
+
+
+def test_equal_local_optima_keep_the_first_start():
+    """Optima equal to within the tie tolerance (one optimum found twice, or a flat valley of pretension and
+    fixation) give the first start's, whatever the last digits say; a clearly better one wins wherever it is."""
+    from planner.planning.multistart import TIE, best_optimum
+    from planner.planning.result import LocalOptimum
+
+    def opt(j, fixation, ok=True):
+        return LocalOptimum(np.zeros(2), np.zeros(2), j, ok, "Solve_Succeeded", 10, j, 80.0, fixation)
+
+    j = 2.8336389e-3
+    assert best_optimum([opt(9e-3, 0.1), opt(j, 0.48), opt(j * (1 - 0.1 * TIE), 0.25)]).fixation == 0.48
+    assert best_optimum([opt(j, 0.48), opt(j * (1 - 10 * TIE), 0.25)]).fixation == 0.25
+    assert best_optimum([opt(1e-3, 0.3, ok=False), opt(j, 0.48)]).fixation == 0.48
+    assert best_optimum([opt(1e-3, 0.3, ok=False)]) is None

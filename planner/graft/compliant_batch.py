@@ -58,10 +58,17 @@ class CompliantBatchResult:
         return {REASONS[c]: int(k) for c, k in zip(codes, counts)}
 
 
+def intact_drawer(knee, flexion, load, motion=None):
+    """The intact compliant knee's drawer at the angles [rad] under one load [N] (the batch's reference and guesses)."""
+    return drawer(CompliantKnee(knee), flexion, [float(load)], motion=motion)
+
+
 class CompliantBatch:
     """Graft force and ATT under the drawer over a flexion grid, for batches of insertion pairs."""
 
-    def __init__(self, knee, flexion, fixation, load=110.0, motion: KneeMotion | None = None):
+    def __init__(self, knee, flexion, fixation, load=110.0, motion: KneeMotion | None = None, grid_intact=None):
+        """``grid_intact``: the intact knee's drawer over ``flexion`` at ``load`` (:func:`intact_drawer`), shared by
+        batches that differ in their fixation angle only (each angle's states are independent of the others)."""
         if knee.compliance.contact_stiffness != 0.0:
             raise CompliantGraftError("the batched compliant graft needs rigid contacts (contact_stiffness_N_per_mm = 0)")
         self.knee, self.load = knee, float(load)
@@ -71,19 +78,22 @@ class CompliantBatch:
         self.fixed = kkt.Fixed.of(knee, tuple(f for f in knee.fibres if f.ligament != "ACL"))
         self.nc = len(knee.contacts)
         grid = np.append(self.flexion, self.fixation)
-        self.intact = drawer(CompliantKnee(knee), grid, [self.load], motion=self.motion)
-        if not np.all(self.intact.ok):
-            bad = int(np.flatnonzero(~self.intact.ok[:, 0])[0])
-            raise CompliantGraftError(f"the intact compliant knee fails at {np.degrees(grid[bad]):g} deg "
-                                      f"({self.intact.status[bad][0]}): no reference to plan against")
+        on_grid = grid_intact if grid_intact is not None else intact_drawer(knee, self.flexion, self.load, self.motion)
+        at_fix = intact_drawer(knee, grid[-1:], self.load, self.motion)
+        for sim in (on_grid, at_fix):
+            if not np.all(sim.ok):
+                bad = int(np.flatnonzero(~sim.ok[:, 0])[0])
+                raise CompliantGraftError(f"the intact compliant knee fails at {np.degrees(sim.flexion[bad]):g} deg "
+                                          f"({sim.status[bad][0]}): no reference to plan against")
+        self.grid_intact = on_grid
         poses = self.motion.poses(grid)
         self.fix_coordinates = poses[-1].coordinates
         self.passive_p = np.array([p.p for p in poses])
         self.comp_dir = np.array([p.R[:, 1] for p in poses])
-        self.rest_guess = np.hstack([self.intact.rest_q, self.intact.rest_contact_forces])
-        self.load_guess = np.hstack([self.intact.q[:, 0], self.intact.contact_forces[:, 0]])
-        self.intact_force = self.intact.ligament_forces["ACL"][:-1, 0]
-        self.intact_att = self.intact.att[:-1, 0]
+        self.rest_guess = np.vstack([np.hstack([s.rest_q, s.rest_contact_forces]) for s in (on_grid, at_fix)])
+        self.load_guess = np.vstack([np.hstack([s.q[:, 0], s.contact_forces[:, 0]]) for s in (on_grid, at_fix)])
+        self.intact_force = on_grid.ligament_forces["ACL"][:, 0]
+        self.intact_att = on_grid.att[:, 0]
 
     # -- the three stages ------------------------------------------------------------------
     def _fixation(self, t, f, stiffness, pretension):

@@ -211,7 +211,25 @@ class CompliantKnee:
         self.straightened = straightened(knee, self.fibres)
         self.elements = fibre_elements(self.fibres, knee.wraps)
         self.rigid = knee.compliance.contact_stiffness == 0.0
-        self.solver, self.evaluate = functions(topology(knee, self.fibres), self.rigid)
+        self._functions = None
+
+    @property
+    def solver(self):
+        """IPOPT (built on first use: the batched Newton of the drawer needs no CasADi expressions)."""
+        return self._built()[0]
+
+    @solver.setter
+    def solver(self, value):
+        self._functions = (value, self.evaluate)
+
+    @property
+    def evaluate(self):
+        return self._built()[1]
+
+    def _built(self):
+        if self._functions is None:
+            self._functions = functions(topology(self.knee, self.fibres), self.rigid)
+        return self._functions
 
     def solve(self, theta, q0, **load) -> State:
         """The equilibrium at flexion theta from the guess q0 (load: see :func:`parameters`)."""

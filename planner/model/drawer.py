@@ -89,9 +89,10 @@ def _ligament_resultants(ck, state: State) -> dict:
     return out
 
 
-def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE):
+def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=None):
     c = pose.R @ np.array([0.0, 1.0, 0.0])
-    s0 = ck.solve(theta, pose.coordinates, point=point, compression=compression, comp_direction=c)
+    if s0 is None:
+        s0 = ck.solve(theta, pose.coordinates, point=point, compression=compression, comp_direction=c)
     offset = (float(np.linalg.norm(s0.q[2:5] - pose.p)), float(np.max(np.abs(s0.q[:2] - pose.coordinates[:2]))))
     if not s0.converged:
         return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
@@ -108,8 +109,9 @@ def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE):
 
 
 def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,
-           hold_distance=HOLD_DISTANCE) -> CompliantSimulation:
-    """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other)."""
+           hold_distance=HOLD_DISTANCE, newton=True) -> CompliantSimulation:
+    """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other); the states by the
+    batched Newton where it gives them (``newton``), else by IPOPT (:mod:`planner.model.drawer_newton`)."""
     knee = ck.knee
     motion = motion or KneeMotion(knee)
     flexion, loads = np.atleast_1d(np.asarray(flexion, float)), np.atleast_1d(np.asarray(loads, float))
@@ -123,15 +125,19 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     ligf = {lig: np.full((n, m), np.nan) for lig in ligs}
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
     rest_off, rest_con, rest_fib, rest_q = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf)), np.zeros((n, 5))
-    for i, (theta, pose) in enumerate(zip(flexion, motion.poses(flexion))):
-        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point, hold_distance)
+    poses = motion.poses(flexion)
+    fast = _batched(ck, flexion, poses, loads, point) if newton else [[None] * (len(loads) + 1) for _ in flexion]
+    for i, (theta, pose) in enumerate(zip(flexion, poses)):
+        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point, hold_distance, fast[i][0])
         rest_con[i], rest_fib[i], rest_q[i] = s0.contact_forces, s0.fibre_forces, s0.q
-        row, d, q = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q
+        row, d, q, chain = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q, fast[i][0] is not None
         for j, load in enumerate(loads):
             if why != "ok":
                 row.append(why)
                 continue
-            s1 = ck.solve(theta, q, force=load, point=point, direction=d, compression=comp, comp_direction=c)
+            chain = chain and fast[i][j + 1] is not None
+            s1 = fast[i][j + 1] if chain else ck.solve(theta, q, force=load, point=point, direction=d, compression=comp,
+                                                       comp_direction=c)
             q = s1.q
             good = s1.converged and s1.stable
             row.append("ok" if good else (f"did not converge ({s1.status}, residual {s1.residual:.2g})" if not s1.converged
@@ -153,6 +159,35 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
                                arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"], arr["eps"],
                                np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion, ck.straightened)
+
+
+def _batched(ck, flexion, poses, loads, point) -> list:
+    """Per angle [rest state, loaded states...] from the batched Newton (:mod:`planner.model.drawer_newton`), None
+    where it gives no accepted state (that state, and the loads after it, are solved by IPOPT)."""
+    from . import drawer_newton as dn
+
+    n, m = len(flexion), len(loads)
+    out = [[None] * (m + 1) for _ in range(n)]
+    if not dn.applicable(ck) or not n:
+        return out
+    fixed, nc = dn.fixed_terms(ck, point), len(ck.knee.contacts)
+    comp = np.array([p.R[:, 1] for p in poses])
+    z0 = np.hstack([np.array([p.coordinates for p in poses]), np.ones((n, nc))])
+    rest = dn.states(ck, fixed, flexion, z0, np.zeros(n), np.zeros((n, 3)), comp)
+    prev = rest
+    for i, s in enumerate(rest):
+        out[i][0] = s
+    for j, load in enumerate(loads):
+        live = [i for i in range(n) if prev[i] is not None]
+        if not live:
+            break
+        d = np.array([rest[i].R[:, 0] for i in live])
+        z = np.array([np.concatenate([prev[i].q, prev[i].contact_forces]) for i in live])
+        got = dn.states(ck, fixed, flexion[live], z, np.full(len(live), float(load)), d, comp[live])
+        prev = [None] * n
+        for i, s in zip(live, got):
+            out[i][j + 1] = prev[i] = s
+    return out
 
 
 def _nullable(a):

@@ -51,7 +51,7 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches = {}
+        self._batches, self._grid_intact = {}, None
         batch = self.batch(problem.fixation)
         self.intact_force, self.intact_att = batch.intact_force, batch.intact_att
 
@@ -59,7 +59,9 @@ class CompliantEvaluator:
         key = round(float(fixation), 12)
         if key not in self._batches:
             try:
-                self._batches[key] = CompliantBatch(self.knee, self.flexion, fixation, self.problem.load.force, self.motion)
+                self._batches[key] = CompliantBatch(self.knee, self.flexion, fixation, self.problem.load.force, self.motion,
+                                                    self._grid_intact)
+                self._grid_intact = self._grid_intact or self._batches[key].grid_intact
             except AclplanError as exc:
                 raise PlanError(f"mode compliant: {exc}") from None
         return self._batches[key]

@@ -23,6 +23,12 @@ from .result import LocalOptimum, finite_or_none
 from .robust import placement_error, robust_plan
 
 
+#: local optima whose J differs by less than this (relative) are equally good: the plan is the one of the start
+#: listed first (the better screened), not whichever rounding favours -- e.g. equal optima along a valley of the
+#: graft's pretension and fixation angle, which would otherwise flip between runs that differ at 1e-9
+TIE = 1e-7
+
+
 def _fitting(region, r, n):
     """Grid centres of the region whose tunnel of radius r fits (a denser grid when few do)."""
     uv = np.zeros((0, 2))
@@ -189,6 +195,16 @@ def decided_model(model: PlanModel, best: LocalOptimum) -> PlanModel:
     return PlanModel(replace(prob, graft=graft, fixation=prob.fixation if best.fixation is None else best.fixation))
 
 
+def best_optimum(optima):
+    """The successful local optimum of least J, the first start's among those equal to within TIE (one optimum
+    found twice, or a flat valley); None if none succeeded."""
+    good = [o for o in optima if o.success]
+    if not good:
+        return None
+    least = min(o.deviation for o in good)
+    return next(o for o in good if o.deviation <= least + TIE * abs(least) + 1e-15)
+
+
 def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: bool = False):
     """Plan a problem: screening, multistart IPOPT, placement error, robust plan -> PlanResult."""
     from .summary import summarise
@@ -212,8 +228,7 @@ def solve_plan(problem: PlanProblem, model: PlanModel | None = None, progress: b
     optima = local_searches(model, starts(model, scr, np.random.default_rng(problem.seed)), progress)
     times["multistart_s"] = time.perf_counter() - t2
     k_scr = int(np.argmin(scr["deviation"]))
-    good = [o for o in optima if o.success]
-    best = min(good, key=lambda o: o.deviation) if good else None
+    best = best_optimum(optima)
     fallback = best is None or best.deviation > scr["deviation"][k_scr]
     if fallback:
         uv_t, uv_f = scr["uv_t"][scr["pair_t"][k_scr]], scr["uv_f"][scr["pair_f"][k_scr]]

@@ -1,0 +1,93 @@
+"""The drawer's batched Newton (planner.model.drawer_newton) against IPOPT on the same knees, and its states
+checked by an independent wrench balance."""
+
+import numpy as np
+import pytest
+
+import planner.model.drawer as drawer_module
+from conftest import load_quiet
+from planner.model import drawer_newton as dn
+from planner.model.closure import coordinate_twists
+from planner.model.compliant import CompliantKnee
+from planner.model.drawer import drawer
+from planner.model.kinematics import KneeMotion
+
+GRID = np.radians(np.arange(0.0, 91.0, 15.0))
+
+
+def _by_ipopt(ck, grid, loads):
+    return drawer(CompliantKnee(ck.knee, ck.removed), grid, loads, newton=False)
+
+
+def _same(a, b):
+    assert np.array_equal(a.ok, b.ok) and a.status == b.status
+    ok = a.ok
+    np.testing.assert_allclose(a.att[ok], b.att[ok], atol=1e-9)
+    np.testing.assert_allclose(a.rotation[ok], b.rotation[ok], atol=1e-8)
+    np.testing.assert_allclose(a.fibre_forces[ok], b.fibre_forces[ok], atol=1e-5)
+    np.testing.assert_allclose(a.contact_forces[ok], b.contact_forces[ok], atol=1e-5)
+    np.testing.assert_allclose(a.mz[ok], b.mz[ok], atol=1e-6)
+    assert np.array_equal(a.liftoff, b.liftoff)
+    np.testing.assert_allclose(a.rest_q, b.rest_q, atol=1e-9)
+
+
+@pytest.mark.parametrize("name, remove", [("sancisi2017", ()), ("feikes2003", ()), ("sancisi2017", ("ACL",))])
+def test_batched_newton_gives_ipopts_drawer(name, remove):
+    ck = CompliantKnee(load_quiet(name), remove)
+    fast = drawer(ck, GRID, [50.0, 110.0])
+    assert fast.ok.any()
+    _same(fast, _by_ipopt(ck, GRID, [50.0, 110.0]))
+
+
+def test_open_contacts_are_solved_open_not_left_to_ipopt():
+    """feikes2003's lateral contact lifts off at rest in flexion: the closed-contact root has a negative force
+    there, and the second round (that contact open) gives the state."""
+    knee = load_quiet("feikes2003")
+    ck = CompliantKnee(knee)
+    poses = KneeMotion(knee).poses(GRID)
+    out = drawer_module._batched(ck, GRID, poses, [110.0], np.asarray(knee.compliance.load_point_tibia))
+    assert all(s is not None for row in out for s in row)
+    lifted = [s for s in (row[0] for row in out) if np.any(s.gaps > 1e-6)]
+    assert lifted and all(np.all(s.contact_forces[s.gaps > 1e-6] == 0.0) for s in lifted)
+    assert ck._functions is None  # IPOPT was never built
+
+
+def _wrench(u, x):
+    return np.concatenate([np.cross(x, u), u])
+
+
+def test_newton_states_by_an_independent_wrench_balance():
+    """The drawer's states (from the batched Newton) do no work on the free coordinates' twists, and their work
+    on the flexion twist is the reported Mz (the finite-difference reaction)."""
+    knee = load_quiet("sancisi2017")
+    ck = CompliantKnee(knee)
+    sim = drawer(ck, GRID, [110.0])
+    assert sim.ok.all() and ck._functions is None
+    comp = knee.compliance.joint_compression
+    point = np.asarray(knee.compliance.load_point_tibia)
+    for i, (theta, pose) in enumerate(zip(GRID, KneeMotion(knee).poses(GRID))):
+        q = sim.q[i, 0]
+        r = dn.kkt.rotation_matrices(np.array([theta]), q[:1], q[1:2], knee.reference_flexion)[0]
+        rest = dn.kkt.rotation_matrices(np.array([theta]), sim.rest_q[i, :1], sim.rest_q[i, 1:2], knee.reference_flexion)[0]
+        p, d, c = q[2:5], rest[:, 0], pose.R[:, 1]
+        w = 110.0 * _wrench(d, p + r @ point) + comp * _wrench(c, p)
+        for f, force in zip(ck.fibres, sim.fibre_forces[i, 0]):
+            t = p + r @ f.tibia
+            w += force * _wrench((f.femur - t) / np.linalg.norm(f.femur - t), t)
+        for con, lam in zip(knee.contacts, sim.contact_forces[i, 0]):
+            n = r @ con.plane_normal_tibia
+            w += lam * _wrench(-n, con.sphere_centre_femur - con.radius * n)
+        work = w @ coordinate_twists(theta, q[0], q[1], p, knee.reference_flexion)
+        np.testing.assert_allclose(work[1:], 0.0, atol=1e-6)
+        assert work[0] == pytest.approx(sim.mz[i, 0], abs=1e-6) and abs(sim.mz[i, 0]) > 1e-3
+
+
+@pytest.mark.slow
+def test_batched_newton_gives_ipopts_drawer_over_wrapped_strands():
+    """lenhart2015: 55 strands, cylinder and ellipsoid wrapping (the IPOPT path builds its Hessians through the
+    unrolled plane iteration: slow)."""
+    ck = CompliantKnee(load_quiet("lenhart2015"))
+    grid = np.radians([0.0, 25.0, 90.0])
+    fast = drawer(ck, grid, [100.0])
+    assert fast.ok.any() and ck._functions is None
+    _same(fast, _by_ipopt(ck, grid, [100.0]))

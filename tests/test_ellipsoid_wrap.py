@@ -65,7 +65,7 @@ def test_the_path_is_the_shortest_path_outside_the_ellipsoid():
 
 
 def test_the_paths_derivatives_equal_differences():
-    """path_terms' gradient and Hessian (CasADi's derivatives two Newton steps from the converged plane) against
+    """path_terms' gradient and Hessian (CasADi's derivatives at the settled plane, by the implicit function theorem) against
     central differences of the lengths alone (numbers, the full iteration)."""
     e = 1e-7
     for a, b, s in _cases()[:6]:

@@ -129,7 +129,9 @@ def test_batch_terms_of_wrapped_fibres_equal_casadi_automatic_derivatives(lenhar
         ref = ck.evaluate(q=q[i], p=p, lam=lam[i])
         hess = np.array(ref["hessian"])
         np.testing.assert_allclose(out["r"][i, :5], np.array(ref["residual"]).ravel(), rtol=1e-10, atol=1e-8)
-        np.testing.assert_allclose(out["hessian"][i], hess, rtol=1e-9, atol=1e-10 * np.abs(hess).max())
+        # 1e-7: the batch differentiates the ellipsoid paths at their settled plane by the implicit function
+        # theorem, CasADi the unrolled Newton iteration on the finite-difference slope (planes apart by ~1e-11 m)
+        np.testing.assert_allclose(out["hessian"][i], hess, rtol=1e-7, atol=1e-10 * np.abs(hess).max())
         np.testing.assert_allclose(out["strain"][i], np.array(ref["strain"]).ravel(), atol=1e-13)
         x = q[i, 2:, None] + rotation(NUMPY, theta[i], q[i, 0], q[i, 1]) @ np.array([f.tibia for f in ck.fibres]).T
         straight = np.linalg.norm(np.array([f.femur for f in ck.fibres]).T - x, axis=0)

@@ -211,7 +211,16 @@ class CompliantKnee:
         self.straightened = straightened(knee, self.fibres)
         self.elements = fibre_elements(self.fibres, knee.wraps)
         self.rigid = knee.compliance.contact_stiffness == 0.0
-        self._functions = None
+        self._functions, self._motion = None, None
+
+    @property
+    def motion(self):
+        """The knee's rigid passive motion (traced on first use; the drawer's guesses and its "held at rest" test)."""
+        if self._motion is None:
+            from .kinematics import KneeMotion
+
+            self._motion = KneeMotion(self.knee)
+        return self._motion
 
     @property
     def solver(self):

@@ -113,7 +113,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other); the states by the
     batched Newton where it gives them (``newton``), else by IPOPT (:mod:`planner.model.drawer_newton`)."""
     knee = ck.knee
-    motion = motion or KneeMotion(knee)
+    motion = motion or ck.motion
     flexion, loads = np.atleast_1d(np.asarray(flexion, float)), np.atleast_1d(np.asarray(loads, float))
     point = np.asarray(knee.compliance.load_point_tibia if load_point is None else load_point, float)
     comp = knee.compliance.joint_compression

@@ -15,9 +15,8 @@ measure that too, against a discretised shortest path).  Ends inside the ellipso
 of it, give the straight line.
 
 The code is written once in the element model's vocabulary (:mod:`planner.model.backend`): numpy
-evaluates lengths; the derivatives come from CasADi's automatic differentiation of the same code, two
-Newton steps from the converged plane (so that the plane's dependence on the ends enters as the implicit
-function theorem has it, to second order)."""
+evaluates lengths; the derivatives come from CasADi's automatic differentiation of the same planar length at
+the settled plane, the plane's dependence on the ends by the implicit function theorem."""
 
 from __future__ import annotations
 
@@ -160,16 +159,23 @@ def path_lengths(a, b, semi) -> np.ndarray:
 
 @functools.lru_cache(maxsize=None)
 def _derivative_function(hessian: bool):
-    """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]), two Newton steps from psi."""
+    """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]) of a path that crosses the
+    ellipsoid, at the settled plane psi, by the implicit function theorem: psi(b) keeps dL/dpsi = 0, so
+    dL/db = L_b - L_psi L_psib / L_psipsi and d2L/db2 = L_bb - L_bpsi L_psib^T / L_psipsi (the terms in L_psi, which
+    is zero at the settled plane to SETTLED, kept in the gradient, dropped from the Hessian).  One planar length in
+    the expression instead of a Newton iteration's dozen."""
     import casadi as ca
 
     from .backend import casadi_ops
 
     ops = casadi_ops()
     a, b, semi, psi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3), ca.SX.sym("psi")
-    length = wrap_length(ops, a.T, b.T, semi.T, steps=2, psi=psi)
-    grad = ca.gradient(length, b)
-    outs = [length, grad] + ([ca.jacobian(grad, b)] if hessian else [])
+    length = planar_length(ops, a.T, b.T, semi.T, psi, _frame(ops, a.T / semi.T, b.T / semi.T))
+    x = ca.vertcat(b, psi)
+    h, g = ca.hessian(length, x)
+    curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
+    grad = g[:3] - g[3] * h[:3, 3] / curvature
+    outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])
     return ca.Function("ellipsoid_path", [a, b, semi, psi], outs)
 
 

@@ -91,3 +91,32 @@ def test_batched_newton_gives_ipopts_drawer_over_wrapped_strands():
     fast = drawer(ck, grid, [100.0])
     assert fast.ok.any() and ck._functions is None
     _same(fast, _by_ipopt(ck, grid, [100.0]))
+
+
+def _by_element_model(ck, state):
+    """The resultants from the element model's force lines, state by state."""
+    from planner.model import elements as el
+
+    _, dirs, _ = el.evaluate(el.groups_numpy(ck.elements), state.R, state.q[2:5], len(ck.elements))
+    out = {}
+    for f, force, u in zip(ck.fibres, state.fibre_forces, dirs):
+        out[f.ligament] = out.get(f.ligament, np.zeros(3)) + force * u
+    return {k: float(np.linalg.norm(v)) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("name", ["sancisi2017", "lenhart2015"])
+def test_ligament_resultants_equal_the_element_models_force_lines(name):
+    """The drawer's resultants (central differences of the batched lengths in the tibia's translation) against
+    the vector sums along the element model's force lines (straight, over the femoral cylinder, over the tibial
+    ellipsoid), at every held state."""
+    ck = CompliantKnee(load_quiet(name))
+    sim = drawer(ck, np.radians([0.0, 25.0, 90.0]), [100.0])
+    assert sim.ok.any()
+    for i in np.flatnonzero(sim.ok[:, 0]):
+        theta, q = sim.flexion[i], sim.q[i, 0]
+        state = type("S", (), {"q": q, "fibre_forces": sim.fibre_forces[i, 0],
+                               "R": dn.kkt.rotation_matrices(np.array([theta]), q[:1], q[1:2], ck.knee.reference_flexion)[0]})
+        ref = _by_element_model(ck, state)
+        for lig, v in ref.items():
+            assert sim.ligament_forces[lig][i, 0] == pytest.approx(v, abs=1e-6), lig
+        assert ref["ACL"] > 10.0

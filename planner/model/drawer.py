@@ -17,7 +17,7 @@ import numpy as np
 
 from anatomy import MIRROR
 
-from .compliant import CompliantKnee, State
+from .compliant import CompliantKnee
 from .kinematics import KneeMotion
 
 #: at rest the compliant knee must stay this close to the rigid passive motion [m], and some fibre must
@@ -72,20 +72,30 @@ class CompliantSimulation:
     straightened: tuple = ()  # fibres with a wrap object the model treats as straight lines
 
 
-def _ligament_resultants(ck, state: State) -> dict:
-    """Each ligament's resultant: the norm of the vector sum of its fibres' forces on the tibia (a wrapped
-    fibre pulls along its tibial free segment)."""
-    from . import elements as el
+#: the step of the central differences of the fibre lengths in the tibia's translation [m]
+RESULTANT_STEP = 1e-6
 
-    elements = ck.elements
-    _, dirs, _ = el.evaluate(el.groups_numpy(elements), state.R, state.q[2:5], len(elements))
+
+def ligament_resultants(ck, flexion, q, fibre_forces) -> dict:
+    """Each ligament's resultant at M states (flexion (M,), q (M, 5), fibre forces (M, nf)): the norm of the vector
+    sum of its fibres' forces on the tibia, -sum_i f_i dL_i/dp (p the tibia's translation: for a straight fibre or
+    one over a femoral cylinder the unit vector of its tibial free segment, for one over a tibial ellipsoid that of
+    its femoral end, since the ellipsoid moves with the tibia), dL_i/dp by central differences of the batched
+    lengths (:func:`planner.model.compliant_kkt.fibre_lengths`)."""
+    from . import compliant_kkt as kkt
+
+    fixed = kkt.Fixed.of(ck.knee, ck.fibres)
+    m, h = len(q), RESULTANT_STEP
+    grad = np.zeros((m, len(ck.fibres), 3))
+    for k in range(3):
+        step = np.zeros(5)
+        step[2 + k] = h
+        grad[:, :, k] = (kkt.fibre_lengths(fixed, flexion, q + step) - kkt.fibre_lengths(fixed, flexion, q - step)) / (2 * h)
     out = {}
     for lig in dict.fromkeys(f.ligament for f in ck.fibres):
-        total = np.zeros(3)
-        for f, force, u in zip(ck.fibres, state.fibre_forces, dirs):
-            if f.ligament == lig:
-                total += force * u
-        out[lig] = float(np.linalg.norm(total))
+        cols = [i for i, f in enumerate(ck.fibres) if f.ligament == lig]
+        total = -np.einsum("mf,mfk->mk", fibre_forces[:, cols], grad[:, cols])
+        out[lig] = np.linalg.norm(total, axis=1)
     return out
 
 
@@ -151,9 +161,11 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
             arr["fib"][i, j], arr["con"][i, j], arr["mz"][i, j], arr["q"][i, j] = s1.fibre_forces, s1.contact_forces, s1.mz, s1.q
             arr["eps"][i, j] = s1.fibre_strains
             lift[i, j] = s1.gaps > LIFTOFF_GAP
-            for lig, v in _ligament_resultants(ck, s1).items():
-                ligf[lig][i, j] = v
         status.append(tuple(row))
+    if ok.any():
+        theta = np.broadcast_to(flexion[:, None], ok.shape)[ok]
+        for lig, v in ligament_resultants(ck, theta, arr["q"][ok], arr["fib"][ok]).items():
+            ligf[lig][ok] = v
     return CompliantSimulation(knee.name, knee.mirrored, flexion, loads, point, comp, tuple(f.name for f in ck.fibres),
                                tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],

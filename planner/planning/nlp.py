@@ -21,6 +21,10 @@ RECONSTRUCTED_OPTIONS = {"ipopt.hessian_approximation": "limited-memory"}
 #: compliant mode: IPOPT runs in rounds of at most COMPLIANT_ITER iterations, each round's Newton guesses
 #: refreshed from the batch at its start point (a rootfinder far from its guess costs many iterations)
 COMPLIANT_ROUNDS, COMPLIANT_ITER = 5, 25
+#: compliant mode's tolerances: the graft's pretension and fixation angle trade off along a nearly flat valley
+#: (a higher pretension fixed nearer extension gives almost the same force curve), along which L-BFGS crawls
+#: for a hundred iterations to meet 1e-10 with J unchanged in its first eight digits
+COMPLIANT_TOLERANCES = {"ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6}
 
 
 def ellipse_level(e: Ellipse, uv):
@@ -118,7 +122,8 @@ class PlanNLP:
         self.lbx = np.concatenate([np.full(4, -np.inf), lb, np.full(self.n_z, -np.inf)])
         self.ubx = np.concatenate([np.full(4, np.inf), ub, np.full(self.n_z, np.inf)])
         opts = dict(IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode != "native" else {}),
-                    **({"ipopt.max_iter": COMPLIANT_ITER} if self.compliant else {}), **(options or {}))
+                    **({"ipopt.max_iter": COMPLIANT_ITER, **COMPLIANT_TOLERANCES} if self.compliant else {}),
+                    **(options or {}))
         self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*g), "p": p}, opts)
         self.last_graft = {}
 

@@ -58,17 +58,12 @@ class CompliantBatchResult:
         return {REASONS[c]: int(k) for c, k in zip(codes, counts)}
 
 
-def intact_drawer(knee, flexion, load, motion=None):
-    """The intact compliant knee's drawer at the angles [rad] under one load [N] (the batch's reference and guesses)."""
-    return drawer(CompliantKnee(knee), flexion, [float(load)], motion=motion)
-
-
 class CompliantBatch:
     """Graft force and ATT under the drawer over a flexion grid, for batches of insertion pairs."""
 
     def __init__(self, knee, flexion, fixation, load=110.0, motion: KneeMotion | None = None, grid_intact=None):
-        """``grid_intact``: the intact knee's drawer over ``flexion`` at ``load`` (:func:`intact_drawer`), shared by
-        batches that differ in their fixation angle only (each angle's states are independent of the others)."""
+        """``grid_intact``: the intact knee's drawer over ``flexion`` at ``load`` (another batch's ``grid_intact``),
+        shared by batches that differ in their fixation angle only (each angle's states are independent)."""
         if knee.compliance.contact_stiffness != 0.0:
             raise CompliantGraftError("the batched compliant graft needs rigid contacts (contact_stiffness_N_per_mm = 0)")
         self.knee, self.load = knee, float(load)
@@ -78,8 +73,9 @@ class CompliantBatch:
         self.fixed = kkt.Fixed.of(knee, tuple(f for f in knee.fibres if f.ligament != "ACL"))
         self.nc = len(knee.contacts)
         grid = np.append(self.flexion, self.fixation)
-        on_grid = grid_intact if grid_intact is not None else intact_drawer(knee, self.flexion, self.load, self.motion)
-        at_fix = intact_drawer(knee, grid[-1:], self.load, self.motion)
+        intact = CompliantKnee(knee)
+        on_grid = grid_intact if grid_intact is not None else drawer(intact, self.flexion, [self.load], motion=self.motion)
+        at_fix = drawer(intact, grid[-1:], [self.load], motion=self.motion)
         for sim in (on_grid, at_fix):
             if not np.all(sim.ok):
                 bad = int(np.flatnonzero(~sim.ok[:, 0])[0])

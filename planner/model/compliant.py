@@ -211,7 +211,7 @@ class CompliantKnee:
         self.straightened = straightened(knee, self.fibres)
         self.elements = fibre_elements(self.fibres, knee.wraps)
         self.rigid = knee.compliance.contact_stiffness == 0.0
-        self._functions, self._motion = None, None
+        self._functions, self._motion, self._batch_terms = None, None, None
 
     @property
     def motion(self):
@@ -221,6 +221,15 @@ class CompliantKnee:
 
             self._motion = KneeMotion(self.knee)
         return self._motion
+
+    @property
+    def batch_terms(self):
+        """The fibres and contacts as :mod:`planner.model.compliant_kkt` stacks them (made on first use)."""
+        if self._batch_terms is None:
+            from .compliant_kkt import Fixed
+
+            self._batch_terms = Fixed.of(self.knee, self.fibres)
+        return self._batch_terms
 
     @property
     def solver(self):

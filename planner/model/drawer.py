@@ -84,7 +84,7 @@ def ligament_resultants(ck, flexion, q, fibre_forces) -> dict:
     lengths (:func:`planner.model.compliant_kkt.fibre_lengths`)."""
     from . import compliant_kkt as kkt
 
-    fixed = kkt.Fixed.of(ck.knee, ck.fibres)
+    fixed = ck.batch_terms
     m, h = len(q), RESULTANT_STEP
     grad = np.zeros((m, len(ck.fibres), 3))
     for k in range(3):

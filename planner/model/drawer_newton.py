@@ -43,7 +43,7 @@ def applicable(ck: CompliantKnee) -> bool:
 
 
 def fixed_terms(ck: CompliantKnee, point) -> kkt.Fixed:
-    return replace(kkt.Fixed.of(ck.knee, ck.fibres), load_point=np.asarray(point, float))
+    return replace(ck.batch_terms, load_point=np.asarray(point, float))
 
 
 def _mz(fixed, theta, q, lam, load, direction, comp_dir, forces):

@@ -61,7 +61,8 @@ class CompliantEvaluator:
             try:
                 self._batches[key] = CompliantBatch(self.knee, self.flexion, fixation, self.problem.load.force, self.motion,
                                                     self._grid_intact)
-                self._grid_intact = self._grid_intact or self._batches[key].grid_intact
+                if self._grid_intact is None:
+                    self._grid_intact = self._batches[key].grid_intact
             except AclplanError as exc:
                 raise PlanError(f"mode compliant: {exc}") from None
         return self._batches[key]

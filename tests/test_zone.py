@@ -106,3 +106,16 @@ def test_landmark_noise_study_smoke():
     assert len(c["rows"]) == 3 and c["noise_free_acceptable"]
     assert all(r["expected_recommended_rms_N"] <= r["expected_optimum_rms_N"] + 1e-12 for r in c["rows"])
     assert c["recommended_tibial_mm"]["max"] >= c["recommended_tibial_mm"]["median"] >= 0
+
+
+def test_the_recommendation_keeps_the_force_match_threshold_the_optimum_keeps(demo):
+    """With the verdict's threshold just above the point optimum's RMS error, the recommendation (by the exact
+    path) keeps it too, and the plan stays ACCEPTABLE; the demo's own recommendation without the cap lies above it."""
+    prob, res = demo
+    best = res.zone["best_rms"]
+    assert res.zone["recommended_rms"] > best + 0.05  # else the cap below would not bind
+    capped = replace(prob, max_rms_force_error=best + 0.05)
+    out = solve_plan(capped)
+    t, f = out.tibial_insertion_tibia, out.femoral_insertion_femur
+    assert _exact_rms(prob.knee, prob, t, f) <= best + 0.05 + 1e-9
+    assert out.acceptable

@@ -16,8 +16,9 @@ recommends a pair chosen for the knee as it may be, not only as it was measured:
   each against that knee's own reference; E = the mean RMS force error over the knees;
 * **the recommendation**: of the candidates whose E is within the tolerance of the least E and no
   larger than the point optimum's E (so the recommendation is never worse in expectation than the
-  optimum: the optimum is one of them), the one nearest their weighted centre (tibial and femoral
-  (u, v), 4 numbers).  The centre of a set moves continuously with the anatomy; measured on the demo
+  optimum: the optimum is one of them), and whose own RMS force error keeps the verdict's force-match
+  threshold (``max_rms_force_error``) wherever the point optimum keeps it, the one nearest their
+  weighted centre (tibial and femoral (u, v), 4 numbers).  The centre of a set moves continuously with the anatomy; measured on the demo
   and the example patient (``python -m studies.landmark_noise``) the recommendation moves less
   under landmark noise than the point optimum does (README, "Plans robust to landmark error").
 
@@ -101,16 +102,16 @@ def _nearest_centre(x, w):
     return x[int(np.argmin(np.linalg.norm(x - centre, axis=1)))], centre
 
 
-def _centre_if_better(model, centre, member, e_opt, n, cache):
-    """The centre itself when it keeps every constraint and its expected error is no larger than the point
-    optimum's (evaluated in the same sampled knees), else the member nearest it."""
+def _centre_if_better(model, centre, member, e_opt, n, cache, cap=np.inf):
+    """The centre itself when it keeps every constraint (and the force-match cap) and its expected error is no
+    larger than the point optimum's (evaluated in the same sampled knees), else the member nearest it."""
     from .uncertainty import expected_rms
 
     prob = model.problem
     rt, rf = prob.tibial_region, prob.femoral_region
     inside = all(fits(r, centre[s], prob.aperture(w), 0.0)[0] if prob.tunnel_apertures else r.contains(centre[s])
                  for r, s, w in ((rt, slice(0, 2), "tibial"), (rf, slice(2, 4), "femoral")))
-    if not inside or not np.isfinite(rms_errors(model, centre[None])[0]):
+    if not inside or not rms_errors(model, centre[None])[0] <= cap:
         return member, None
     e = expected_rms(prob, rt.plane.to_bone(centre[:2])[None], rf.plane.to_bone(centre[2:])[None], prob.landmark_sigma, n,
                      prob.seed, cache)["mean"][0]
@@ -128,7 +129,9 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
     bound = best + prob.near_optimal_tolerance
     x, w = sample(model, uv_t, uv_f)
     rms = rms_errors(model, x)
-    pool = rms <= best + POOL_N
+    # the verdict's force-match threshold: a recommendation never fails it where the point optimum passes it
+    cap = prob.max_rms_force_error if best <= prob.max_rms_force_error else np.inf
+    pool = (rms <= best + POOL_N) & (rms <= cap)
     cand, cw, crms = np.vstack([x[pool], opt]), np.append(w[pool], 0.0), np.append(rms[pool], best)
     member = crms <= bound
     rec, centre = _nearest_centre(cand[member], cw[member])
@@ -145,7 +148,7 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
             keep = e <= lim + 1e-12
             # weights fall to zero at the set's edge, so that the centre moves continuously with the anatomy
             rec, centre = _nearest_centre(cand[keep], (cw[keep] + 1e-300) * (lim - e[keep] + 1e-3))
-            rec, e_centre = _centre_if_better(model, centre, rec, e[-1], n, cache)
+            rec, e_centre = _centre_if_better(model, centre, rec, e[-1], n, cache, cap)
             how = (("the centre" if e_centre is not None else "the sampled pair nearest the centre") +
                    f" of the {int(keep.sum())} sampled pairs whose expected RMS force error under landmark error is within "
                    f"{prob.near_optimal_tolerance:g} N of the least and no larger than the point optimum's")

@@ -93,6 +93,8 @@ def _round(ck, fixed, closed, theta, z0, load, direction, comp_dir):
     idx = np.flatnonzero(good)
     if not len(idx):
         return result, np.where(conv[:, None], lam, np.nan)
+    opened = [c.name for c, keep in zip(fixed.contacts, closed) if not keep]
+    status = STATUS if not opened else f"Solve_Succeeded (batched Newton, {', '.join(opened)} open)"
     forces = out["fibre_forces"][idx]
     mz = _mz(fixed, theta[idx], q[idx], lam[idx], load[idx], direction[idx], comp_dir[idx], forces)
     k = np.array([f.stiffness for f in ck.fibres])
@@ -100,7 +102,7 @@ def _round(ck, fixed, closed, theta, z0, load, direction, comp_dir):
     for n, i in enumerate(idx):
         eps, xp = out["strain"][i], out["load_point"][i]
         energy = float(np.sum(law.energy(eps, k, l0)) - load[i] * direction[i] @ xp - fixed.compression * comp_dir[i] @ q[i, 2:5])
-        result[i] = State(float(theta[i]), q[i].copy(), out["R"][i], True, STATUS, float(np.max(np.abs(out["r"][i, :5]))),
+        result[i] = State(float(theta[i]), q[i].copy(), out["R"][i], True, status, float(np.max(np.abs(out["r"][i, :5]))),
                           float(eig[i]), True, forces[n], eps, lam[i].copy(), gaps[i], xp, float(mz[n]), energy)
     return result, np.where(conv[:, None], lam, np.nan)
 

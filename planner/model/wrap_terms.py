@@ -24,15 +24,22 @@ def angle_block(hess, w, rv):
 
 
 @dataclass(frozen=True)
-class Wrapped:
-    """The fibres that wrap over a cylinder fixed in the femur (nw): insertions, law, the cylinder (femur frame)."""
+class _OverObjects:
+    """Fibres (nw) that wrap over one kind of object: insertions, law, each object's centre and axes (rows, its
+    x, y, z in the frame of the bone it is fixed to)."""
 
     femur: np.ndarray  # (nw, 3)
     tibia: np.ndarray  # (nw, 3)
     slack: np.ndarray  # (nw,)
     k: np.ndarray  # (nw,)
     centre: np.ndarray  # (nw, 3)
-    axes: np.ndarray  # (nw, 3, 3): rows, the cylinder's x, y, z (its axis) in the femur frame
+    axes: np.ndarray  # (nw, 3, 3)
+
+
+@dataclass(frozen=True)
+class Wrapped(_OverObjects):
+    """The fibres that wrap over a cylinder fixed in the femur (femur frame; the axes' z is the cylinder's axis)."""
+
     radius: np.ndarray  # (nw,)
 
 
@@ -120,15 +127,9 @@ def wrapped_lengths(wr: Wrapped, r, p) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Ellipsoids:
-    """The fibres that wrap over an ellipsoid fixed in the tibia (nw): insertions, law, the ellipsoid (tibia frame)."""
+class Ellipsoids(_OverObjects):
+    """The fibres that wrap over an ellipsoid fixed in the tibia (tibia frame)."""
 
-    femur: np.ndarray  # (nw, 3)
-    tibia: np.ndarray  # (nw, 3)
-    slack: np.ndarray  # (nw,)
-    k: np.ndarray  # (nw,)
-    centre: np.ndarray  # (nw, 3)
-    axes: np.ndarray  # (nw, 3, 3): rows, the ellipsoid's x, y, z in the tibia frame
     semi: np.ndarray  # (nw, 3)
 
 

@@ -18,8 +18,8 @@ recommends a pair chosen for the knee as it may be, not only as it was measured:
   larger than the point optimum's E (so the recommendation is never worse in expectation than the
   optimum: the optimum is one of them), and whose own RMS force error keeps the verdict's force-match
   threshold (``max_rms_force_error``) wherever the point optimum keeps it, the one nearest their
-  weighted centre (tibial and femoral (u, v), 4 numbers).  The centre of a set moves continuously with the anatomy; measured on the demo
-  and the example patient (``python -m studies.landmark_noise``) the recommendation moves less
+  weighted centre (tibial and femoral (u, v), 4 numbers).  The centre of a set moves continuously
+  with the anatomy; measured on the demo and the example patient (``python -m studies.landmark_noise``) the recommendation moves less
   under landmark noise than the point optimum does (README, "Plans robust to landmark error").
 
 Without landmark uncertainty (``landmark_sigma_mm = 0``) the recommendation is the nominal zone's

@@ -50,7 +50,7 @@ class NumpyOps:
 
     @staticmethod
     def dot(a, b):
-        return (a * b).sum(axis=-1)
+        return np.einsum("...i,...i->...", a, b)
 
     @staticmethod
     def cross(a, b):

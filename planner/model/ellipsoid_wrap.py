@@ -16,7 +16,8 @@ of it, give the straight line.
 
 The code is written once in the element model's vocabulary (:mod:`planner.model.backend`): numpy
 evaluates lengths; the derivatives come from CasADi's automatic differentiation of the same planar length at
-the settled plane, the plane's dependence on the ends by the implicit function theorem."""
+the settled plane, the plane's dependence on the ends by the implicit function theorem, compiled where a C compiler
+is found (:mod:`planner.model.compiled`)."""
 
 from __future__ import annotations
 
@@ -33,12 +34,16 @@ class WrapError(AclplanError, ArithmeticError):
     """A numerical failure: the plane of a path over an ellipsoid did not settle."""
 
 GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(10)
+#: the lengths' plane is settled on 5 nodes, then measured on 10: the length is stationary in psi, so the plane's
+#: offset from the 10-node one (~1e-7 rad at the knee's wraps) changes it by ~1e-15 m
+SETTLE_QUADRATURE = np.polynomial.legendre.leggauss(5)
 FD_STEP = 1e-3  # rad: the central differences in psi
 NEWTON_STEPS = 5  # unrolled in CasADi expressions (at the knee's 3,200 sampled wraps: 1e-14 mm from 14 steps)
 NUMERIC_STEPS = 12  # in numbers
 MAX_STEP = 0.3  # rad per Newton step
 MIN_CURVATURE = 1e-7  # m / rad^2: below it a Newton step is a bounded gradient step
 SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
+LENGTHS_SETTLED = 1e-14  # m: the lengths' plane is settled once a step shortens the path by less (the next: ~0)
 TINY = 1e-30
 
 
@@ -56,7 +61,7 @@ def _frame(ops, big_a, big_b):
     return n0, ops.cross(_unit(ops, big_b - big_a), n0)
 
 
-def planar_length(ops, a, b, semi, psi, frame):
+def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)):
     """The length of the shortest path from a to b (rows, the ellipsoid's frame) in the plane at angle psi
     about the segment (psi = 0: the plane through the centre), for segments that pass through the ellipsoid."""
     big_a, big_b = a / semi, b / semi
@@ -73,10 +78,14 @@ def planar_length(ops, a, b, semi, psi, frame):
     sg = ops.if_else(th >= 0.0, 1.0, -1.0)
     ap, aq = ops.acos(ops.fmin(r / rp, 1.0)), ops.acos(ops.fmin(r / rq, 1.0))
     phi = ops.fabs(th) - ap - aq  # the arc's angle on the circle
+    # |d/dt point(t)| / r = |(-sin t e1 + cos t e2) * semi|: a quadratic form in (sin t, cos t)
+    u, v = e1 * semi, e2 * semi
+    uu, uv, vv = ops.dot(u, u), ops.dot(u, v), ops.dot(v, v)
     arc = 0.0
-    for x, w in zip(GL_NODES, GL_WEIGHTS):
+    for x, w in zip(*quadrature):
         t = sg * (ap + 0.5 * phi * (x + 1.0))
-        arc = arc + w * _norm(ops, (ops.scale_rows(-ops.esin(t), e1) + ops.scale_rows(ops.ecos(t), e2)) * semi)
+        st, ct = ops.esin(t), ops.ecos(t)
+        arc = arc + w * ops.sqrt(ops.fmax(st * (st * uu - 2.0 * ct * uv) + ct * ct * vv, TINY))
     ta, tb = sg * ap, th - sg * aq
 
     def point(t):
@@ -99,10 +108,10 @@ def plane_guess(ops, a, b, semi, frame):
     return ops.atan2(ops.dot(ns, frame[1]), ops.dot(ns, frame[0]))
 
 
-def newton_step(ops, a, b, semi, psi, frame):
+def newton_step(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)):
     """One safeguarded Newton step on d(length)/d(psi) = 0 (central differences in psi)."""
     h = FD_STEP
-    lm, l0, lp = (planar_length(ops, a, b, semi, psi + d, frame) for d in (-h, 0.0, h))
+    lm, l0, lp = (planar_length(ops, a, b, semi, psi + d, frame, quadrature) for d in (-h, 0.0, h))
     slope, curvature = (lp - lm) / (2.0 * h), (lp - 2.0 * l0 + lm) / (h * h)
     return ops.fmin(ops.fmax(-slope / ops.fmax(curvature, MIN_CURVATURE), -MAX_STEP), MAX_STEP), slope
 
@@ -129,17 +138,20 @@ def _rows(*vs):
     return tuple(np.ascontiguousarray(np.broadcast_to(np.atleast_2d(v), shape), float) for v in vs)
 
 
-def _settle(a, b, semi):
-    """(psi, excess) of the least planar paths in numbers: Newton on the rows not yet settled only."""
+def _settle(a, b, semi, quadrature=(GL_NODES, GL_WEIGHTS), done=1e-6 * SETTLED):
+    """(psi, excess) of the least planar paths in numbers: Newton on the rows not yet settled only, a row settled
+    once its step shortened the path by less than ``done`` [m] (quadratic convergence: the next step would shorten
+    it by nothing)."""
     frame = _frame(NUMPY, a / semi, b / semi)
     psi = plane_guess(NUMPY, a, b, semi, frame)
     excess = np.full(len(a), np.inf)
     live = np.arange(len(a))
     for _ in range(NUMERIC_STEPS):
-        step, slope = newton_step(NUMPY, a[live], b[live], semi[live], psi[live], (frame[0][live], frame[1][live]))
+        step, slope = newton_step(NUMPY, a[live], b[live], semi[live], psi[live], (frame[0][live], frame[1][live]),
+                                  quadrature)
         psi[live] += step
         excess[live] = 0.5 * np.abs(slope * step)
-        live = live[excess[live] > 1e-6 * SETTLED]  # quadratic convergence: the next step is nothing
+        live = live[excess[live] > done]
         if not len(live):
             break
     return psi, excess, frame
@@ -152,7 +164,7 @@ def path_lengths(a, b, semi) -> np.ndarray:
     cut = crosses(NUMPY, a, b, semi).astype(bool)
     if np.any(cut):
         with np.errstate(all="ignore"):
-            psi, _, frame = _settle(a[cut], b[cut], semi[cut])
+            psi, _, frame = _settle(a[cut], b[cut], semi[cut], SETTLE_QUADRATURE, LENGTHS_SETTLED)
             out[cut] = planar_length(NUMPY, a[cut], b[cut], semi[cut], psi, frame)
     return out
 
@@ -167,6 +179,7 @@ def _derivative_function(hessian: bool):
     import casadi as ca
 
     from .backend import casadi_ops
+    from .compiled import compiled
 
     ops = casadi_ops()
     a, b, semi, psi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3), ca.SX.sym("psi")
@@ -176,7 +189,7 @@ def _derivative_function(hessian: bool):
     curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
     grad = g[:3] - g[3] * h[:3, 3] / curvature
     outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])
-    return ca.Function("ellipsoid_path", [a, b, semi, psi], outs)
+    return compiled(ca.Function("ellipsoid_path" + ("_hessian" if hessian else ""), [a, b, semi, psi], outs))
 
 
 def path_terms(a, b, semi, hessian=False):

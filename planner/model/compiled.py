@@ -1,0 +1,72 @@
+"""CasADi functions of numbers compiled to C by the system's compiler, the shared objects cached on disk.
+
+CasADi's SX virtual machine evaluates a large expression (the derivatives of a path over an ellipsoid) about ten
+times slower than the same expression compiled; gcc compiles one in about two seconds, once: the shared object is
+kept in the cache directory (``$ACLPLAN_CACHE``, default ``~/.cache/aclplan``), named by a hash of the generated
+source, the compiler and its flags, so a changed expression never meets a stale object.  Where no compiler is
+found, the directory cannot be written or the compiler fails, the function stays on the virtual machine (the same
+numbers, slower); ``ACLPLAN_NO_COMPILE=1`` asks for that explicitly.  Only numeric calls use the compiled object."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+CACHE_ENV = "ACLPLAN_CACHE"
+NO_COMPILE_ENV = "ACLPLAN_NO_COMPILE"
+FLAGS = ("-O2", "-fPIC", "-shared")
+COMPILE_TIMEOUT_S = 300
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "aclplan")
+
+
+def compiler() -> str | None:
+    """The C compiler on the path (``$CC``, else gcc, else cc), or None."""
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def source(f) -> str:
+    """The C source CasADi generates for f (no header, no main)."""
+    import casadi as ca
+
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg.add(f)
+    return cg.dump()
+
+
+def compiled(f):
+    """f itself compiled (a CasADi external function of the same name and signature), or f where it cannot be."""
+    import casadi as ca
+
+    cc = compiler()
+    if os.environ.get(NO_COMPILE_ENV) or cc is None:
+        return f
+    code = source(f)
+    key = hashlib.sha256("\n".join([code, cc, " ".join(FLAGS), ca.__version__]).encode()).hexdigest()[:20]
+    target = cache_dir() / f"{f.name()}-{key}.so"
+    try:
+        if not target.exists():
+            _build(cc, code, target)
+        return ca.external(f.name(), str(target))
+    except (OSError, RuntimeError, subprocess.SubprocessError):
+        return f
+
+
+def _build(cc: str, code: str, target: Path) -> None:
+    """Compile code into target atomically (a temporary object renamed into place: concurrent processes may race)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        c_file, so_file = Path(tmp) / "f.c", Path(tmp) / "f.so"
+        c_file.write_text(code)
+        subprocess.run([cc, *FLAGS, str(c_file), "-o", str(so_file), "-lm"], check=True, capture_output=True,
+                       timeout=COMPILE_TIMEOUT_S)
+        os.replace(so_file, target)

@@ -100,6 +100,31 @@ def test_batch_equals_the_exact_path(sancisi):
     assert np.allclose(batch.intact_force, ex.intact_acl_force) and np.allclose(batch.intact_att, ex.intact_att)
 
 
+def test_the_march_in_levels_solves_every_angle_once_after_its_parent():
+    """The grid is solved outwards from the fixation angle in levels (a level's angles in one Newton): every angle
+    once, each after its parent, the two sides of a fixation inside the grid side by side; and a pair solved in a
+    batch of others (rows of other angles and pairs in the same Newton) gives its own result alone."""
+    knee = load_quiet("sancisi2017")
+    grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 15.0))
+    batch = CompliantBatch(knee, grid, math.radians(40.0))
+    levels = batch._levels()
+    seen = {-1}
+    for level in levels:
+        assert all(parent in seen for _, parent in level)
+        seen |= {j for j, _ in level}
+    assert sorted(seen - {-1}) == list(range(len(grid)))
+    assert [sorted(j for j, _ in lv) for lv in levels] == [[2, 3], [1, 4], [0, 5], [6]]  # 30|45, 15|60, 0|75, 90
+    t, f = native_insertions(knee)
+    tt = t + np.array([[0.0, 0.0, 0.0], [1.5e-3, 0.0, -1e-3], [-1e-3, 0.0, 1.5e-3]])
+    ff = f + np.array([[0.0, 0.0, 0.0], [0.0, 1e-3, 1e-3], [1e-3, -1e-3, 0.0]])
+    together = batch.solve(tt, ff, 171e3, 90.0)
+    assert together.ok.all()
+    for i in range(3):
+        alone = batch.solve(tt[i:i + 1], ff[i:i + 1], 171e3, 90.0)
+        np.testing.assert_allclose(together.graft_force[i], alone.graft_force[0], atol=1e-9)
+        np.testing.assert_allclose(together.att[i], alone.att[0], atol=1e-14)
+
+
 def test_batch_pretension_and_stiffness_per_pair(sancisi):
     knee, grid, batch = sancisi
     t, f = native_insertions(knee)

@@ -165,20 +165,28 @@ class CompliantBatch:
             done.append(j)
         return out
 
-    def _angle(self, j, parent, alive, t, f, l0, kg, z_rest, z_load):
-        """Unloaded and loaded states of the ``alive`` pairs at grid angle j, guessed from the parent
-        angle's states (the graft's effect there added to the intact knee's states here)."""
-        nc, k = self.nc, len(alive)
-        ang = np.full(k, j)
-        base, base_intact = z_rest[parent][alive], self.rest_guess[parent]
-        delta = self.load_guess[j] - self.rest_guess[j]
-        if parent >= 0:
-            delta = delta + (z_load[parent][alive] - z_rest[parent][alive]) - (self.load_guess[parent] - self.rest_guess[parent])
-        args = (ang, t[alive], f[alive], l0[alive], kg[alive])
-        z0, c0, o0 = self._states(self.rest_guess[j] + base - base_intact, *args, 0.0, np.zeros((k, 3)))
+    def _levels(self):
+        """The march in levels (lists of (angle, parent) in march order): every parent is solved in an earlier
+        level, so a level's angles are solved together, in one Newton (the rows are independent systems)."""
+        depth, levels = {-1: -1}, {}
+        for j, parent in self._march_order():
+            depth[j] = depth[parent] + 1
+            levels.setdefault(depth[j], []).append((j, parent))
+        return [levels[d] for d in sorted(levels)]
+
+    def _angle(self, js, parents, rows, t, f, l0, kg, z_rest, z_load):
+        """Unloaded and loaded states of the pairs ``rows`` at grid angles ``js`` (one per row), guessed from the
+        parent angles' states (the graft's effect there added to the intact knee's states here)."""
+        nc, k = self.nc, len(rows)
+        base, base_intact = z_rest[parents, rows], self.rest_guess[parents]
+        delta = self.load_guess[js] - self.rest_guess[js]
+        graft_effect = (z_load[parents, rows] - z_rest[parents, rows]) - (self.load_guess[parents] - self.rest_guess[parents])
+        delta = delta + np.where((parents >= 0)[:, None], graft_effect, 0.0)
+        args = (js, t[rows], f[rows], l0[rows], kg[rows])
+        z0, c0, o0 = self._states(self.rest_guess[js] + base - base_intact, *args, 0.0, np.zeros((k, 3)))
         d = o0["R"][:, :, 0]
         z1, c1, o1 = self._states(z0 + delta, *args, self.load, d)
-        code = self._codes(z0, c0, o0, np.broadcast_to(self.passive_p[j], (k, 3)))
+        code = self._codes(z0, c0, o0, self.passive_p[js])
         code = np.where(code > 0, code, self._codes(z1, c1, o1))
         att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
         return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
@@ -192,13 +200,16 @@ class CompliantBatch:
         code = np.where((code == 0) & ~(l0 > 0), 5, code)
         z_rest, z_load = np.full((n + 1, n_pairs, nz), np.nan), np.full((n + 1, n_pairs, nz), np.nan)
         z_rest[-1] = zf[:, :nz]  # index -1: the fixation state
-        for j, parent in self._march_order():
+        for level in self._levels():
             alive = np.flatnonzero(code == 0)
             if not len(alive):
                 break
-            z_rest[j, alive], z_load[j, alive], c, force[alive, j], att[alive, j] = self._angle(
-                j, parent, alive, t, f, l0, stiffness * l0, z_rest, z_load)
-            code[alive] = c
+            js = np.repeat([j for j, _ in level], len(alive))
+            rows = np.tile(alive, len(level))
+            z_rest[js, rows], z_load[js, rows], c, force[rows, js], att[rows, js] = self._angle(
+                js, np.repeat([p for _, p in level], len(alive)), rows, t, f, l0, stiffness * l0, z_rest, z_load)
+            for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
+                code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
         ok = code == 0
         force[~ok], att[~ok] = np.nan, np.nan
         xp = np.broadcast_to(self.fix_coordinates, (n_pairs, 5))

@@ -50,7 +50,7 @@ class NumpyOps:
 
     @staticmethod
     def dot(a, b):
-        return np.einsum("...i,...i->...", a, b)
+        return (a * b).sum(axis=-1)
 
     @staticmethod
     def cross(a, b):

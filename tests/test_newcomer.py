@@ -72,6 +72,28 @@ def test_ctrl_c_exits_130_with_one_line_and_leaves_the_old_folder(tmp_path):
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".o.aclplan")]  # no staging left
 
 
+def test_a_ctrl_c_that_surfaces_as_a_c_extensions_error_is_an_interrupt(capsys):
+    """SIGINT's handler raises KeyboardInterrupt wherever Python is; inside a C extension's call (CasADi turning
+    IPOPT's solution into an array) it comes back as a SystemError: still one line and exit 130.  Any other
+    exception, with no interrupt, is not swallowed."""
+    from planner.app.cli import guarded
+    from planner.app.report import INTERRUPTED
+
+    def interrupted_inside_c(_):
+        INTERRUPTED.set()
+        raise SystemError("<method 'get' of 'dict' objects> returned a result with an exception set")
+
+    assert guarded(interrupted_inside_c, None) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "aclplan: interrupted (no output written)"
+
+    def broken(_):
+        raise SystemError("a bug")
+
+    with pytest.raises(SystemError, match="a bug"):
+        guarded(broken, None)
+
+
 def test_native_shape_with_native_scale(tmp_path):
     text = DEMO.replace('''[femoral_region]
 shape = "ellipse"

@@ -269,6 +269,11 @@ def _guarded(fn, args, prog) -> int:
         except KeyboardInterrupt:
             print(f"{prog}: interrupted (no output written)", file=sys.stderr)
             return 130
+        except Exception:  # a Ctrl-C raised inside a C extension's call surfaces as its SystemError
+            if not INTERRUPTED.is_set():
+                raise
+            print(f"{prog}: interrupted (no output written)", file=sys.stderr)
+            return 130
     _flush_warnings(caught, prog)
     return status
 

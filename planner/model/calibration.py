@@ -96,8 +96,9 @@ def _state_vars(ca, ck, p_sym, q, lam):
     return out["residual"], out["gap"], out["load_point"], out["R"]
 
 
-def _point_problem(ca, ck, knee, pt, eps, scale, guess):
-    """Variables, constraints (g, lbg, ubg) and ATT expression of one laxity point."""
+def _point_problem(ca, ck, knee, pt, eps, scale, guess, closed=False):
+    """Variables, constraints (g, lbg, ubg) and ATT expression of one laxity point; ``closed``: every contact
+    closed (gap = 0, its force free, checked afterwards) instead of the relaxed complementarity."""
     fibres, comp = ck.fibres, knee.compliance.joint_compression
     pose = KneeMotion(knee).pose(pt.flexion)
     c = pose.R @ np.array([0.0, 1.0, 0.0])
@@ -114,10 +115,13 @@ def _point_problem(ca, ck, knee, pt, eps, scale, guess):
     d = rot0[:, 0]
     load1 = ca.vertcat(pt.load, load0[1:4], d, load0[7:])
     r1, g1, x1, _ = _state_vars(ca, ck, ca.vertcat(head, load1), q1, l1)
-    g = [r0, r1, g0, g1, l0 * g0, l1 * g1]
-    lbg = [np.zeros(5), np.zeros(5), np.zeros(nc), np.zeros(nc), -np.inf * np.ones(nc), -np.inf * np.ones(nc)]
-    ubg = [np.zeros(5), np.zeros(5), np.inf * np.ones(nc), np.inf * np.ones(nc), COMPLEMENTARITY * np.ones(nc),
-           COMPLEMENTARITY * np.ones(nc)]
+    if closed:
+        g, lbg, ubg = [r0, r1, g0, g1], [np.zeros(10 + 2 * nc)], [np.zeros(10 + 2 * nc)]
+    else:
+        g = [r0, r1, g0, g1, l0 * g0, l1 * g1]
+        lbg = [np.zeros(5), np.zeros(5), np.zeros(nc), np.zeros(nc), -np.inf * np.ones(nc), -np.inf * np.ones(nc)]
+        ubg = [np.zeros(5), np.zeros(5), np.inf * np.ones(nc), np.inf * np.ones(nc), COMPLEMENTARITY * np.ones(nc),
+               COMPLEMENTARITY * np.ones(nc)]
     return ca.vertcat(q0, q1, l0, l1), guess, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), ca.dot(d, x1 - x0)
 
 
@@ -132,8 +136,43 @@ def _guess(ck, knee, pt):
     return np.concatenate([s0.q, s1.q, s0.contact_forces, s1.contact_forces])
 
 
+def _fit(ca, ck, knee, points, fit_stiffness, closed):
+    """(x, IPOPT stats, ok) of the calibration problem; with ``closed`` every contact is held closed and the fit
+    is ok only where IPOPT succeeded and every contact force came out pressing (then it solves the complementarity
+    problem as well: gap = 0, force >= 0)."""
+    eps0 = np.array([f.reference_strain for f in ck.fibres])
+    eps, scale = ca.MX.sym("eps", len(eps0)), ca.MX.sym("scale") if fit_stiffness else 1.0
+    xs, x0s, gs, lbgs, ubgs, obj = [eps], [eps0], [], [], [], REGULARISATION * ca.sumsqr((eps - eps0) / 0.01)
+    if fit_stiffness:
+        xs.append(scale)
+        x0s.append([1.0])
+    lam_rows, offset = [], len(eps0) + int(fit_stiffness)
+    for p in points:
+        x, guess, g, lbg, ubg, att = _point_problem(ca, ck, knee, p, eps, scale, _guess(ck, knee, p), closed)
+        lam_rows += list(range(offset + 10, offset + x.shape[0]))
+        offset += x.shape[0]
+        xs.append(x), x0s.append(guess), gs.append(g), lbgs.append(lbg), ubgs.append(ubg)
+        obj = obj + ((att - p.att) / 1e-3) ** 2
+    lo = np.concatenate([np.maximum(eps0 - STRAIN_BOUND, -0.45), [0.25] if fit_stiffness else []])
+    hi = np.concatenate([np.minimum(eps0 + STRAIN_BOUND, 0.45), [4.0] if fit_stiffness else []])
+    x_all = ca.vertcat(*xs)
+    lbx = np.concatenate([lo, -np.inf * np.ones(x_all.shape[0] - len(lo))])
+    ubx = np.concatenate([hi, np.inf * np.ones(x_all.shape[0] - len(lo))])
+    solver = ca.nlpsol("calibration", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*gs)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
+                        "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_iter": 15,
+                        "ipopt.tol": 1e-8, "show_eval_warnings": False})
+    sol = solver(x0=np.concatenate([np.ravel(v) for v in x0s]), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbgs),
+                 ubg=np.concatenate(ubgs))
+    stats, x = solver.stats(), np.array(sol["x"]).ravel()
+    return x, stats, bool(stats["success"]) and (not closed or bool(np.all(x[lam_rows] >= 0.0)))
+
+
 def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibration:
-    """Fit the reference strains (and optionally a stiffness scale) to laxity points."""
+    """Fit the reference strains (and optionally a stiffness scale) to laxity points: with the relaxed
+    complementarity of unilateral contacts, and where IPOPT fails on it, again with every contact held closed (a
+    smooth problem, taken if every contact force comes out pressing: sancisi2017's three-point test fit stalled
+    at IPOPT's iteration limit after a change in the last digit of numpy's dot products; this fit recovers it)."""
     import casadi as ca
 
     ck = CompliantKnee(knee)
@@ -146,29 +185,11 @@ def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibr
         except AclplanError as exc:
             raise CalibrationError(f"--laxity {math.degrees(p.flexion):g}:{p.load:g}:{p.att * 1e3:g}: {exc}") from None
     eps0 = np.array([f.reference_strain for f in ck.fibres])
-    eps, scale = ca.MX.sym("eps", len(eps0)), ca.MX.sym("scale") if fit_stiffness else 1.0
-    xs, x0s, gs, lbgs, ubgs, obj = [eps], [eps0], [], [], [], REGULARISATION * ca.sumsqr((eps - eps0) / 0.01)
-    if fit_stiffness:
-        xs.append(scale)
-        x0s.append([1.0])
-    for p in points:
-        x, guess, g, lbg, ubg, att = _point_problem(ca, ck, knee, p, eps, scale, _guess(ck, knee, p))
-        xs.append(x), x0s.append(guess), gs.append(g), lbgs.append(lbg), ubgs.append(ubg)
-        obj = obj + ((att - p.att) / 1e-3) ** 2
-    lo = np.concatenate([np.maximum(eps0 - STRAIN_BOUND, -0.45), [0.25] if fit_stiffness else []])
-    hi = np.concatenate([np.minimum(eps0 + STRAIN_BOUND, 0.45), [4.0] if fit_stiffness else []])
-    nx_fixed = len(lo)
-    x_all = ca.vertcat(*xs)
-    lbx = np.concatenate([lo, -np.inf * np.ones(x_all.shape[0] - nx_fixed)])
-    ubx = np.concatenate([hi, np.inf * np.ones(x_all.shape[0] - nx_fixed)])
-    solver = ca.nlpsol("calibration", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*gs)},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
-                        "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_iter": 15,
-                        "ipopt.tol": 1e-8, "show_eval_warnings": False})
-    sol = solver(x0=np.concatenate([np.ravel(v) for v in x0s]), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbgs),
-                 ubg=np.concatenate(ubgs))
-    stats = solver.stats()
-    x = np.array(sol["x"]).ravel()
+    x, stats, ok = _fit(ca, ck, knee, points, fit_stiffness, closed=False)
+    if not ok:  # IPOPT on the complementarity can stall on a last-digit change of its start
+        x2, stats2, ok2 = _fit(ca, ck, knee, points, fit_stiffness, closed=True)
+        if ok2:
+            x, stats, ok = x2, stats2, ok2
     fitted, s = x[:len(eps0)], float(x[len(eps0)]) if fit_stiffness else 1.0
     by_name = dict(zip((f.name for f in ck.fibres), fitted))
     new = tuple(replace(f, reference_strain=float(by_name[f.name]), stiffness=f.stiffness * s,
@@ -178,5 +199,5 @@ def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibr
     reasons = []
     fitted_att = _forward(fitted_knee, points, reasons)
     return Calibration(fitted_knee, tuple(points), fitted_att, _forward(knee, points),
-                       {f.name: (f.reference_strain, by_name[f.name]) for f in ck.fibres}, s, bool(stats["success"]),
+                       {f.name: (f.reference_strain, by_name[f.name]) for f in ck.fibres}, s, ok,
                        stats["return_status"], int(stats.get("iter_count", 0)), tuple(reasons))

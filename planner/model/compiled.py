@@ -52,8 +52,8 @@ def compiled(f):
         return f
     code = source(f)
     key = hashlib.sha256("\n".join([code, cc, " ".join(FLAGS), ca.__version__]).encode()).hexdigest()[:20]
-    target = cache_dir() / f"{f.name()}-{key}.so"
     try:
+        target = cache_dir() / f"{f.name()}-{key}.so"  # Path.home() raises RuntimeError without a home
         if not target.exists():
             _build(cc, code, target)
         return ca.external(f.name(), str(target))

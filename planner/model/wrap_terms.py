@@ -84,36 +84,43 @@ def cylinder_path_terms(y, z, radius):
     return length, grad, hess
 
 
-def _add_fibre(grad, hess, length, gq, hq, slack, k):
-    """Add one fibre's energy gradient f dL/dq and Hessian (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law)."""
-    eps = length / slack - 1.0
-    f = law.force(eps, k)
-    fs = law.stiffness(eps, k) / slack
-    grad += f[:, None] * gq
-    hess += fs[:, None, None] * gq[:, :, None] * gq[:, None, :] + f[:, None, None] * hq
+def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
+    """Add the fibres' energy gradients f dL/dq and Hessians (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law):
+    lengths (M, nw), gq (M, nw, 5), hq (M, nw, 5, 5)."""
+    eps = lengths / slack[None] - 1.0
+    f, fs = law.force(eps, k[None]), law.stiffness(eps, k[None]) / slack[None]
+    grad += np.einsum("mw,mwk->mk", f, gq)
+    hess += np.einsum("mwk,mwl->mkl", fs[:, :, None] * gq, gq) + np.einsum("mw,mwkl->mkl", f, hq)
+
+
+def _add_rotation_terms(hq, gr):
+    """Add to the (beta, gamma) block of hq (M, nw, 5, 5) the terms of a point's second derivatives through R:
+    gr (M, 6, nw) = g . (R_k v) for the rotation's derivatives k (index 3, 4, 5: bb, bg, gg)."""
+    hq[:, :, 0, 0] += gr[:, 3]
+    hq[:, :, 1, 1] += gr[:, 5]
+    hq[:, :, 0, 1] += gr[:, 4]
+    hq[:, :, 1, 0] += gr[:, 4]
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
-    """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw)."""
+    """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw).
+    Every strand and state at once: x = p + R t, y = A (x - c) in the cylinder's frame A."""
     m, nw = len(p), len(wr.slack)
-    lengths = np.empty((m, nw))
-    for j in range(nw):
-        rv = rot.apply(wr.tibia[j])
-        x = p + rv[0]
-        ax = wr.axes[j]
-        y = (x - wr.centre[j]) @ ax.T
-        z = np.broadcast_to(ax @ (wr.femur[j] - wr.centre[j]), (m, 3))
-        length, gy, hy = cylinder_path_terms(y, z, np.full(m, wr.radius[j]))
-        gx = gy @ ax  # d/dx = A' d/dy
-        hx = np.einsum("ki,mkl,lj->mij", ax, hy, ax)
-        dx = np.stack([rv[1], rv[2], np.broadcast_to(np.eye(3)[0], (m, 3)), np.broadcast_to(np.eye(3)[1], (m, 3)),
-                       np.broadcast_to(np.eye(3)[2], (m, 3))], axis=2)  # (M, 3, 5)
-        gq = np.einsum("mi,mik->mk", gx, dx)
-        hq = np.einsum("mik,mij,mjl->mkl", dx, hx, dx)
-        angle_block(hq, gx, rv)
-        _add_fibre(grad, hess, length, gq, hq, wr.slack[j], wr.k[j])
-        lengths[:, j] = length
-    return lengths
+    rt = np.einsum("mkij,wj->mkwi", rot.mats, wr.tibia)  # R t and its derivatives in (beta, gamma): (M, 6, nw, 3)
+    y = np.einsum("wij,mwj->mwi", wr.axes, p[:, None, :] + rt[:, 0] - wr.centre[None])
+    z = np.broadcast_to(np.einsum("wij,wj->wi", wr.axes, wr.femur - wr.centre)[None], (m, nw, 3))
+    length, gy, hy = cylinder_path_terms(y.reshape(-1, 3), z.reshape(-1, 3), np.tile(wr.radius, m))
+    length = length.reshape(m, nw)
+    gx = np.einsum("mwk,wki->mwi", gy.reshape(m, nw, 3), wr.axes)  # d/dx = A' d/dy
+    hx = np.swapaxes(wr.axes, 1, 2)[None] @ hy.reshape(m, nw, 3, 3) @ wr.axes[None]
+    eye = np.broadcast_to(np.eye(3)[None, None], (m, nw, 3, 3))
+    dx = np.concatenate([rt[:, 1, :, :, None], rt[:, 2, :, :, None], eye], axis=3)  # dx/dq (M, nw, 3, 5)
+    gq = np.einsum("mwi,mwik->mwk", gx, dx)
+    hq = np.swapaxes(dx, 2, 3) @ hx @ dx
+    gr = np.einsum("mwi,mkwi->mkw", gx, rt)  # gx . (R_k t): the second derivatives of x through R
+    _add_rotation_terms(hq, gr)
+    _add_fibres(grad, hess, length, gq, hq, wr.slack, wr.k)
+    return length
 
 
 def wrapped_lengths(wr: Wrapped, r, p) -> np.ndarray:
@@ -133,46 +140,38 @@ class Ellipsoids(_OverObjects):
     semi: np.ndarray  # (nw, 3)
 
 
-def _object_coordinates(el: Ellipsoids, j, rot, p):
-    """The femoral insertion in ellipsoid j's frame, y_i = (R a_i) . (f - p) - a_i . c, and R a_i with its
-    derivatives (a_i the ellipsoid's axis rows, tibia frame)."""
-    w = el.femur[j][None] - p
-    ra = [rot.apply(el.axes[j][i]) for i in range(3)]
-    y = np.column_stack([np.einsum("mi,mi->m", ra[i][0], w) - el.axes[j][i] @ el.centre[j] for i in range(3)])
-    return y, ra, w
-
-
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw).
     The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
-    :func:`planner.model.ellipsoid_wrap.path_terms`; y's own derivatives in q = (beta, gamma, p) by hand."""
+    :func:`planner.model.ellipsoid_wrap.path_terms`; y's own derivatives in q = (beta, gamma, p) by hand:
+    y_i = (R a_i) . w - a_i . c with w = f - p (a_i the ellipsoid's axis rows, tibia frame), every strand and
+    state at once (arrays (M, nw, ...))."""
     from .ellipsoid_wrap import path_terms
 
     m, nw = len(p), len(el.slack)
-    coords = [_object_coordinates(el, j, rot, p) for j in range(nw)]
+    # R a_i and its first and second derivatives in (beta, gamma): (M, 6, nw, 3 axes, 3)
+    ra = np.einsum("mkij,wrj->mkwri", rot.mats, el.axes)
+    w = el.femur[None] - p[:, None, :]  # (M, nw, 3)
+    rw = np.einsum("mkwri,mwi->mkwr", ra, w)  # (R_k a_i) . w
+    y = rw[:, 0] - np.einsum("wri,wi->wr", el.axes, el.centre)[None]
     a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
     # every strand at every state in one evaluation (rows strand-major)
-    length, gy, hy = path_terms(np.repeat(a, m, axis=0), np.concatenate([c[0] for c in coords]),
+    length, gy, hy = path_terms(np.repeat(a, m, axis=0), y.transpose(1, 0, 2).reshape(-1, 3),
                                 np.repeat(el.semi, m, axis=0), hessian=True)
     lengths = length.reshape(nw, m).T
-    for j, (_, ra, w) in enumerate(coords):
-        rows = slice(j * m, (j + 1) * m)
-        g, h = gy[rows], hy[rows]
-        jac = np.zeros((m, 3, 5))
-        for i in range(3):
-            jac[:, i, 0] = np.einsum("mi,mi->m", ra[i][1], w)
-            jac[:, i, 1] = np.einsum("mi,mi->m", ra[i][2], w)
-            jac[:, i, 2:5] = -ra[i][0]
-        gq = np.einsum("mi,mik->mk", g, jac)
-        hq = np.einsum("mik,mij,mjl->mkl", jac, h, jac)
-        for i in range(3):
-            gi = g[:, i:i + 1]
-            angle_block(hq, gi * w, ra[i])
-            hq[:, 0, 2:5] -= gi * ra[i][1]
-            hq[:, 2:5, 0] -= gi * ra[i][1]
-            hq[:, 1, 2:5] -= gi * ra[i][2]
-            hq[:, 2:5, 1] -= gi * ra[i][2]
-        _add_fibre(grad, hess, lengths[:, j], gq, hq, el.slack[j], el.k[j])
+    g = gy.reshape(nw, m, 3).transpose(1, 0, 2)  # (M, nw, 3)
+    h = hy.reshape(nw, m, 3, 3).transpose(1, 0, 2, 3)
+    jac = np.concatenate([rw[:, 1, :, :, None], rw[:, 2, :, :, None], -ra[:, 0]], axis=3)  # dy/dq (M, nw, 3, 5)
+    gq = np.einsum("mwi,mwik->mwk", g, jac)
+    hq = np.swapaxes(jac, 2, 3) @ h @ jac
+    gr = np.einsum("mwr,mkwr->mkw", g, rw)  # g . (R_k a) . w: the second derivatives of y through R
+    _add_rotation_terms(hq, gr)
+    gb, gg = np.einsum("mwr,mwri->mwi", g, ra[:, 1]), np.einsum("mwr,mwri->mwi", g, ra[:, 2])
+    hq[:, :, 0, 2:5] -= gb
+    hq[:, :, 2:5, 0] -= gb
+    hq[:, :, 1, 2:5] -= gg
+    hq[:, :, 2:5, 1] -= gg
+    _add_fibres(grad, hess, lengths, gq, hq, el.slack, el.k)
     return lengths
 
 

@@ -3,7 +3,8 @@
 CasADi's SX virtual machine evaluates a large expression (the derivatives of a path over an ellipsoid) about ten
 times slower than the same expression compiled; gcc compiles one in about two seconds, once: the shared object is
 kept in the cache directory (``$ACLPLAN_CACHE``, default ``~/.cache/aclplan``), named by a hash of the generated
-source, the compiler and its flags, so a changed expression never meets a stale object.  Where no compiler is
+source, the compiler, its flags, CasADi's version and the machine's architecture, so a changed expression never meets
+a stale object.  Where no compiler is
 found, the directory cannot be written or the compiler fails, the function stays on the virtual machine (the same
 numbers, slower); ``ACLPLAN_NO_COMPILE=1`` asks for that explicitly.  Only numeric calls use the compiled object."""
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -51,7 +53,8 @@ def compiled(f):
     if os.environ.get(NO_COMPILE_ENV) or cc is None:
         return f
     code = source(f)
-    key = hashlib.sha256("\n".join([code, cc, " ".join(FLAGS), ca.__version__]).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\n".join([code, cc, " ".join(FLAGS), ca.__version__, platform.machine(), platform.system()])
+                         .encode()).hexdigest()[:20]
     try:
         target = cache_dir() / f"{f.name()}-{key}.so"  # Path.home() raises RuntimeError without a home
         if not target.exists():

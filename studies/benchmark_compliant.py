@@ -68,30 +68,37 @@ def bench(figures: dict, say=print, quick: bool = False) -> None:
             f"({cal.status}, residuals {np.round((cal.model_att - [p.att for p in points]) * 1e3, 2).tolist()} mm)")
 
 
+def time_batch(knee, grid, n):
+    """(set-up [s], pairs/s, result, (t, f)) of the compliant batch (fixation 30 deg, 171 N/mm, 90 N) on n pairs
+    spread +-3 mm around the native insertions (seeded)."""
+    from planner.graft.compliant_batch import CompliantBatch
+    from planner.graft.exact import native_insertions
+
+    t0 = time.perf_counter()
+    batch = CompliantBatch(knee, grid, math.radians(30.0))
+    setup = time.perf_counter() - t0
+    t, f = native_insertions(knee)
+    rng = np.random.default_rng(0)
+    tt, ff = t + rng.uniform(-3e-3, 3e-3, (n, 3)), f + rng.uniform(-3e-3, 3e-3, (n, 3))
+    t0 = time.perf_counter()
+    res = batch.solve(tt, ff, 171e3, 90.0)
+    return setup, n / (time.perf_counter() - t0), res, (tt, ff)
+
+
 def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
     """The compliant graft over 19 angles: the batched Newton against the exact path (IPOPT per pair
     and state, brentq on the slack length), on pairs spread around the native insertions."""
     import warnings
 
     from anatomy import AclplanError, load_knee
-    from planner.graft.compliant_batch import CompliantBatch
     from planner.graft.compliant_graft import compliant_graft
-    from planner.graft.exact import native_insertions
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         knee = load_knee("sancisi2017")
     grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
-    t0 = time.perf_counter()
-    batch = CompliantBatch(knee, grid, math.radians(30.0))
-    figures["compliant_graft_setup_s"] = time.perf_counter() - t0
-    t, f = native_insertions(knee)
-    rng = np.random.default_rng(0)
     n = 500 if quick else 4000
-    tt, ff = t + rng.uniform(-3e-3, 3e-3, (n, 3)), f + rng.uniform(-3e-3, 3e-3, (n, 3))
-    t0 = time.perf_counter()
-    res = batch.solve(tt, ff, 171e3, 90.0)
-    figures["compliant_graft_pairs_per_s"] = n / (time.perf_counter() - t0)
+    figures["compliant_graft_setup_s"], figures["compliant_graft_pairs_per_s"], res, (tt, ff) = time_batch(knee, grid, n)
     n_base = 1 if quick else 3
     t0 = time.perf_counter()
     for i in range(n_base):

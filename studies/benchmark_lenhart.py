@@ -63,22 +63,11 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
 def _batch(knee, figures, say, quick):
     """The 55-strand compliant batch over 19 angles 0-50 deg (the knee is not held at rest at 55-65 deg, where
     every pair would fail alike), pairs spread around the native insertions."""
-    import math
+    from .benchmark_compliant import time_batch
 
-    from planner.graft.compliant_batch import CompliantBatch
-    from planner.graft.exact import native_insertions
-
-    grid = np.radians(np.linspace(0.0, 50.0, 19))
-    t0 = time.perf_counter()
-    batch = CompliantBatch(knee, grid, math.radians(30.0))
-    figures["compliant_graft_lenhart_setup_s"] = time.perf_counter() - t0
-    t, f = native_insertions(knee)
-    rng = np.random.default_rng(0)
     n = 50 if quick else 400
-    tt, ff = t + rng.uniform(-3e-3, 3e-3, (n, 3)), f + rng.uniform(-3e-3, 3e-3, (n, 3))
-    t0 = time.perf_counter()
-    res = batch.solve(tt, ff, 171e3, 90.0)
-    figures["compliant_graft_lenhart_pairs_per_s"] = n / (time.perf_counter() - t0)
+    figures["compliant_graft_lenhart_setup_s"], figures["compliant_graft_lenhart_pairs_per_s"], res, _ = time_batch(
+        knee, np.radians(np.linspace(0.0, 50.0, 19)), n)
     say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-50 deg: "
         f"{figures['compliant_graft_lenhart_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
         f"set-up {figures['compliant_graft_lenhart_setup_s']:.2f} s)   goal >= 1,000 pairs/s")

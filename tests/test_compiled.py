@@ -56,6 +56,15 @@ def test_the_cache_is_reused_and_keyed_by_the_source(tmp_path, monkeypatch):
     np.testing.assert_allclose(np.asarray(f(x)[2]), np.asarray(_function()(x)[2]), rtol=1e-14)
 
 
+@needs_compiler
+def test_a_compiler_that_takes_too_long_leaves_the_virtual_machine(tmp_path, monkeypatch):
+    monkeypatch.setenv(comp.CACHE_ENV, str(tmp_path))
+    monkeypatch.delenv(comp.NO_COMPILE_ENV, raising=False)
+    monkeypatch.setattr(comp, "COMPILE_TIMEOUT_S", 1e-3)
+    f = _function("slow")
+    assert comp.compiled(f) is f and not list(tmp_path.glob("*.so"))
+
+
 def test_without_a_working_compiler_the_function_stays_on_the_virtual_machine(tmp_path, monkeypatch):
     monkeypatch.setenv(comp.CACHE_ENV, str(tmp_path))
     monkeypatch.delenv(comp.NO_COMPILE_ENV, raising=False)

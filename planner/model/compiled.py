@@ -21,7 +21,7 @@ from pathlib import Path
 CACHE_ENV = "ACLPLAN_CACHE"
 NO_COMPILE_ENV = "ACLPLAN_NO_COMPILE"
 FLAGS = ("-O2", "-fPIC", "-shared")
-COMPILE_TIMEOUT_S = 300
+COMPILE_TIMEOUT_S = 60  # about 2 s here; a compiler that takes far longer is not worth waiting for
 
 
 def cache_dir() -> Path:

@@ -184,13 +184,13 @@ def calibrate(knee: KneeGeometry, points, fit_stiffness: bool = False) -> Calibr
             motion.check_reachable([p.flexion])
         except AclplanError as exc:
             raise CalibrationError(f"--laxity {math.degrees(p.flexion):g}:{p.load:g}:{p.att * 1e3:g}: {exc}") from None
-    eps0 = np.array([f.reference_strain for f in ck.fibres])
     x, stats, ok = _fit(ca, ck, knee, points, fit_stiffness, closed=False)
     if not ok:  # IPOPT on the complementarity can stall on a last-digit change of its start
         x2, stats2, ok2 = _fit(ca, ck, knee, points, fit_stiffness, closed=True)
         if ok2:
             x, stats, ok = x2, stats2, ok2
-    fitted, s = x[:len(eps0)], float(x[len(eps0)]) if fit_stiffness else 1.0
+    nf = len(ck.fibres)
+    fitted, s = x[:nf], float(x[nf]) if fit_stiffness else 1.0
     by_name = dict(zip((f.name for f in ck.fibres), fitted))
     new = tuple(replace(f, reference_strain=float(by_name[f.name]), stiffness=f.stiffness * s,
                         slack_length=f.slack_length * (1 + f.reference_strain) / (1 + by_name[f.name]))

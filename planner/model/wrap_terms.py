@@ -14,13 +14,18 @@ from .backend import NUMPY
 from .elements import cylinder_path
 
 
+def rotation_terms(hess, bb, bg, gg):
+    """Add to the (beta, gamma) block of hess (..., 5, 5) a point's second derivatives through R: bb, bg, gg = g . (R_k v)
+    for the rotation's second derivatives k (shape hess's leading axes)."""
+    hess[..., 0, 0] += bb
+    hess[..., 1, 1] += gg
+    hess[..., 0, 1] += bg
+    hess[..., 1, 0] += bg
+
+
 def angle_block(hess, w, rv):
     """Add the second derivatives of w . x (w (M, 3)) to the (beta, gamma) block of hess."""
-    hess[:, 0, 0] += np.einsum("mi,mi->m", w, rv[3])
-    hess[:, 1, 1] += np.einsum("mi,mi->m", w, rv[5])
-    cross = np.einsum("mi,mi->m", w, rv[4])
-    hess[:, 0, 1] += cross
-    hess[:, 1, 0] += cross
+    rotation_terms(hess, *(np.einsum("mi,mi->m", w, rv[k]) for k in (3, 4, 5)))
 
 
 @dataclass(frozen=True)
@@ -93,15 +98,6 @@ def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
     hess += np.einsum("mwk,mwl->mkl", fs[:, :, None] * gq, gq) + np.einsum("mw,mwkl->mkl", f, hq)
 
 
-def _add_rotation_terms(hq, gr):
-    """Add to the (beta, gamma) block of hq (M, nw, 5, 5) the terms of a point's second derivatives through R:
-    gr (M, 6, nw) = g . (R_k v) for the rotation's derivatives k (index 3, 4, 5: bb, bg, gg)."""
-    hq[:, :, 0, 0] += gr[:, 3]
-    hq[:, :, 1, 1] += gr[:, 5]
-    hq[:, :, 0, 1] += gr[:, 4]
-    hq[:, :, 1, 0] += gr[:, 4]
-
-
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw).
     Every strand and state at once: x = p + R t, y = A (x - c) in the cylinder's frame A."""
@@ -118,7 +114,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     gq = np.einsum("mwi,mwik->mwk", gx, dx)
     hq = np.swapaxes(dx, 2, 3) @ hx @ dx
     gr = np.einsum("mwi,mkwi->mkw", gx, rt)  # gx . (R_k t): the second derivatives of x through R
-    _add_rotation_terms(hq, gr)
+    rotation_terms(hq, gr[:, 3], gr[:, 4], gr[:, 5])
     _add_fibres(grad, hess, length, gq, hq, wr.slack, wr.k)
     return length
 
@@ -165,7 +161,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     gq = np.einsum("mwi,mwik->mwk", g, jac)
     hq = np.swapaxes(jac, 2, 3) @ h @ jac
     gr = np.einsum("mwr,mkwr->mkw", g, rw)  # g . (R_k a) . w: the second derivatives of y through R
-    _add_rotation_terms(hq, gr)
+    rotation_terms(hq, gr[:, 3], gr[:, 4], gr[:, 5])
     gb, gg = np.einsum("mwr,mwri->mwi", g, ra[:, 1]), np.einsum("mwr,mwri->mwi", g, ra[:, 2])
     hq[:, :, 0, 2:5] -= gb
     hq[:, :, 2:5, 0] -= gb

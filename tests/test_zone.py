@@ -119,3 +119,34 @@ def test_the_recommendation_keeps_the_force_match_threshold_the_optimum_keeps(de
     t, f = out.tibial_insertion_tibia, out.femoral_insertion_femur
     assert _exact_rms(prob.knee, prob, t, f) <= best + 0.05 + 1e-9
     assert out.acceptable
+
+
+def test_the_recommendation_is_the_admissible_pair_nearest_the_valleys_centre():
+    """A hand-built valley of 11 pairs along u = 0..10 mm (equal cells), its ends deep (e = 1.00 N at u = 0,
+    1.02 at 1, 1.06 at 9, 1.05 at 10), its middle shallow (1.3 N); the point optimum (the last row) at u = 10.
+    Tolerance 1 N: the rim is 2.0 N, depth = rim - e + 0.001, centre = sum(depth u) / sum(depth) = 53.005 / 9.732
+    = 5.4465 mm (by hand); admissible (e <= 1.05): u = 0, 1, 10 and the optimum; nearest the centre: u = 1."""
+    from planner.planning.zone import choose
+
+    x = np.zeros((12, 4))
+    x[:11, 0], x[11, 0] = np.arange(11.0), 10.0
+    e = np.array([1.00, 1.02] + [1.3] * 7 + [1.06, 1.05, 1.05])
+    rec, centre, n_valley, n_adm = choose(x, np.ones(12), e, 1.0)
+    assert centre[0] == pytest.approx(53.005 / 9.732, abs=1e-12) and np.all(centre[1:] == 0)
+    assert (n_valley, n_adm, rec[0]) == (12, 4, 1.0)
+    # an optimum 0.04 N better (u = 10 and the optimum at 1.01): centre 53.805 / 9.812 = 5.4836; admissible u = 0,
+    # 10 and the optimum: u = 10 is nearer
+    e2 = e.copy()
+    e2[10:] = 1.01
+    rec, centre, _, n_adm = choose(x, np.ones(12), e2, 1.0)
+    assert centre[0] == pytest.approx(53.805 / 9.812, abs=1e-12) and (n_adm, rec[0]) == (3, 10.0)
+    # tolerance 0.1 N: the shallow middle leaves the valley (rim 1.1; depths 0.101, 0.081, 0.041, 0.051, 0.051 at
+    # u = 0, 1, 9, 10, 10): centre 1.47 / 0.325 = 4.523, nearest admissible u = 1
+    rec, centre, n_valley, _ = choose(x, np.ones(12), e, 0.1)
+    assert centre[0] == pytest.approx(1.47 / 0.325, abs=1e-12) and (n_valley, rec[0]) == (5, 1.0)
+    # the cells weigh: a cell four times larger at u = 9 pulls the centre to 2.577 / 0.448 = 5.752: u = 10 is nearer
+    w = np.ones(12)
+    w[9] = 4.0
+    rec, centre, _, _ = choose(x, w, e, 0.1)
+    assert centre[0] == pytest.approx((0.081 + 4 * 9 * 0.041 + 10 * 0.051 * 2) / (0.101 + 0.081 + 4 * 0.041 + 2 * 0.051), abs=1e-12)
+    assert rec[0] == 10.0

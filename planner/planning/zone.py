@@ -14,13 +14,16 @@ recommends a pair chosen for the knee as it may be, not only as it was measured:
   knees sampled within the case's landmark uncertainty (``landmark_sigma_mm``, default 1 mm per
   coordinate on every insertion and contact point, seeded: :mod:`planner.planning.uncertainty`),
   each against that knee's own reference; E = the mean RMS force error over the knees;
-* **the recommendation**: of the candidates whose E is within the tolerance of the least E and no
-  larger than the point optimum's E (so the recommendation is never worse in expectation than the
-  optimum: the optimum is one of them), and whose own RMS force error keeps the verdict's force-match
-  threshold (``max_rms_force_error``) wherever the point optimum keeps it, the one nearest their
-  weighted centre (tibial and femoral (u, v), 4 numbers).  The centre of a set moves continuously
-  with the anatomy; measured on the demo and the example patient (``python -m studies.landmark_noise``) the recommendation moves less
-  under landmark noise than the point optimum does (README, "Plans robust to landmark error").
+* **the recommendation** (:func:`choose`): the valley is the candidates whose E is within the tolerance
+  of the least E; its centre weighs each by its cells' area times its depth below the valley's rim; the
+  recommendation is, of the candidates whose E is no larger than the point optimum's (so it is never
+  worse in expectation than the optimum: the optimum is one of them) and whose own RMS force error keeps
+  the verdict's force-match threshold (``max_rms_force_error``) wherever the point optimum keeps it, the
+  one nearest that centre (tibial and femoral (u, v), 4 numbers), or the centre itself where it keeps
+  every constraint and is no worse.  The valley's centre does not hang on which end of a flat valley is
+  lowest; measured on the demo and the example patient (``python -m studies.landmark_noise``) the
+  recommendation moves less under landmark noise than the point optimum does (README, "Plans robust to
+  landmark error").
 
 Without landmark uncertainty (``landmark_sigma_mm = 0``) the recommendation is the nominal zone's
 member nearest its centre.
@@ -102,6 +105,20 @@ def _nearest_centre(x, w):
     return x[int(np.argmin(np.linalg.norm(x - centre, axis=1)))], centre
 
 
+def choose(x, w, e, tol):
+    """(recommended pair, centre, pairs in the valley, admissible pairs): the valley is the pairs whose expected error
+    e is within tol of the least; its centre weights each pair by its cell area w times its depth below the valley's
+    rim (so that the centre moves continuously with the anatomy and does not hang on which end of a flat valley is
+    lowest); the recommendation is, of the admissible pairs (e no larger than the point optimum's, the last row),
+    the one nearest that centre."""
+    rim = np.min(e) + tol
+    valley = e <= rim + 1e-12
+    _, centre = _nearest_centre(x[valley], (w[valley] + 1e-300) * (rim - e[valley] + 1e-3))
+    admissible = np.flatnonzero(e <= e[-1] + 1e-12)
+    k = admissible[int(np.argmin(np.linalg.norm(x[admissible] - centre, axis=1)))]
+    return x[k], centre, int(valley.sum()), len(admissible)
+
+
 def _centre_if_better(model, centre, member, e_opt, n, cache, cap=np.inf):
     """The centre itself when it keeps every constraint (and the force-match cap) and its expected error is no
     larger than the point optimum's (evaluated in the same sampled knees), else the member nearest it."""
@@ -144,14 +161,12 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
                                 n, prob.seed, cache)
         e = expected["mean"]
         if np.all(np.isfinite(e)):
-            lim = min(np.min(e) + prob.near_optimal_tolerance, e[-1])
-            keep = e <= lim + 1e-12
-            # weights fall to zero at the set's edge, so that the centre moves continuously with the anatomy
-            rec, centre = _nearest_centre(cand[keep], (cw[keep] + 1e-300) * (lim - e[keep] + 1e-3))
+            rec, centre, n_valley, n_adm = choose(cand, cw, e, prob.near_optimal_tolerance)
             rec, e_centre = _centre_if_better(model, centre, rec, e[-1], n, cache, cap)
-            how = (("the centre" if e_centre is not None else "the sampled pair nearest the centre") +
-                   f" of the {int(keep.sum())} sampled pairs whose expected RMS force error under landmark error is within "
-                   f"{prob.near_optimal_tolerance:g} N of the least and no larger than the point optimum's")
+            how = (("the centre" if e_centre is not None else f"of the {n_adm} sampled pairs no worse in expectation "
+                    "than the point optimum, the one nearest the centre") +
+                   f" of the {n_valley} sampled pairs whose expected RMS force error under landmark error is within "
+                   f"{prob.near_optimal_tolerance:g} N of the least")
         else:
             how += "; the expected error could not be computed in every sampled knee"
     k = int(np.argmin(np.linalg.norm(cand - rec, axis=1)))

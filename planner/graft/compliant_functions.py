@@ -115,7 +115,7 @@ def build(knee, flexion, load=110.0):
     guess = ca.MX.sym("guess", head + per * n)
     sol = rf(guess, params)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,
-                                                ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))])
+                                                ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))]).expand()
     force, att, worst, least = outs(sol, params)
     ok = (worst < 1e-6) * (least >= 0)
     fn = ca.Function("compliant_graft", [t, f, tens, fix, stiff, guess], [force / ok, att / ok, ok, sol],

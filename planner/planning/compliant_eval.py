@@ -6,6 +6,7 @@ ACL force (the resultant of its bundles) and its anterior tibial translation (AT
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 
@@ -17,6 +18,11 @@ from ..graft.compliant_batch import CompliantBatch
 from ..graft.compliant_functions import build
 from ..graft.compliant_graft import compliant_graft
 from .problem import PlanError, PlanProblem
+
+#: start the Newton of each IPOPT evaluation from the last converged one (:mod:`planner.graft.compliant_warm`)
+WARM_START = True
+#: batches of at most MEMO_PAIRS pairs are remembered (the last MEMO_SIZE of them)
+MEMO_PAIRS, MEMO_SIZE = 4, 256
 
 
 def check_graft_spec(problem: PlanProblem, reachable) -> None:
@@ -51,7 +57,9 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches, self._grid_intact = {}, None
+        self._batches, self._grid_intact, self._warm, self._memo = {}, None, [], {}
+        #: IPOPT's graft Functions start each Newton from the last converged states (compliant_warm)
+        self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
         self.intact_force, self.intact_att = batch.intact_force, batch.intact_att
 
@@ -68,9 +76,22 @@ class CompliantEvaluator:
         return self._batches[key]
 
     def evaluate(self, t, f, pretension=None, fixation=None):
+        """The batch's result for the pairs t, f; a few pairs asked again (a start point, an optimum several
+        starts reach) are answered from a memo of earlier answers (copies, so a caller cannot change it)."""
         g = self.problem.graft
         fixation = self.problem.fixation if fixation is None else fixation
-        return self.batch(fixation).solve(t, f, g.stiffness, g.pretension if pretension is None else pretension)
+        pretension = g.pretension if pretension is None else pretension
+        t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
+        key = (t.tobytes(), f.tobytes(), np.asarray(pretension, float).tobytes(), float(fixation)) \
+            if len(t) <= MEMO_PAIRS else None
+        if key not in self._memo:
+            res = self.batch(fixation).solve(t, f, g.stiffness, pretension)
+            if key is None:
+                return res
+            if len(self._memo) >= MEMO_SIZE:
+                self._memo.pop(next(iter(self._memo)))
+            self._memo[key] = res
+        return copy.deepcopy(self._memo[key])
 
     def exact(self, t, f, pretension=None, fixation=None):
         """(CompliantGraftResult, "") or (None, why it failed) for one pair."""
@@ -91,7 +112,19 @@ class CompliantEvaluator:
         ``guesses`` (K x states) start each pair's Newton (from a batch at the start point)."""
         import casadi as ca
 
-        fn, _ = build(self.knee, self.flexion, self.problem.load.force)
-        outs = [fn(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k])
-                for k in range(t.shape[1])]
+        fn, n = build(self.knee, self.flexion, self.problem.load.force)
+        if not self.warm_start:
+            outs = [fn(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k])
+                    for k in range(t.shape[1])]
+            return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs])
+        from ..graft.compliant_warm import WarmGraft
+
+        warm = [WarmGraft(f"compliant_graft_warm_{len(self._warm) + k}", fn, n) for k in range(t.shape[1])]
+        self._warm += warm  # the callbacks must outlive every Function that calls them
+        outs = [w(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k]) for k, w in enumerate(warm)]
         return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs])
+
+    def reset_warm_starts(self):
+        """A new IPOPT run: every pair's Newton starts from its given guess again."""
+        for w in self._warm:
+            w.reset()

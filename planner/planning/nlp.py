@@ -155,6 +155,8 @@ class PlanNLP:
                 params = self._guesses(x0[:4], self.last_graft if self.n_y else graft0)
                 if params is None:
                     return x0[:4], "start pair fails in the compliant knee", False, nit
+            if self.compliant:
+                self.model.compliant.reset_warm_starts()
             sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0, lbx=self.lbx, ubx=self.ubx, p=params)
             stats = self.solver.stats()
             if stats["return_status"] == "User_Requested_Stop":  # IPOPT swallowed a Ctrl-C

@@ -112,8 +112,19 @@ def bench_compliant_plan(figures, say):
     one = _timed(lambda: model.compliant.exact(t, f))
     n = len(res["plan"].screening.deviation)
     figures["baseline_compliant_screening_exact_s"] = one * n
-    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s   baseline, screening its "
-        f"{n:,} pairs by the exact path alone: {figures['baseline_compliant_screening_exact_s']:.0f} s "
+    from planner.planning import compliant_eval
+
+    compliant_eval.WARM_START = False  # the same plan with each IPOPT evaluation's Newton from the batch's guess
+    try:
+        cold = {}
+        figures["baseline_plan_compliant_cold_newton_s"] = _timed(lambda: cold.setdefault("plan", solve_plan(case.problem)))
+    finally:
+        compliant_eval.WARM_START = True
+    same = abs(cold["plan"].deviation - res["plan"].deviation) <= 1e-9 * max(1.0, abs(res["plan"].deviation))
+    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s   baselines, the same plan "
+        f"with every IPOPT evaluation's Newton started from the batch's guess: "
+        f"{figures['baseline_plan_compliant_cold_newton_s']:.1f} s ({'the same' if same else 'a DIFFERENT'} optimum); "
+        f"screening its {n:,} pairs by the exact path alone: {figures['baseline_compliant_screening_exact_s']:.0f} s "
         f"({one:.2f} s per pair)")
 
 

@@ -76,3 +76,25 @@ def test_a_point_once_solved_is_solved_again_and_a_failed_newton_is_inf(knee):
     assert np.array_equal(call(t0, bad), a)  # back at t0: its own states, the same numbers
     w.reset()
     assert np.all(np.isinf(call(t1, bad)))  # forgotten: the bad guess alone again
+
+
+def test_pairs_answered_before_come_from_the_memo_as_copies(knee, monkeypatch):
+    prob, _, _, _, pt = knee
+    ev = PlanModel(prob).compliant  # a fresh evaluator (its own memo)
+    pairs = [_pair(prob, pt, d) for d in ((0.0, 0.0), (1.0, 0.5), (-1.0, 1.0))]
+    t, f = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    three = ev.evaluate(t, f)
+    calls = []
+    batch = ev.batch(prob.fixation)
+    monkeypatch.setattr(type(batch), "solve", lambda self, *a: calls.append(a) or pytest.fail("batched again"))
+    # the second pair alone, its insertions through a millimetre round trip (last bits changed): from the memo
+    one = ev.evaluate((t[1] / 1e-3 * 1e-3)[None], f[1][None])
+    assert not calls and np.array_equal(one.graft_force[0], three.graft_force[1]) and np.array_equal(one.states[0], three.states[1])
+    one.graft_force[0, 0] = -1.0  # a caller's change never reaches the memo
+    assert ev.evaluate(t[1][None], f[1][None]).graft_force[0, 0] == three.graft_force[1, 0]
+    monkeypatch.undo()
+    # another pretension is another pair: batched (and equal to the batch's own answer for it)
+    other = ev.evaluate(t[1][None], f[1][None], pretension=prob.graft.pretension + 10.0)
+    ref = ev.batch(prob.fixation).solve(t[1][None], f[1][None], prob.graft.stiffness, prob.graft.pretension + 10.0)
+    assert np.allclose(other.graft_force, ref.graft_force, rtol=0, atol=1e-9)
+    assert not np.allclose(other.graft_force, three.graft_force[1])

@@ -6,23 +6,33 @@ ACL force (the resultant of its bundles) and its anterior tibial translation (AT
 
 from __future__ import annotations
 
-import copy
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
 from anatomy import AclplanError
 
-from ..graft.compliant_batch import CompliantBatch
+from ..graft.compliant_batch import CompliantBatch, CompliantBatchResult
 from ..graft.compliant_functions import build
 from ..graft.compliant_graft import compliant_graft
 from .problem import PlanError, PlanProblem
 
 #: start the Newton of each IPOPT evaluation from the last converged one (:mod:`planner.graft.compliant_warm`)
 WARM_START = True
-#: batches of at most MEMO_PAIRS pairs are remembered (the last MEMO_SIZE of them)
-MEMO_PAIRS, MEMO_SIZE = 4, 256
+#: pairs whose batch answers are remembered (the last MEMO_ROWS), keyed by their insertions to QUANTUM [m]
+MEMO_ROWS, QUANTUM = 20_000, 1e-13
+
+
+def _row_key(t, f, pretension, fixation):
+    """A pair's memo key: its insertions rounded to QUANTUM (a start point's millimetre round trip changes the last
+    bits only), its pretension and fixation angle."""
+    return (tuple(np.round(np.concatenate([t, f]) / QUANTUM).astype(np.int64)), float(pretension), fixation)
+
+
+def astuple_shallow(res):
+    """The fields of a batch result, in their order (not copied)."""
+    return tuple(getattr(res, fl.name) for fl in fields(res))
 
 
 def check_graft_spec(problem: PlanProblem, reachable) -> None:
@@ -57,7 +67,7 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches, self._grid_intact, self._warm, self._memo = {}, None, [], {}
+        self._batches, self._grid_intact, self._warm, self._rows = {}, None, [], {}
         #: IPOPT's graft Functions start each Newton from the last converged states (compliant_warm)
         self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
@@ -76,22 +86,24 @@ class CompliantEvaluator:
         return self._batches[key]
 
     def evaluate(self, t, f, pretension=None, fixation=None):
-        """The batch's result for the pairs t, f; a few pairs asked again (a start point, an optimum several
-        starts reach) are answered from a memo of earlier answers (copies, so a caller cannot change it)."""
+        """The batch's result for the pairs t, f.  Every pair the batch has answered is remembered (the last
+        MEMO_ROWS of them): a call whose pairs were all answered before (a start point taken from the screening,
+        an optimum checked again) is assembled from those answers (copies) instead of batched again."""
         g = self.problem.graft
-        fixation = self.problem.fixation if fixation is None else fixation
-        pretension = g.pretension if pretension is None else pretension
+        fixation = float(self.problem.fixation if fixation is None else fixation)
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
-        key = (t.tobytes(), f.tobytes(), np.asarray(pretension, float).tobytes(), float(fixation)) \
-            if len(t) <= MEMO_PAIRS else None
-        if key not in self._memo:
-            res = self.batch(fixation).solve(t, f, g.stiffness, pretension)
-            if key is None:
-                return res
-            if len(self._memo) >= MEMO_SIZE:
-                self._memo.pop(next(iter(self._memo)))
-            self._memo[key] = res
-        return copy.deepcopy(self._memo[key])
+        pretension = np.broadcast_to(np.asarray(g.pretension if pretension is None else pretension, float), (len(t),))
+        keys = [_row_key(t[i], f[i], pretension[i], fixation) for i in range(len(t))]
+        if all(k in self._rows for k in keys):
+            rows = [self._rows[k] for k in keys]
+            return CompliantBatchResult(*(np.array([r[j] for r in rows]) for j in range(len(rows[0]))))
+        res = self.batch(fixation).solve(t, f, g.stiffness, pretension)
+        fields = astuple_shallow(res)
+        for i, k in enumerate(keys):
+            self._rows[k] = tuple(np.copy(x[i]) for x in fields)
+        while len(self._rows) > MEMO_ROWS:
+            self._rows.pop(next(iter(self._rows)))
+        return res
 
     def exact(self, t, f, pretension=None, fixation=None):
         """(CompliantGraftResult, "") or (None, why it failed) for one pair."""

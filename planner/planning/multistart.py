@@ -123,7 +123,7 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
     pt, pf = prob.tibial_region.pieces(), prob.femoral_region.pieces()
     in_t, in_f = _assign(scr["uv_t"], pt), _assign(scr["uv_f"], pf)
     dev = scr["deviation"]
-    out = []
+    out, sampled = [], []
     for i, piece_t in enumerate(pt):
         for j, piece_f in enumerate(pf):
             mask = in_t[scr["pair_t"], i] & in_f[scr["pair_f"], j] & np.isfinite(dev)
@@ -134,11 +134,14 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
             ut = _sample_piece(piece_t, rng, prob.tibial_region, prob.aperture("tibial"))  # no screened pair here
             uf = _sample_piece(piece_f, rng, prob.femoral_region, prob.aperture("femoral"))
             if ut is not None and uf is not None:
-                j_new, broken = model.checked(prob.tibial_region.plane.to_bone(ut)[None],
-                                              prob.femoral_region.plane.to_bone(uf)[None])
-                d = float(j_new[0])
-                if math.isfinite(d) and not any(m[0] for m in broken.values()):
-                    out.append((d, ut, uf, i, j))
+                sampled.append((ut, uf, i, j))
+    if sampled:  # the sampled pairs checked in one batch
+        j_new, broken = model.checked(prob.tibial_region.plane.to_bone(np.array([s[0] for s in sampled])),
+                                      prob.femoral_region.plane.to_bone(np.array([s[1] for s in sampled])))
+        for k, (ut, uf, i, j) in enumerate(sampled):
+            d = float(j_new[k])
+            if math.isfinite(d) and not any(m[k] for m in broken.values()):
+                out.append((d, ut, uf, i, j))
     out.sort(key=lambda s: s[0])
     return out[:prob.max_starts]
 

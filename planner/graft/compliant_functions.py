@@ -114,12 +114,10 @@ def build(knee, flexion, load=110.0):
                                                                        "max_iter": 30, "show_eval_warnings": False})
     guess = ca.MX.sym("guess", head + per * n)
     sol = rf(guess, params)
-    # the outputs as SX too (about twice as fast to evaluate and differentiate as the MX calls); the residual's
-    # size from the residual Function itself, so that this graph holds only what the forces and ATTs need
+    # the outputs as SX too (about twice as fast to evaluate and differentiate as the MX calls)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,
-                                                ca.mmin(ca.vertcat(*lams))]).expand()
-    force, att, least = outs(sol, params)
-    worst = ca.mmax(ca.fabs(residual(sol, params)))
+                                                ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))]).expand()
+    force, att, worst, least = outs(sol, params)
     ok = (worst < 1e-6) * (least >= 0)
     fn = ca.Function("compliant_graft", [t, f, tens, fix, stiff, guess], [force / ok, att / ok, ok, sol],
                      ["tibial_insertion_tibia", "femoral_insertion_femur", "pretension", "fixation", "stiffness",

@@ -102,6 +102,7 @@ class PlanNLP:
             p = ca.MX.sym("guess", self.n_states * k)
             guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
             force, att = model.compliant.expressions(t, f, pret, fix, guesses)
+            self.warm = model.compliant.last_warm  # this problem's warm-started graft Functions (or none)
             length = ca.MX.zeros(len(model.flexion), k)
         else:
             (force, length), att = model.force_expressions(t, f), None
@@ -148,15 +149,19 @@ class PlanNLP:
                 y0.append(np.degrees(graft0.get("fixation", prob.fixation)) / 10.0)
         x0 = np.array(list(x0_mm) + y0 + [1.0] * self.n_z, dtype=float)
         nit = 0
-        for _ in range(COMPLIANT_ROUNDS if self.compliant else 1):
+        for r in range(COMPLIANT_ROUNDS if self.compliant else 1):
             params = []
-            if self.compliant:  # each pair's Newton starts from the batch's states at this round's start
-                self.last_graft = self._decided(x0[4:4 + self.n_y])
-                params = self._guesses(x0[:4], self.last_graft if self.n_y else graft0)
-                if params is None:
-                    return x0[:4], "start pair fails in the compliant knee", False, nit
             if self.compliant:
-                self.model.compliant.reset_warm_starts()
+                self.last_graft = self._decided(x0[4:4 + self.n_y])
+                if r and self.warm and all(w.warm is not None for w in self.warm):
+                    # a later round: each pair's Newton from its last converged states, its memory kept
+                    params = np.concatenate([w.warm for w in self.warm])
+                else:  # each pair's Newton from the batch's states at this round's start
+                    params = self._guesses(x0[:4], self.last_graft if self.n_y else graft0)
+                    if params is None:
+                        return x0[:4], "start pair fails in the compliant knee", False, nit
+                    for w in self.warm:
+                        w.reset()
             sol = self.solver(x0=x0, lbg=-np.inf, ubg=0.0, lbx=self.lbx, ubx=self.ubx, p=params)
             stats = self.solver.stats()
             if stats["return_status"] == "User_Requested_Stop":  # IPOPT swallowed a Ctrl-C

@@ -98,3 +98,18 @@ def test_pairs_answered_before_come_from_the_memo_as_copies(knee, monkeypatch):
     ref = ev.batch(prob.fixation).solve(t[1][None], f[1][None], prob.graft.stiffness, prob.graft.pretension + 10.0)
     assert np.allclose(other.graft_force, ref.graft_force, rtol=0, atol=1e-9)
     assert not np.allclose(other.graft_force, three.graft_force[1])
+
+
+def test_the_full_jacobian_several_reverse_sweeps_at_once_equals_the_differences(knee):
+    """ca.jacobian of the n forces asks for several adjoint directions in one call (nadj > 1)."""
+    prob, ev, fn, n, pt = knee
+    g = prob.graft
+    t, f = _pair(prob, pt)
+    w = WarmGraft("warm_test3", fn, n)
+    x = ca.MX.sym("x", 3)
+    o = w(x, f, g.pretension, prob.fixation, g.stiffness, ev.evaluate(t[None], f[None]).states.ravel())
+    jac = np.array(ca.Function("j", [x], [ca.jacobian(o[0], x)])(t))
+    h = 1e-6
+    fd = np.array([(ev.evaluate((t + h * e)[None], f[None]).graft_force[0] - ev.evaluate((t - h * e)[None], f[None]).graft_force[0])
+                   / (2 * h) for e in np.eye(3)]).T
+    assert jac.shape == (n, 3) and np.max(np.abs(jac - fd)) <= 1e-5 * np.max(np.abs(fd))

@@ -150,3 +150,32 @@ def test_the_recommendation_is_the_admissible_pair_nearest_the_valleys_centre():
     rec, centre, _, _ = choose(x, w, e, 0.1)
     assert centre[0] == pytest.approx((0.081 + 4 * 9 * 0.041 + 10 * 0.051 * 2) / (0.101 + 0.081 + 4 * 0.041 + 2 * 0.051), abs=1e-12)
     assert rec[0] == 10.0
+
+
+def test_the_recommendation_moves_from_the_chosen_pair_towards_the_centre_as_far_as_it_stays_no_worse(demo):
+    """_towards_centre on the demo: the eight points of the segment from a pair to the valley's centre, their expected
+    errors recomputed here in one independent call (same seed, no cache); with the bound set between them, the point
+    returned is the one nearest the centre whose error is within it."""
+    from planner.planning.uncertainty import SAMPLES
+    from planner.planning.zone import STEPS, _towards_centre, zone_and_recommendation
+
+    prob, res = demo
+    model = PlanModel(prob)
+    z = zone_and_recommendation(model, res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+    centre, member = z["centre"], z["members"][0]
+    frac = np.arange(STEPS, 0, -1) / STEPS
+    pts = member + frac[:, None] * (centre - member)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    n = prob.landmark_samples or SAMPLES[prob.mode]
+    e = expected_rms(prob, rt.plane.to_bone(pts[:, :2]), rf.plane.to_bone(pts[:, 2:]), prob.landmark_sigma, n, prob.seed)["mean"]
+    ok = np.array([fits(rt, p[:2], prob.aperture("tibial"), 0.0)[0] and fits(rf, p[2:], prob.aperture("femoral"), 0.0)[0]
+                   for p in pts])
+    assert ok.sum() >= 2
+    bound = float(np.median(e[ok]))  # some points within it, some not
+    got, e_got, f_got = _towards_centre(model, centre, member, bound, n, {})
+    first = int(np.flatnonzero(ok & (e <= bound + 1e-12))[0])
+    assert f_got == pytest.approx(frac[first]) and np.allclose(got, pts[first], atol=1e-15)
+    assert e_got == pytest.approx(e[first], abs=1e-9) and e_got <= bound + 1e-12
+    # a bound below every point's error: the pair itself, and no expected error claimed
+    got, e_got, f_got = _towards_centre(model, centre, member, float(np.min(e)) - 1.0, n, {})
+    assert np.array_equal(got, member) and e_got is None and f_got == 0.0

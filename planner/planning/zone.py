@@ -19,8 +19,8 @@ recommends a pair chosen for the knee as it may be, not only as it was measured:
   recommendation is, of the candidates whose E is no larger than the point optimum's (so it is never
   worse in expectation than the optimum: the optimum is one of them) and whose own RMS force error keeps
   the verdict's force-match threshold (``max_rms_force_error``) wherever the point optimum keeps it, the
-  one nearest that centre (tibial and femoral (u, v), 4 numbers), or the centre itself where it keeps
-  every constraint and is no worse.  The valley's centre does not hang on which end of a flat valley is
+  one nearest that centre (tibial and femoral (u, v), 4 numbers), moved towards the centre as far as it
+  keeps every constraint and stays no worse (:func:`_towards_centre`: the centre itself, 7/8 of the way, ...).  The valley's centre does not hang on which end of a flat valley is
   lowest; measured on the demo and the example patient (``python -m studies.landmark_noise``) the
   recommendation moves less under landmark noise than the point optimum does (README, "Plans robust to
   landmark error").
@@ -119,20 +119,35 @@ def choose(x, w, e, tol):
     return x[k], centre, int(valley.sum()), len(admissible)
 
 
-def _centre_if_better(model, centre, member, e_opt, n, cache, cap=np.inf):
-    """The centre itself when it keeps every constraint (and the force-match cap) and its expected error is no
-    larger than the point optimum's (evaluated in the same sampled knees), else the member nearest it."""
+#: points tried on the segment from the chosen pair to the centre (the centre first)
+STEPS = 8
+
+
+def _towards_centre(model, centre, member, e_opt, n, cache, cap=np.inf):
+    """(point, its expected error, fraction of the way to the centre): of the points on the segment from the chosen
+    pair towards the valley's centre (the centre itself, 7/8 of the way, ..., 1/8), the nearest the centre that keeps
+    every constraint (and the force-match cap) and whose expected error is no larger than the point optimum's
+    (evaluated in the same sampled knees, all points in one call); else (member, None, 0)."""
     from .uncertainty import expected_rms
 
     prob = model.problem
     rt, rf = prob.tibial_region, prob.femoral_region
-    inside = all(fits(r, centre[s], prob.aperture(w), 0.0)[0] if prob.tunnel_apertures else r.contains(centre[s])
-                 for r, s, w in ((rt, slice(0, 2), "tibial"), (rf, slice(2, 4), "femoral")))
-    if not inside or not rms_errors(model, centre[None])[0] <= cap:
-        return member, None
-    e = expected_rms(prob, rt.plane.to_bone(centre[:2])[None], rf.plane.to_bone(centre[2:])[None], prob.landmark_sigma, n,
-                     prob.seed, cache)["mean"][0]
-    return (centre, e) if np.isfinite(e) and e <= e_opt + 1e-12 else (member, None)
+    frac = np.arange(STEPS, 0, -1) / STEPS
+    pts = member + frac[:, None] * (centre - member)
+    inside = np.ones(len(pts), bool)
+    for r, sl, w in ((rt, slice(0, 2), "tibial"), (rf, slice(2, 4), "femoral")):
+        inside &= fits(r, pts[:, sl], prob.aperture(w), 0.0) if prob.tunnel_apertures else r.contains(pts[:, sl])
+    keep = np.flatnonzero(inside)
+    keep = keep[rms_errors(model, pts[keep]) <= cap] if len(keep) else keep
+    if not len(keep):
+        return member, None, 0.0
+    e = expected_rms(prob, rt.plane.to_bone(pts[keep, :2]), rf.plane.to_bone(pts[keep, 2:]), prob.landmark_sigma, n,
+                     prob.seed, cache)["mean"]
+    good = np.flatnonzero(np.isfinite(e) & (e <= e_opt + 1e-12))
+    if not len(good):
+        return member, None, 0.0
+    i = good[0]  # the first is the nearest the centre
+    return pts[keep[i]], float(e[i]), float(frac[keep[i]])
 
 
 def zone_and_recommendation(model, uv_t, uv_f) -> dict:
@@ -162,11 +177,14 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
         e = expected["mean"]
         if np.all(np.isfinite(e)):
             rec, centre, n_valley, n_adm = choose(cand, cw, e, prob.near_optimal_tolerance)
-            rec, e_centre = _centre_if_better(model, centre, rec, e[-1], n, cache, cap)
-            how = (("the centre" if e_centre is not None else f"of the {n_adm} sampled pairs no worse in expectation "
-                    "than the point optimum, the one nearest the centre") +
-                   f" of the {n_valley} sampled pairs whose expected RMS force error under landmark error is within "
-                   f"{prob.near_optimal_tolerance:g} N of the least")
+            rec, e_centre, frac = _towards_centre(model, centre, rec, e[-1], n, cache, cap)
+            valley = (f"the {n_valley} sampled pairs whose expected RMS force error under landmark error is within "
+                      f"{prob.near_optimal_tolerance:g} N of the least")
+            how = (f"the centre of {valley}" if frac == 1.0 else
+                   f"of the {n_adm} sampled pairs no worse in expectation than the point optimum, the one nearest the "
+                   f"centre of {valley}" if frac == 0.0 else
+                   f"the point {frac:.3g} of the way from the sampled pair no worse in expectation than the point optimum "
+                   f"nearest the centre of {valley} to that centre (the nearest point to it on the segment that is no worse)")
         else:
             how += "; the expected error could not be computed in every sampled knee"
     k = int(np.argmin(np.linalg.norm(cand - rec, axis=1)))

@@ -113,3 +113,20 @@ def test_the_full_jacobian_several_reverse_sweeps_at_once_equals_the_differences
     fd = np.array([(ev.evaluate((t + h * e)[None], f[None]).graft_force[0] - ev.evaluate((t - h * e)[None], f[None]).graft_force[0])
                    / (2 * h) for e in np.eye(3)]).T
     assert jac.shape == (n, 3) and np.max(np.abs(jac - fd)) <= 1e-5 * np.max(np.abs(fd))
+
+
+@pytest.mark.slow
+def test_a_plan_with_warm_starts_equals_the_plan_with_every_newton_from_the_batch(knee, monkeypatch):
+    """The same small compliant plan twice: IPOPT through WarmGraft, and through the rootfinder Function alone (every
+    Newton from the batch's guess, the path before the warm starts): the same insertions, J and graft."""
+    from planner.planning import compliant_eval
+    from planner.planning.multistart import solve_plan
+
+    prob = replace(knee[0], max_starts=2, recommendation="optimum")
+    warm = solve_plan(prob)
+    monkeypatch.setattr(compliant_eval, "WARM_START", False)
+    cold = solve_plan(prob)
+    assert warm.success and cold.success
+    assert warm.deviation == pytest.approx(cold.deviation, rel=1e-7)
+    assert np.allclose(warm.tibial_uv, cold.tibial_uv, atol=1e-7) and np.allclose(warm.femoral_uv, cold.femoral_uv, atol=1e-7)
+    assert np.allclose(warm.graft.force, cold.graft.force, atol=1e-4) and np.allclose(warm.graft.att, cold.graft.att, atol=1e-9)

@@ -18,7 +18,7 @@ from ..graft.compliant_functions import build
 from ..graft.compliant_graft import compliant_graft
 from .problem import PlanError, PlanProblem
 
-#: start the Newton of each IPOPT evaluation from the last converged one (:mod:`planner.graft.compliant_warm`)
+#: start the Newton of each IPOPT evaluation from states already converged (:mod:`planner.graft.compliant_warm`)
 WARM_START = True
 #: pairs whose batch answers are remembered (the last MEMO_ROWS), keyed by their insertions to QUANTUM [m]
 MEMO_ROWS, QUANTUM = 20_000, 1e-13
@@ -30,7 +30,7 @@ def _row_key(t, f, pretension, fixation):
     return (tuple(np.round(np.concatenate([t, f]) / QUANTUM).astype(np.int64)), float(pretension), fixation)
 
 
-def astuple_shallow(res):
+def _columns(res):
     """The fields of a batch result, in their order (not copied)."""
     return tuple(getattr(res, fl.name) for fl in fields(res))
 
@@ -68,7 +68,7 @@ class CompliantEvaluator:
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
         self._batches, self._grid_intact, self._warm, self._rows, self.last_warm = {}, None, [], {}, []
-        #: IPOPT's graft Functions start each Newton from the last converged states (compliant_warm)
+        #: IPOPT's graft Functions start each Newton from states already converged (compliant_warm)
         self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
         self.intact_force, self.intact_att = batch.intact_force, batch.intact_att
@@ -98,9 +98,9 @@ class CompliantEvaluator:
             rows = [self._rows[k] for k in keys]
             return CompliantBatchResult(*(np.array([r[j] for r in rows]) for j in range(len(rows[0]))))
         res = self.batch(fixation).solve(t, f, g.stiffness, pretension)
-        fields = astuple_shallow(res)
+        cols = _columns(res)
         for i, k in enumerate(keys):
-            self._rows[k] = tuple(np.copy(x[i]) for x in fields)
+            self._rows[k] = tuple(np.copy(x[i]) for x in cols)
         while len(self._rows) > MEMO_ROWS:
             self._rows.pop(next(iter(self._rows)))
         return res

@@ -93,7 +93,7 @@ class PlanNLP:
         t = _points(prob.tibial_region.plane, uv_t, self.d_t)
         f = _points(prob.femoral_region.plane, uv_f, self.d_f)
         pret, fix, ys, lb, ub = _graft_variables(prob, decide)
-        self.n_y, p = len(ys), ca.MX.sym("guess", 0)
+        self.n_y, p, self.warm = len(ys), ca.MX.sym("guess", 0), []
         if self.compliant:
             from ..graft.compliant_functions import state_sizes
 

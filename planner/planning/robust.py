@@ -27,11 +27,11 @@ def placement_error(model: PlanModel, uv_t, uv_f, radius=None, samples=None) -> 
     finite = np.isfinite(dev)
     return PlacementError(radius, n, float(np.mean(dev[finite])) if np.any(finite) else None,
                           finite_or_none(np.max(dev)), finite_or_none(np.max(dev_t)), finite_or_none(np.max(dev_f)),
-                          float(np.mean(~finite)), float(np.mean(~_inside(prob, "tibial", rt, uv_t + disc))),
-                          float(np.mean(~_inside(prob, "femoral", rf, uv_f + disc))))
+                          float(np.mean(~finite)), float(np.mean(~tunnel_inside(prob, "tibial", rt, uv_t + disc))),
+                          float(np.mean(~tunnel_inside(prob, "femoral", rf, uv_f + disc))))
 
 
-def _inside(prob, which, region, uv) -> np.ndarray:
+def tunnel_inside(prob, which, region, uv) -> np.ndarray:
     """Whether each drilled centre keeps the tunnel in the region (with apertures), or the point itself."""
     return fits(region, uv, prob.aperture(which)) if prob.tunnel_apertures else region.contains(uv)
 

@@ -20,10 +20,10 @@ recommends a pair chosen for the knee as it may be, not only as it was measured:
   worse in expectation than the optimum: the optimum is one of them) and whose own RMS force error keeps
   the verdict's force-match threshold (``max_rms_force_error``) wherever the point optimum keeps it, the
   one nearest that centre (tibial and femoral (u, v), 4 numbers), moved towards the centre as far as it
-  keeps every constraint and stays no worse (:func:`_towards_centre`: the centre itself, 7/8 of the way, ...).  The valley's centre does not hang on which end of a flat valley is
-  lowest; measured on the demo and the example patient (``python -m studies.landmark_noise``) the
-  recommendation moves less under landmark noise than the point optimum does (README, "Plans robust to
-  landmark error").
+  keeps every constraint and stays no worse (:func:`_towards_centre`: the centre itself, 7/8 of the way,
+  ...).  The valley's centre does not hang on which end of a flat valley is lowest; measured on the
+  demo and the example patient (``python -m studies.landmark_noise``) the recommendation moves less
+  under landmark noise than the point optimum does (README, "Plans robust to landmark error").
 
 Without landmark uncertainty (``landmark_sigma_mm = 0``) the recommendation is the nominal zone's
 member nearest its centre.
@@ -128,16 +128,14 @@ def _towards_centre(model, centre, member, e_opt, n, cache, cap=np.inf):
     pair towards the valley's centre (the centre itself, 7/8 of the way, ..., 1/8), the nearest the centre that keeps
     every constraint (and the force-match cap) and whose expected error is no larger than the point optimum's
     (evaluated in the same sampled knees, all points in one call); else (member, None, 0)."""
+    from .robust import tunnel_inside
     from .uncertainty import expected_rms
 
     prob = model.problem
     rt, rf = prob.tibial_region, prob.femoral_region
     frac = np.arange(STEPS, 0, -1) / STEPS
     pts = member + frac[:, None] * (centre - member)
-    inside = np.ones(len(pts), bool)
-    for r, sl, w in ((rt, slice(0, 2), "tibial"), (rf, slice(2, 4), "femoral")):
-        inside &= fits(r, pts[:, sl], prob.aperture(w), 0.0) if prob.tunnel_apertures else r.contains(pts[:, sl])
-    keep = np.flatnonzero(inside)
+    keep = np.flatnonzero(tunnel_inside(prob, "tibial", rt, pts[:, :2]) & tunnel_inside(prob, "femoral", rf, pts[:, 2:]))
     keep = keep[rms_errors(model, pts[keep]) <= cap] if len(keep) else keep
     if not len(keep):
         return member, None, 0.0
@@ -168,7 +166,7 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
     member = crms <= bound
     rec, centre = _nearest_centre(cand[member], cw[member])
     n = prob.landmark_samples or SAMPLES[prob.mode]
-    expected, e_centre, how = None, None, "the near-optimal zone's member nearest its centre (no landmark uncertainty given)"
+    expected, e_rec, how = None, None, "the near-optimal zone's member nearest its centre (no landmark uncertainty given)"
     if prob.landmark_sigma > 0 and n > 0:
         rt, rf = prob.tibial_region, prob.femoral_region
         cache = {}
@@ -177,7 +175,7 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
         e = expected["mean"]
         if np.all(np.isfinite(e)):
             rec, centre, n_valley, n_adm = choose(cand, cw, e, prob.near_optimal_tolerance)
-            rec, e_centre, frac = _towards_centre(model, centre, rec, e[-1], n, cache, cap)
+            rec, e_rec, frac = _towards_centre(model, centre, rec, e[-1], n, cache, cap)
             valley = (f"the {n_valley} sampled pairs whose expected RMS force error under landmark error is within "
                       f"{prob.near_optimal_tolerance:g} N of the least")
             how = (f"the centre of {valley}" if frac == 1.0 else
@@ -196,6 +194,6 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
            "extent": (float(np.max(per_bone[0])), float(np.max(per_bone[1]))), "samples": len(x),
            "tolerance": prob.near_optimal_tolerance}
     if expected is not None:
-        e_rec = e_centre if e_centre is not None else expected["mean"][k]
+        e_rec = e_rec if e_rec is not None else expected["mean"][k]
         out["expected"] = dict(expected, mean=np.array([expected["mean"][-1], e_rec]))
     return out

@@ -32,9 +32,32 @@ def _key(knee, flexion, load, fixed):
     return (knee.name, geom.tobytes(), np.asarray(flexion).tobytes(), float(load), knee.compliance)
 
 
-def _state(ca, evaluate, p, q, lam):
-    out = evaluate(q=q, p=p, lam=lam)
-    return out["residual"], out["gap"], out["strain"], out["load_point"], out["R"]
+def _state(ca, ck, p, q, lam, planes=None):
+    """(stationarity, gaps, strains, load point, R) of one state; with the planes of its ellipsoid paths (unknowns)
+    their equations are appended to the stationarity."""
+    if planes is None:
+        out = ck.evaluate(q=q, p=p, lam=lam)
+        return out["residual"], out["gap"], out["strain"], out["load_point"], out["R"]
+    out = ck.plane_functions[0](q=q, p=p, lam=lam, planes=planes)
+    return (ca.vertcat(out["residual"], out["plane_equations"]), out["gap"], out["strain"], out["load_point"],
+            out["R"])
+
+
+def _planes(x, n_prefix, n_planes, state):
+    """The planes of state ``state`` (0 fixation, 1 + 2 j / 2 + 2 j unloaded / loaded at angle j) in x, or None."""
+    return x[n_prefix + state * n_planes:n_prefix + (state + 1) * n_planes] if n_planes else None
+
+
+def _plane_guess(ca, ck, p_of, g, flexion, fix, nc):
+    """The planes Newton starts from, of every state of the guess g (the states' layout without planes): the
+    planes depend on the geometry alone (flexion, q, insertions), not on the load or the graft's slack length."""
+    head, per = state_sizes(nc)
+    guess, zs, l0 = ck.plane_functions[1], np.zeros(3), g[5 + nc]
+    out = [guess(g[0:5], p_of(fix, 0.0, zs, zs, l0))]
+    for j, theta in enumerate(flexion):
+        o = head + per * j
+        out += [guess(g[o:o + 5], p_of(theta, 0.0, zs, zs, l0)), guess(g[o + 5 + nc:o + 10 + nc], p_of(theta, 0.0, zs, zs, l0))]
+    return ca.vertcat(*out)
 
 
 def _parameters(ca, template, ck, point, comp, kc, t, f, stiff):
@@ -65,10 +88,11 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
 
     nc = len(knee.contacts)
     head, per = state_sizes(nc)
+    n0, npl = head + per * len(flexion), ck.n_planes
     qf, lf, l0, xp = x[0:5], x[5:5 + nc], x[5 + nc], x[6 + nc:11 + nc]
     rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
     c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
-    r, g, eps, _, _ = _state(ca, ck.evaluate, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf)
+    r, g, eps, _, _ = _state(ca, ck, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf, _planes(x, n0, npl, 0))
     eqs, forces, atts, lams = [rigid(xp, fix, geometry_vector(knee)), r, g,
                                law.force(eps[-1], stiff * l0, ca.if_else) - tens], [], [], [lf]
     motion = KneeMotion(knee)
@@ -76,8 +100,8 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
         c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])
         o = head + per * j
         q0, l0s, q1, l1s = x[o:o + 5], x[o + 5:o + 5 + nc], x[o + 5 + nc:o + 10 + nc], x[o + 10 + nc:o + per]
-        r0, g0_, _, xp0, rot0 = _state(ca, ck.evaluate, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s)
-        r1, g1, eps1, xp1, _ = _state(ca, ck.evaluate, p_of(theta, load, rot0[:, 0], c, l0), q1, l1s)
+        r0, g0_, _, xp0, rot0 = _state(ca, ck, p_of(theta, 0.0, np.zeros(3), c, l0), q0, l0s, _planes(x, n0, npl, 1 + 2 * j))
+        r1, g1, eps1, xp1, _ = _state(ca, ck, p_of(theta, load, rot0[:, 0], c, l0), q1, l1s, _planes(x, n0, npl, 2 + 2 * j))
         eqs += [r0, g0_, r1, g1]
         forces.append(law.force(eps1[-1], stiff * l0, ca.if_else))
         atts.append(ca.dot(rot0[:, 0], xp1 - xp0))
@@ -104,7 +128,8 @@ def build(knee, flexion, load=110.0):
     p_of = _parameters(ca, template, ck, np.asarray(knee.compliance.load_point_tibia), knee.compliance.joint_compression,
                        knee.compliance.contact_stiffness, t, f, stiff)
     head, per = state_sizes(len(knee.contacts))
-    x = ca.MX.sym("x", head + per * n)
+    n0 = head + per * n
+    x = ca.MX.sym("x", n0 + (1 + 2 * n) * ck.n_planes)  # the states, then their ellipsoid paths' planes
     eqs, forces, atts, lams = _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff)
     params = ca.vertcat(t, f, tens, fix, stiff)
     # one SX graph (expanded from the calls of the state Functions): its Jacobian is several times
@@ -112,14 +137,15 @@ def build(knee, flexion, load=110.0):
     residual = ca.Function("compliant_graft_residual", [x, params], [ca.vertcat(*eqs)]).expand()
     rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
                                                                        "max_iter": 30, "show_eval_warnings": False})
-    guess = ca.MX.sym("guess", head + per * n)
-    sol = rf(guess, params)
+    guess = ca.MX.sym("guess", n0)
+    start = ca.vertcat(guess, _plane_guess(ca, ck, p_of, guess, flexion, fix, len(knee.contacts))) if ck.n_planes else guess
+    sol = rf(start, params)
     # the outputs as SX too (about twice as fast to evaluate and differentiate as the MX calls)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,
                                                 ca.mmax(ca.fabs(ca.vertcat(*eqs))), ca.mmin(ca.vertcat(*lams))]).expand()
     force, att, worst, least = outs(sol, params)
     ok = (worst < 1e-6) * (least >= 0)
-    fn = ca.Function("compliant_graft", [t, f, tens, fix, stiff, guess], [force / ok, att / ok, ok, sol],
+    fn = ca.Function("compliant_graft", [t, f, tens, fix, stiff, guess], [force / ok, att / ok, ok, sol[:n0]],
                      ["tibial_insertion_tibia", "femoral_insertion_femur", "pretension", "fixation", "stiffness",
                       "guess"], ["graft_force", "att", "ok", "states"])
     _CACHE[key] = (fn, n)

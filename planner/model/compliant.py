@@ -89,8 +89,10 @@ class Topology:
         return len(self.fibre_kinds)
 
 
-def _potential(ca, topo: Topology):
-    """Symbolic potential, gaps and helpers: x = q (5), p = parameters (see :func:`parameters`)."""
+def _potential(ca, topo: Topology, planes: bool = False):
+    """Symbolic potential, gaps and helpers: x = q (5), p = parameters (see :func:`parameters`); with ``planes`` the
+    planes of the paths over tibial ellipsoids are unknowns too (``planes``: their symbols, ``plane_equations``,
+    ``plane_guess``), see :func:`plane_functions`."""
     ops = casadi_ops()
     kinds = topo.fibre_kinds + topo.contact_kinds
     n_geom = el.geometry_size(kinds) + 1
@@ -104,7 +106,13 @@ def _potential(ca, topo: Topology):
     groups, theta_ref = el.groups_symbolic(ops, kinds, geom)
     r = el.rotation(ops, theta, q[0], q[1], theta_ref)
     pos = q[2:5]
-    h, _, _ = el.evaluate(groups, r, pos, len(kinds), ops)
+    extra = {}
+    if planes:
+        psi = ca.SX.sym("planes", topo.fibre_kinds.count("ellipsoid_tibia"))
+        h, equations = el.plane_closure(groups, r, pos, len(kinds), psi, ops)
+        extra = {"planes": psi, "plane_equations": equations, "plane_guess": el.plane_guesses(groups, r, pos, ops)}
+    else:
+        h, _, _ = el.evaluate(groups, r, pos, len(kinds), ops)
     eps = h[:nf] / l0 - 1.0
     signs = np.array([el.KINDS[kd].work_sign for kd in topo.contact_kinds])
     gap = -ca.DM(signs) * h[nf:] if nc else ca.SX(0, 1)
@@ -112,7 +120,7 @@ def _potential(ca, topo: Topology):
     energy = ca.sum1(law.energy(eps, k, l0, ca.if_else)) - force * ca.dot(d, x_p) - comp * ca.dot(c, pos)
     energy = energy + 0.5 * kc * ca.sumsqr(ca.fmin(gap, 0.0))
     return {"q": q, "theta": theta, "p": ca.vertcat(theta, rest), "energy": energy, "gap": gap, "eps": eps,
-            "x_p": x_p, "r": r}
+            "x_p": x_p, "r": r, **extra}
 
 
 @lru_cache(maxsize=16)
@@ -137,6 +145,24 @@ def functions(topo: Topology, rigid: bool):
                            ["q", "p", "lam"], ["energy", "gap", "strain", "load_point", "R", "residual", "hessian",
                                                "gap_jacobian", "dlagrangian_dtheta"])
     return solver, evaluate
+
+
+@lru_cache(maxsize=16)
+def plane_functions(topo: Topology, rigid: bool):
+    """(state, guess) Functions of a topology with fibres over tibial ellipsoids, their paths' planes unknowns:
+    state (q, p, lam, planes) -> residual (the Lagrangian's gradient at fixed planes), plane_equations, gap, strain,
+    load_point, R; guess (q, p) -> the planes Newton starts from.  A state solves residual = 0 and plane_equations = 0
+    together; its q is then an equilibrium of :func:`functions` (dL/dpsi = 0 where a path crosses its ellipsoid)."""
+    import casadi as ca
+
+    s = _potential(ca, topo, planes=True)
+    q, p, psi = s["q"], s["p"], s["planes"]
+    lam = ca.SX.sym("lam", len(topo.contact_kinds))
+    lagr = s["energy"] - (ca.dot(lam, s["gap"]) if rigid and len(topo.contact_kinds) else 0)
+    state = ca.Function("compliant_state_planes", [q, p, lam, psi],
+                        [ca.gradient(lagr, q), s["plane_equations"], s["gap"], s["eps"], s["x_p"], s["r"]],
+                        ["q", "p", "lam", "planes"], ["residual", "plane_equations", "gap", "strain", "load_point", "R"])
+    return state, ca.Function("compliant_plane_guess", [q, p], [s["plane_guess"]], ["q", "p"], ["planes"])
 
 
 def parameters(knee: KneeGeometry, fibres, theta, force=0.0, point=(0.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0),
@@ -243,6 +269,15 @@ class CompliantKnee:
     @property
     def evaluate(self):
         return self._built()[1]
+
+    @property
+    def n_planes(self) -> int:
+        """How many fibres run over tibial ellipsoids (the planes of :func:`plane_functions`)."""
+        return sum(e.kind == "ellipsoid_tibia" for e in self.elements)
+
+    @property
+    def plane_functions(self):
+        return plane_functions(topology(self.knee, self.fibres), self.rigid)
 
     def _built(self):
         if self._functions is None:

@@ -105,6 +105,11 @@ def _cylinder_femur(ops, r, p, q):
     return length - q["length"], -_from_object(ops, q, g), x
 
 
+def _ellipsoid_ends(ops, r, p, q):
+    """(tibial insertion, femoral insertion seen from the tibia) of fibres over tibial ellipsoids, in their frames."""
+    return _to_object(ops, q, q["tibial"]), _to_object(ops, q, ops.untransform(r, p, q["femoral"]))
+
+
 def _ellipsoid_tibia(ops, r, p, q):
     """A fibre wrapping over an ellipsoid fixed in the tibia (:mod:`planner.model.ellipsoid_wrap`): h = path
     length - L, the path found in the ellipsoid's frame from the tibial insertion and the femoral one seen
@@ -112,8 +117,7 @@ def _ellipsoid_tibia(ops, r, p, q):
     femoral insertion: the unit force is dL/df."""
     from .ellipsoid_wrap import path_terms, symbolic_path
 
-    a = _to_object(ops, q, q["tibial"])
-    b = _to_object(ops, q, ops.untransform(r, p, q["femoral"]))
+    a, b = _ellipsoid_ends(ops, r, p, q)
     length, g = path_terms(a, b, q["semi"]) if ops.name == "numpy" else symbolic_path(ops, a, b, q["semi"])
     return length - q["length"], ops.rotate(r, _from_object(ops, q, g)), q["femoral"]
 
@@ -272,3 +276,29 @@ def lines(groups, r, p, n, ops=NUMPY):
 
 def work_signs(groups, n) -> np.ndarray:
     return NUMPY.gather([np.full(len(g.indices), g.kind.work_sign) for g in groups], [g.indices for g in groups], n)
+
+
+def plane_closure(groups, r, p, n, planes, ops):
+    """(closure residuals h (n,), plane equations) of CasADi groups whose ellipsoid paths lie in the planes ``planes``
+    (unknowns, one per fibre over a tibial ellipsoid in its group's row order; see
+    :func:`planner.model.ellipsoid_wrap.plane_terms`); no force lines."""
+    from .ellipsoid_wrap import plane_terms
+
+    hs, equations = [], ops.ca.SX(0, 1)
+    for g in groups:
+        if g.kind.name == "ellipsoid_tibia":
+            length, equations = plane_terms(ops, *_ellipsoid_ends(ops, r, p, g.params), g.params["semi"], planes)
+            hs.append(length - g.params["length"])
+        else:
+            hs.append(g.kind.evaluate(ops, r, p, g.params)[0])
+    return ops.gather(hs, [g.indices for g in groups], n), equations
+
+
+def plane_guesses(groups, r, p, ops):
+    """The guess's planes of the fibres over tibial ellipsoids (CasADi; empty without any)."""
+    from .ellipsoid_wrap import plane_guesses as guesses
+
+    for g in groups:
+        if g.kind.name == "ellipsoid_tibia":
+            return guesses(ops, *_ellipsoid_ends(ops, r, p, g.params), g.params["semi"])
+    return ops.ca.SX(0, 1)

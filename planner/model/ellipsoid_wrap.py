@@ -139,6 +139,39 @@ def wrap_length(ops, a, b, semi, steps=NEWTON_STEPS, psi=None):
     return ops.if_else(crosses(ops, a, b, semi), planar_length(ops, a, b, semi, psi, frame), _norm(ops, a - b))
 
 
+def plane_terms(ops, a, b, semi, psi):
+    """(lengths, plane equations) of CasADi rows a, b, semi (k x 3, the ellipsoid's frame) whose planes psi (k x 1) are
+    unknowns of the caller's equations instead of settled inside the expression: the length of the path in plane
+    psi (the straight line where the segment clears the ellipsoid) and the equation that makes psi the plane of
+    least length, dL/dpsi = 0, where the segment crosses, else psi = the guess's plane (the length does not depend
+    on psi there).  A stationary point of an energy in the lengths is then one at fixed planes (the envelope
+    theorem: dL/dpsi = 0), so no Newton iteration is unrolled into the expression."""
+    ca = ops.ca
+    frame = _frame(ops, a / semi, b / semi)
+    cut = crosses(ops, a, b, semi)
+    planar = planar_length(ops, a, b, semi, psi, frame)
+    slope = ca.jtimes(planar, psi, ca.DM.ones(psi.shape))  # row i depends on psi_i alone: the diagonal
+    equation = ops.if_else(cut, slope, psi - plane_guess(ops, a, b, semi, frame))
+    return ops.if_else(cut, planar, _norm(ops, a - b)), equation
+
+
+def plane_guesses(ops, a, b, semi):
+    """The guess's planes (k x 1) of CasADi rows a, b, semi: the start of the caller's Newton."""
+    return plane_guess(ops, a, b, semi, _frame(ops, a / semi, b / semi))
+
+
+def settled_planes(a, b, semi) -> np.ndarray:
+    """The planes of least length in numbers (M,) (the guess's plane where the segment clears the ellipsoid)."""
+    a, b, semi = _rows(a, b, semi)
+    with np.errstate(all="ignore"):
+        frame = _frame(NUMPY, a / semi, b / semi)
+        psi = plane_guess(NUMPY, a, b, semi, frame)
+        cut = crosses(NUMPY, a, b, semi).astype(bool)
+        if np.any(cut):
+            psi[cut] = _settle(a[cut], b[cut], semi[cut])[0]
+    return psi
+
+
 def _rows(*vs):
     shape = np.broadcast(*(np.atleast_2d(v) for v in vs)).shape
     return tuple(np.ascontiguousarray(np.broadcast_to(np.atleast_2d(v), shape), float) for v in vs)

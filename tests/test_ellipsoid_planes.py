@@ -91,7 +91,8 @@ def test_the_plane_equations_vanish_at_the_settled_planes_and_the_state_is_the_u
                       > np.array(out["strain"]).ravel()[[i for i, e in enumerate(ck.elements) if e.kind == "ellipsoid_tibia"]][cut])
         assert np.all(np.abs(np.array(moved["plane_equations"]).ravel()[cut]) > 1e-7)
         start = np.array(guess(q, p)).ravel()
-        assert np.max(np.abs(start[cut] - psi[cut])) < 0.5 and np.allclose(start[~cut], psi[~cut], atol=0)
+        # the rootfinder's start: the guess's plane and five safeguarded Newton steps, near the settled plane
+        assert np.max(np.abs(start[cut] - psi[cut])) < 1e-5 and np.all(np.isfinite(start))
     assert crossing >= 16
 
 

@@ -158,3 +158,24 @@ def geometry_vector_of(el):
     from planner.model.elements import KINDS
 
     return np.concatenate([np.atleast_1d(np.asarray(getattr(el, attr), float)) for _, attr, _ in KINDS[el.kind].params])
+
+
+def test_a_plane_that_does_not_settle_is_an_error_or_nan_never_a_length():
+    """A segment through the middle of a long MCL ellipsoid (25 x 5.4 x 5.3 mm; a state a batched Newton met while
+    sampling a lenhart2015 plan's placement error): in the plane of least length its ends lie on opposite sides of
+    the circle (angle ~pi), where the arc's side -- chosen by the lesser angle in the sphere map -- flips and the
+    planar length jumps (by 0.08 mm here), so Newton's method on the plane cannot settle.  path_terms raises a
+    WrapError, or with unsettled="nan" gives NaN for that row (the batch then backtracks or reports the state as not
+    converged) and the other rows' terms unchanged."""
+    bad_a = np.array([-0.0036032402770774, -0.00230170244904077, -0.00602420960307051])
+    bad_b = np.array([0.01951337687666237, 0.03688785849684061, 0.09629853349549228])
+    semi = np.array([0.025, 0.0054, 0.0053])
+    with pytest.raises(ew.WrapError, match="did not settle"):
+        ew.path_terms(bad_a, bad_b, semi)
+    good_a, good_b = np.array([0.0, 0.0, -0.02]), np.array([0.002, 0.008, 0.03])
+    ref = ew.path_terms(good_a, good_b, semi, hessian=True)
+    got = ew.path_terms(np.array([good_a, bad_a]), np.array([good_b, bad_b]), np.array([semi, semi]), hessian=True,
+                        unsettled="nan")
+    for r, g in zip(ref, got):
+        assert np.array_equal(g[0], r[0]) and np.all(np.isnan(g[1]))
+    assert ref[0][0] > np.linalg.norm(good_b - good_a) + 1e-6  # the good row does wrap

@@ -179,3 +179,28 @@ def test_the_recommendation_moves_from_the_chosen_pair_towards_the_centre_as_far
     # a bound below every point's error: the pair itself, and no expected error claimed
     got, e_got, f_got = _towards_centre(model, centre, member, float(np.min(e)) - 1.0, n, {})
     assert np.array_equal(got, member) and e_got is None and f_got == 0.0
+
+
+def test_where_the_sampled_knees_fail_the_recommendation_says_so_and_is_the_zones_member_nearest_its_centre(demo, monkeypatch):
+    """A sampled knee that fails (seen on lenhart2015, whose perturbed knees are not held at rest at 50 deg) leaves
+    the expected error unknown: the recommendation falls back to the zone's member nearest its centre, and its method
+    says why -- not "no landmark uncertainty given"."""
+    import planner.planning.uncertainty as unc
+    from planner.planning.zone import zone_and_recommendation
+
+    prob, res = demo
+    model = PlanModel(prob)
+    real = unc.expected_rms
+
+    def failing(problem, t, f, sigma, samples, seed, cache=None):
+        out = real(problem, t, f, sigma, 2, seed, cache)
+        return dict(out, mean=np.full(len(np.atleast_2d(t)), np.nan), failed=3, reason="knee 3 is not held at rest")
+
+    monkeypatch.setattr(unc, "expected_rms", failing)
+    z = zone_and_recommendation(model, res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+    assert "no landmark uncertainty" not in z["method"]
+    assert "could not be computed (3 of" in z["method"] and "knee 3 is not held at rest" in z["method"]
+    monkeypatch.setattr(unc, "expected_rms", real)
+    plain = zone_and_recommendation(PlanModel(replace(prob, landmark_sigma=0.0)), res.point_optimum["tibial_uv"],
+                                    res.point_optimum["femoral_uv"])
+    np.testing.assert_allclose(z["recommended"], plain["recommended"], atol=1e-12)

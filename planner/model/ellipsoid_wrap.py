@@ -155,9 +155,15 @@ def plane_terms(ops, a, b, semi, psi):
     return ops.if_else(cut, planar, _norm(ops, a - b)), equation
 
 
-def plane_guesses(ops, a, b, semi):
-    """The guess's planes (k x 1) of CasADi rows a, b, semi: the start of the caller's Newton."""
-    return plane_guess(ops, a, b, semi, _frame(ops, a / semi, b / semi))
+def plane_guesses(ops, a, b, semi, steps=NEWTON_STEPS):
+    """The planes (k x 1) the caller's Newton starts from, of CasADi rows a, b, semi: the guess's plane and ``steps``
+    safeguarded Newton steps (bounded, a floor under the curvature): the caller's Newton, which has no safeguard,
+    then starts within its quadratic convergence."""
+    frame = _frame(ops, a / semi, b / semi)
+    psi = plane_guess(ops, a, b, semi, frame)
+    for _ in range(steps):
+        psi = psi + newton_step(ops, a, b, semi, psi, frame, SETTLE_QUADRATURE)[0]
+    return psi
 
 
 def settled_planes(a, b, semi) -> np.ndarray:
@@ -231,9 +237,11 @@ def _derivative_function(hessian: bool):
     return compiled(ca.Function("ellipsoid_path" + ("_hessian" if hessian else ""), [a, b, semi, psi], outs))
 
 
-def path_terms(a, b, semi, hessian=False):
+def path_terms(a, b, semi, hessian=False, unsettled="raise"):
     """Length (M,), gradient in b (M, 3) and, if asked, Hessian in b (M, 3, 3) of the paths (rows, the
-    ellipsoid's frame).  Raises WrapError where the plane's Newton iteration did not settle."""
+    ellipsoid's frame).  Where the plane's Newton iteration did not settle: a WrapError, or with
+    ``unsettled="nan"`` NaN in those rows (the batched Newton then backtracks from that trial state, or reports the
+    state as not converged)."""
     a, b, semi = _rows(a, b, semi)
     d = b - a
     length = np.linalg.norm(d, axis=1)
@@ -243,15 +251,19 @@ def path_terms(a, b, semi, hessian=False):
     if np.any(cut):
         with np.errstate(all="ignore"):
             psi, excess, _ = _settle(a[cut], b[cut], semi[cut])
-        if not np.all(excess < SETTLED):
+        bad = ~(excess < SETTLED)
+        if np.any(bad) and unsettled == "raise":
             raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
                             f"shortens it by {np.max(excess) * 1e3:.1e} mm)")
-        k = int(cut.sum())
-        out = _derivative_function(hessian)(a[cut].T, b[cut].T, semi[cut].T, psi[None, :])  # columns: mapped over rows
-        length[cut] = np.asarray(out[0]).ravel()
-        grad[cut] = np.asarray(out[1]).T
-        if hessian:
-            hess[cut] = np.asarray(out[2]).reshape(3, k, 3).transpose(1, 0, 2)
+        rows = np.flatnonzero(cut)
+        length[rows[bad]], grad[rows[bad]], hess[rows[bad]] = np.nan, np.nan, np.nan
+        rows, psi = rows[~bad], psi[~bad]
+        if len(rows):
+            out = _derivative_function(hessian)(a[rows].T, b[rows].T, semi[rows].T, psi[None, :])  # mapped over rows
+            length[rows] = np.asarray(out[0]).ravel()
+            grad[rows] = np.asarray(out[1]).T
+            if hessian:
+                hess[rows] = np.asarray(out[2]).reshape(3, len(rows), 3).transpose(1, 0, 2)
     return (length, grad, hess) if hessian else (length, grad)
 
 

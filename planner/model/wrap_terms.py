@@ -153,7 +153,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
     # every strand at every state in one evaluation (rows strand-major)
     length, gy, hy = path_terms(np.repeat(a, m, axis=0), y.transpose(1, 0, 2).reshape(-1, 3),
-                                np.repeat(el.semi, m, axis=0), hessian=True)
+                                np.repeat(el.semi, m, axis=0), hessian=True, unsettled="nan")
     lengths = length.reshape(nw, m).T
     g = gy.reshape(nw, m, 3).transpose(1, 0, 2)  # (M, nw, 3)
     h = hy.reshape(nw, m, 3, 3).transpose(1, 0, 2, 3)

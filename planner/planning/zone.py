@@ -184,7 +184,8 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
                    f"the point {frac:.3g} of the way from the sampled pair no worse in expectation than the point optimum "
                    f"nearest the centre of {valley} to that centre (the nearest point to it on the segment that is no worse)")
         else:
-            how += "; the expected error could not be computed in every sampled knee"
+            how = ("the near-optimal zone's member nearest its centre: the expected error under landmark error could "
+                   f"not be computed ({expected['failed']} of {n} sampled knees failed: {expected['reason']})")
     k = int(np.argmin(np.linalg.norm(cand - rec, axis=1)))
     members = cand[member]
     rec_rms = float(rms_errors(model, rec[None])[0])

@@ -58,6 +58,45 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
         f"{figures['baseline_lenhart_lengths_per_pose_loop_poses_per_s']:,.0f} poses/s" + peer_note)
     _drawer(ck, figures, say)
     _batch(knee, figures, say, quick)
+    _graft_function(knee, figures, say, quick)
+
+
+def _graft_function(knee, figures, say, quick):
+    """The compliant graft's CasADi Function (what IPOPT calls) on lenhart2015 for 3 angles: its build and one value
+    with its Jacobian, the planes of the ellipsoid paths as rootfinder unknowns, next to the same Function with their
+    Newton iteration unrolled into the residual (the baseline; not in quick runs: ~40 s to build)."""
+    import math
+
+    import casadi as ca
+
+    from planner.graft import compliant_functions as cf
+    from planner.graft.compliant_batch import CompliantBatch
+    from planner.graft.exact import native_insertions
+
+    grid, fix = np.radians([0.0, 25.0, 50.0]), math.radians(30.0)
+    t, f = native_insertions(knee)
+    states = CompliantBatch(knee, grid, fix).solve(t[None], f[None], 171e3, 90.0).states[0]
+    x = ca.MX.sym("t", 3)
+    runs = (("planes", True),) if quick else (("planes", True), ("baseline_unrolled", False))
+    for name, planes in runs:
+        cf.PLANES_AS_UNKNOWNS = planes
+        try:
+            t0 = time.perf_counter()
+            fn, _ = cf.build(knee, grid, 110.0)
+            figures[f"lenhart_graft_function_{name}_build_s"] = time.perf_counter() - t0
+            jac = ca.Function("j", [x], [ca.jacobian(fn(x, f, 90.0, fix, 171e3, states)[0], x)])
+            jac(t)
+            t0 = time.perf_counter()
+            jac(t)
+            figures[f"lenhart_graft_function_{name}_jacobian_s"] = time.perf_counter() - t0
+        finally:
+            cf.PLANES_AS_UNKNOWNS = True
+    base = ("" if quick else f"   baseline, the planes' Newton unrolled into the residual: build "
+            f"{figures['lenhart_graft_function_baseline_unrolled_build_s']:.1f} s, Jacobian "
+            f"{figures['lenhart_graft_function_baseline_unrolled_jacobian_s'] * 1e3:.0f} ms")
+    say(f"compliant graft Function, lenhart2015, 3 angles (IPOPT's): build {figures['lenhart_graft_function_planes_build_s']:.1f} s, "
+        f"force Jacobian {figures['lenhart_graft_function_planes_jacobian_s'] * 1e3:.0f} ms (the ellipsoid planes "
+        "rootfinder unknowns)" + base)
 
 
 def _batch(knee, figures, say, quick):

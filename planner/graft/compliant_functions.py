@@ -19,6 +19,9 @@ from ..model import fibres as law
 from ..model.compliant import LOAD_SIZE, CompliantKnee, parameters
 
 _CACHE: dict = {}
+#: the planes of the paths over tibial ellipsoids as unknowns of the rootfinder (False: their Newton iteration unrolled
+#: into the residual, as before; the benchmark's baseline)
+PLANES_AS_UNKNOWNS = True
 
 
 def state_sizes(nc: int) -> tuple[int, int]:
@@ -29,7 +32,7 @@ def state_sizes(nc: int) -> tuple[int, int]:
 
 def _key(knee, flexion, load, fixed):
     geom = np.concatenate([np.concatenate([f.femur, f.tibia, [f.stiffness, f.slack_length]]) for f in fixed])
-    return (knee.name, geom.tobytes(), np.asarray(flexion).tobytes(), float(load), knee.compliance)
+    return (knee.name, geom.tobytes(), np.asarray(flexion).tobytes(), float(load), knee.compliance, PLANES_AS_UNKNOWNS)
 
 
 def _state(ca, ck, p, q, lam, planes=None):
@@ -41,6 +44,10 @@ def _state(ca, ck, p, q, lam, planes=None):
     out = ck.plane_functions[0](q=q, p=p, lam=lam, planes=planes)
     return (ca.vertcat(out["residual"], out["plane_equations"]), out["gap"], out["strain"], out["load_point"],
             out["R"])
+
+
+def _n_planes(ck) -> int:
+    return ck.n_planes if PLANES_AS_UNKNOWNS else 0
 
 
 def _planes(x, n_prefix, n_planes, state):
@@ -88,7 +95,7 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
 
     nc = len(knee.contacts)
     head, per = state_sizes(nc)
-    n0, npl = head + per * len(flexion), ck.n_planes
+    n0, npl = head + per * len(flexion), _n_planes(ck)
     qf, lf, l0, xp = x[0:5], x[5:5 + nc], x[5 + nc], x[6 + nc:11 + nc]
     rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
     c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
@@ -129,7 +136,7 @@ def build(knee, flexion, load=110.0):
                        knee.compliance.contact_stiffness, t, f, stiff)
     head, per = state_sizes(len(knee.contacts))
     n0 = head + per * n
-    x = ca.MX.sym("x", n0 + (1 + 2 * n) * ck.n_planes)  # the states, then their ellipsoid paths' planes
+    x = ca.MX.sym("x", n0 + (1 + 2 * n) * _n_planes(ck))  # the states, then their ellipsoid paths' planes
     eqs, forces, atts, lams = _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff)
     params = ca.vertcat(t, f, tens, fix, stiff)
     # one SX graph (expanded from the calls of the state Functions): its Jacobian is several times
@@ -138,7 +145,7 @@ def build(knee, flexion, load=110.0):
     rf = ca.rootfinder("compliant_graft_states", "newton", residual, {"error_on_fail": False, "abstol": 1e-10,
                                                                        "max_iter": 30, "show_eval_warnings": False})
     guess = ca.MX.sym("guess", n0)
-    start = ca.vertcat(guess, _plane_guess(ca, ck, p_of, guess, flexion, fix, len(knee.contacts))) if ck.n_planes else guess
+    start = ca.vertcat(guess, _plane_guess(ca, ck, p_of, guess, flexion, fix, len(knee.contacts))) if _n_planes(ck) else guess
     sol = rf(start, params)
     # the outputs as SX too (about twice as fast to evaluate and differentiate as the MX calls)
     outs = ca.Function("outputs", [x, params], [ca.vertcat(*forces).T, ca.vertcat(*atts).T,

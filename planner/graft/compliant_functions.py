@@ -2,9 +2,11 @@
 exact derivatives (the implicit function theorem through one Newton rootfinder).
 
 Unknowns: the fixation state (q, contact forces lambda) and the graft's slack length L0, and at
-every grid angle the unloaded and the loaded state (q, lambda).  Equations: the stationarity of the
-Lagrangian and closed contacts (gap = 0) at every state, and "graft force = pretension" at the
-unloaded fixation state.  The contacts are assumed closed (as at every state of the default knees
+every grid angle the unloaded and the loaded state (q, lambda); on a knee with fibres over tibial ellipsoids
+also every state's planes of those paths (after all the states; see
+:func:`planner.model.ellipsoid_wrap.plane_terms`).  Equations: the stationarity of the
+Lagrangian and closed contacts (gap = 0) at every state (with dL/dpsi = 0 for the planes), and
+"graft force = pretension" at the unloaded fixation state.  The contacts are assumed closed (as at every state of the default knees
 under the drawer); a solution with a negative contact force, a slack graft at fixation or an
 unconverged Newton is not a number: the outputs are then +inf (``ok`` says which).  The guesses come
 from the exact path (:func:`planner.graft.compliant_graft.compliant_graft`), which the tests also

@@ -17,7 +17,8 @@ of it, give the straight line.
 The code is written once in the element model's vocabulary (:mod:`planner.model.backend`): numpy
 evaluates lengths; the derivatives come from CasADi's automatic differentiation of the same planar length at
 the settled plane, the plane's dependence on the ends by the implicit function theorem, compiled where a C compiler
-is found (:mod:`planner.model.compiled`)."""
+is found (:mod:`planner.model.compiled`).  Where the plane can be an unknown of the caller's equations (the compliant
+graft's rootfinder), :func:`plane_terms` gives the length in a given plane and the plane's equation dL/dpsi = 0."""
 
 from __future__ import annotations
 

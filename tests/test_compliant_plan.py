@@ -156,3 +156,38 @@ def test_a_knee_that_cannot_hold_a_graft_is_a_named_failure():
 
     with pytest.raises(AclplanError, match="every graft fails in knee 'feikes2003''s compliant model"):
         solve_plan(feikes)
+
+
+LENHART = BUNDLED.parent / "lenhart2015_compliant.toml"
+
+
+def test_the_bundled_lenhart2015_case_plans_over_the_angles_where_that_knee_is_held():
+    p = load_case(LENHART).problem
+    assert p.knee.name == "lenhart2015" and p.mode == "compliant"
+    assert np.degrees(max(p.flexion)) == pytest.approx(50.0) and len(p.flexion) == 11
+    assert p.graft.decided and p.tunnel_apertures
+
+
+@pytest.mark.slow
+def test_a_small_compliant_plan_on_the_measured_knee_equals_the_exact_path():
+    """lenhart2015 (55 strands, 16 over tibial ellipsoids whose planes IPOPT's graft Function solves for) over three
+    angles: a plan in the regions, no worse than its best screened pair, whose graft force and ATT the exact path
+    (IPOPT per state on the unrolled plane iteration, brentq on the slack length) reproduces."""
+    from planner.planning.multistart import solve_plan
+
+    prob = load_case(LENHART).problem
+    prob = replace(prob, flexion=tuple(np.radians([0.0, 25.0, 50.0])), screening_points=4, max_starts=1, robust=False,
+                   placement_samples=3, recommendation="optimum")
+    res = solve_plan(prob)
+    assert res.success, res.message
+    assert prob.tibial_region.contains(res.tibial_uv, tol=1e-9) and prob.femoral_region.contains(res.femoral_uv, tol=1e-9)
+    assert res.deviation <= res.solver.best_screened + 1e-12
+    assert res.graft.deviation == pytest.approx(res.deviation, rel=1e-5, abs=1e-12)
+    model = PlanModel(prob)
+    t = prob.tibial_region.plane.to_bone(res.tibial_uv)
+    f = prob.femoral_region.plane.to_bone(res.femoral_uv)
+    m = res.graft_mechanics
+    assert m["decided"] and 20.0 <= m["pretension"] <= 90.0 and 0.0 <= m["fixation"] <= math.radians(30.0) + 1e-12
+    batch = model.compliant.evaluate(t[None], f[None], pretension=m["pretension"], fixation=m["fixation"])
+    np.testing.assert_allclose(res.graft.force, batch.graft_force[0], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(res.graft.att, batch.att[0], rtol=0, atol=1e-8)

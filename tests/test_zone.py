@@ -204,3 +204,16 @@ def test_where_the_sampled_knees_fail_the_recommendation_says_so_and_is_the_zone
     plain = zone_and_recommendation(PlanModel(replace(prob, landmark_sigma=0.0)), res.point_optimum["tibial_uv"],
                                     res.point_optimum["femoral_uv"])
     np.testing.assert_allclose(z["recommended"], plain["recommended"], atol=1e-12)
+
+
+def test_the_zone_reports_each_member_once(demo):
+    """The optimum is both the local grid's centre and the appended candidate: the zone lists it once (a plan whose
+    zone is the optimum alone read "2 sampled pairs ... spanning 0.0 mm")."""
+    from planner.planning.zone import zone_and_recommendation
+
+    prob, res = demo
+    z = zone_and_recommendation(PlanModel(prob), res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+    m = z["members"]
+    assert len(np.unique(np.round(m, 12), axis=0)) == len(m) == len(z["member_rms"])
+    opt = np.concatenate([res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"]])
+    assert np.sum(np.all(np.abs(m - opt) < 1e-12, axis=1)) == 1

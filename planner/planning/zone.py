@@ -187,10 +187,12 @@ def zone_and_recommendation(model, uv_t, uv_f) -> dict:
             how = ("the near-optimal zone's member nearest its centre: the expected error under landmark error could "
                    f"not be computed ({expected['failed']} of {n} sampled knees failed: {expected['reason']})")
     k = int(np.argmin(np.linalg.norm(cand - rec, axis=1)))
-    members = cand[member]
+    # the members reported once each (the local grid's centre is the optimum, which is also appended)
+    first = np.sort(np.unique(np.round(cand[member], 12), axis=0, return_index=True)[1])
+    members = cand[member][first]
     rec_rms = float(rms_errors(model, rec[None])[0])
     per_bone = [np.linalg.norm(members[:, s] - rec[s], axis=1) for s in (slice(0, 2), slice(2, 4))]
-    out = {"best_rms": best, "bound": bound, "members": members, "member_rms": crms[member], "centre": centre,
+    out = {"best_rms": best, "bound": bound, "members": members, "member_rms": crms[member][first], "centre": centre,
            "recommended": rec, "recommended_rms": rec_rms, "method": how, "candidates": len(cand),
            "extent": (float(np.max(per_bone[0])), float(np.max(per_bone[1]))), "samples": len(x),
            "tolerance": prob.near_optimal_tolerance}

@@ -217,3 +217,33 @@ def test_the_zone_reports_each_member_once(demo):
     assert len(np.unique(np.round(m, 12), axis=0)) == len(m) == len(z["member_rms"])
     opt = np.concatenate([res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"]])
     assert np.sum(np.all(np.abs(m - opt) < 1e-12, axis=1)) == 1
+
+
+def test_the_move_towards_the_centre_keeps_the_force_match_cap(demo):
+    """_towards_centre with every point's expected error admissible and the force-match cap set between the points'
+    RMS errors (each recomputed here by the exact path): the point returned is the one nearest the centre within the
+    cap, not the centre itself."""
+    from planner.planning.uncertainty import SAMPLES
+    from planner.planning.zone import STEPS, _towards_centre, zone_and_recommendation
+
+    prob, res = demo
+    model = PlanModel(prob)
+    z = zone_and_recommendation(model, res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+    centre, member = z["centre"], z["members"][0]
+    frac = np.arange(STEPS, 0, -1) / STEPS
+    pts = member + frac[:, None] * (centre - member)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    ok = np.array([fits(rt, p[:2], prob.aperture("tibial"), 0.0)[0] and fits(rf, p[2:], prob.aperture("femoral"), 0.0)[0]
+                   for p in pts])
+    rms = np.array([_exact_rms(prob.knee, prob, rt.plane.to_bone(p[:2]), rf.plane.to_bone(p[2:])) if k else np.inf
+                    for p, k in zip(pts, ok)])
+    order = np.flatnonzero(ok)
+    assert len(order) >= 2
+    first = order[0]
+    later = [i for i in order[1:] if rms[i] < rms[first] - 1e-3]
+    assert later, "no point of the segment below the centre-most one's error: the cap would not bind"
+    cap = 0.5 * (rms[first] + rms[later[0]])
+    want = next(i for i in order if rms[i] <= cap)
+    n = prob.landmark_samples or SAMPLES[prob.mode]
+    got, _, f_got = _towards_centre(model, centre, member, np.inf, n, {}, cap)
+    assert np.allclose(got, pts[want], atol=1e-15) and f_got == pytest.approx(frac[want])

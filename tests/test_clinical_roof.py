@@ -85,6 +85,15 @@ def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):
     axis = f + s * (t - f)
     along, height = (axis - deep) @ d, (axis - deep) @ below
     assert roof_clearance(knee, t, f, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
+    # the femoral end 30 mm behind the roof's deep end: the axis meets the half's start past its own middle
+    # (s = (18.03 + 30) / (46.06 + 30) = 0.63); by hand 1 + 8 s - 2 mm, and by the walk
+    f2 = deep - 0.030 * d + 0.001 * below
+    s_half = (0.5 * length + 0.030) / (length + 0.040)
+    assert 0.5 < s_half < 1.0
+    assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(0.001 + 0.008 * s_half - 0.002, abs=1e-12)
+    axis = f2 + s * (t - f2)
+    along, height = (axis - deep) @ d, (axis - deep) @ below
+    assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
 
 
 def test_the_roof_constraint_in_casadi_equals_numpy():

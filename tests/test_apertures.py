@@ -261,3 +261,29 @@ def test_clips_against_a_dense_search(apertures):
     res, r = _check_against_dense(replace(prob, femoral_region=Region(rf.name, rf.frame, rf.plane, rf.base, (), clips=(clip,))),
                                   apertures)
     assert res.femoral_uv[1] == pytest.approx(-clip.offset + r, abs=1e-6)
+
+
+def test_the_nlp_constraints_of_a_convex_outline_with_an_elliptic_exclusion_are_the_exact_region():
+    """A convex polygon outline (its half-planes moved in by the radius) and an excluded ellipse: the IPOPT
+    constraints hold exactly where the independent membership (signed distances) lets a 2 mm tunnel go."""
+    import casadi as ca
+
+    from planner.planning.apertures import constraints
+    from planner.planning.regions import Plane, Region
+
+    pent = Polygon(np.array([[-14, -9], [10, -9], [14, 2], [0, 10], [-14, 6]]) * 1e-3)
+    hole = Ellipse(np.array([-2e-3, 0.0]), np.array([1.0, 0.0]), np.array([4e-3, 2.5e-3]))
+    region = Region("r", "tibia", Plane([0, 0, 0], [1, 0, 0], [0, 0, 1]), pent, (hole,))
+    assert pent.convex
+    r = 2e-3
+    x = ca.MX.sym("uv", 2)
+    pts = np.random.default_rng(7).uniform([-0.016, -0.011], [0.016, 0.012], (5000, 2))
+    want = fits(region, pts, r)
+    covered = np.zeros(len(pts), bool)
+    for piece in region.pieces():
+        fun = ca.Function("g", [x], [ca.vertcat(*constraints(ca, region, x, r, piece))])
+        feasible = np.all(np.array(fun.map(len(pts))(pts.T)).T <= 1e-12, axis=1)
+        assert not np.any(feasible & ~want)
+        covered |= feasible
+    np.testing.assert_array_equal(covered, want)
+    assert want.sum() > 500 and (~want).sum() > 500

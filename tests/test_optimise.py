@@ -218,3 +218,38 @@ def test_equal_local_optima_keep_the_first_start():
     assert best_optimum([opt(j, 0.48), opt(j * (1 - 10 * TIE), 0.25)]).fixation == 0.25
     assert best_optimum([opt(1e-3, 0.3, ok=False), opt(j, 0.48)]).fixation == 0.48
     assert best_optimum([opt(1e-3, 0.3, ok=False)]) is None
+
+
+def test_the_objective_with_unequal_weights_equals_the_hand_formula_in_numpy_and_casadi():
+    """Weights that are neither uniform nor 0/1 (where w and w^2 differ, and the largest reference force is not the
+    largest weighted one): deviation_values and the IPOPT expressions against hand_j plus the ATT term by hand."""
+    import casadi as ca
+
+    from planner.planning.objective import deviation_values, expressions
+
+    rng = np.random.default_rng(11)
+    n, k = 6, 3
+    w = np.array([0.2, 1.7, 0.6, 2.0, 0.9, 0.35])
+    ref = np.array([300.0, 80.0, 60.0, 50.0, 40.0, 20.0])  # the largest force where the weight is small
+    force = ref + rng.normal(0, 15, (k, n))
+    length = 0.03 + rng.normal(0, 1e-3, (k, n))
+    lfix = 0.03 + rng.normal(0, 5e-4, k)
+    att, att_ref = 0.005 + rng.normal(0, 1e-3, (k, n)), 0.004 + rng.normal(0, 5e-4, n)
+    for spec in (ObjectiveSpec(isometry_weight=30.0, att_weight=0.5, weights=tuple(w)),
+                 ObjectiveSpec(kind="minimax", isometry_weight=30.0, weights=tuple(w))):
+        want = hand_j(force, length, lfix, ref, w, spec)
+        want = want + spec.att_weight * np.array([sum(wi * (a - b) ** 2 for wi, a, b in zip(w, att[i], att_ref))
+                                                  for i in range(k)]) / sum(wi * b * b for wi, b in zip(w, att_ref))
+        got = deviation_values(force, length - lfix[:, None], lfix, w, ref, spec, att, att_ref)  # dl: from fixation
+        np.testing.assert_allclose(got, want, rtol=1e-13)
+        obj, g, z = expressions(ca, spec, ca.DM(force.T), ca.DM(length.T), ca.DM(lfix[None]), w, ref, k, True,
+                                ca.DM(att.T) if spec.att_weight else None, att_ref)
+        if spec.kind == "minimax":  # the objective is the mean of the bounds z, feasible down to each pair's J
+            iso = want - hand_j(force, length, lfix, ref, w, ObjectiveSpec(kind="minimax", weights=tuple(w)))
+            zj = want - iso
+            fn = ca.Function("f", [z], [obj, ca.vertcat(*g)])
+            o, gv = fn(zj)
+            assert float(o) == pytest.approx(np.mean(want), rel=1e-13) and float(ca.mmax(gv)) <= 1e-12
+            assert float(ca.mmax(fn(zj - 1e-6)[1])) > 0
+        else:
+            assert float(ca.evalf(obj)) == pytest.approx(np.mean(want), rel=1e-13)

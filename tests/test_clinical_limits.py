@@ -145,3 +145,34 @@ def test_clinical_constraints_off_reproduce_the_original_method(tmp_path):
     res = solve_plan(replace(prob, robust=False))
     on = solve_plan(replace(load_case().problem, robust=False))
     assert res.deviation <= on.deviation + 1e-12 and len(res.checks) == len(on.checks)
+
+
+def test_the_shortening_limit_by_hand_in_numpy_and_in_ipopts_expressions(demo):
+    """Native mode: the most a graft shortens from fixation over the grid, by hand from the intact poses
+    (|R t + p - f| at each angle minus at fixation), against Limits.shortening / violations and the IPOPT
+    constraint g = -(L - L_fix) - max_shortening <= 0, on pairs that shorten by less and by more than the limit."""
+    import casadi as ca
+
+    from planner.planning.model import PlanModel
+
+    prob, res = demo
+    model = PlanModel(prob)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    rng = np.random.default_rng(2)
+    t = rt.plane.to_bone(res.tibial_uv + rng.uniform(-6e-3, 6e-3, (40, 2)))
+    f = rf.plane.to_bone(res.femoral_uv + rng.uniform(-6e-3, 6e-3, (40, 2)))
+    lengths = np.array([[np.linalg.norm(p.tibia2femur(ti) - fi) for p in model.poses] for ti, fi in zip(t, f)])
+    lfix = np.array([np.linalg.norm(model.fix_pose.tibia2femur(ti) - fi) for ti, fi in zip(t, f)])
+    short = np.maximum(0.0, -np.min(lengths - lfix[:, None], axis=1))
+    _, dl, lf, _, _ = model.forces(t, f)
+    np.testing.assert_allclose(lf, lfix, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.limits.shortening(dl), short, rtol=0, atol=1e-12)
+    limit = float(np.median(short[short > 0]))  # some pairs on each side of it
+    lim = model.limits  # this model's own: its limit set between the pairs
+    lim.max_short = limit
+    broken = lim.violations(t, f, dl)["shortening"]
+    assert broken.any() and (~broken).any()
+    np.testing.assert_array_equal(broken, short > limit + 1e-9)
+    for i in range(len(t)):
+        g = lim.expressions(ca, ca.DM(t[i]), ca.DM(f[i]), ca.DM(lengths[i][:, None]), ca.DM(lfix[i]))[-1]
+        assert (float(ca.mmax(ca.evalf(g))) <= 1e-12) == (short[i] <= limit + 1e-12)

@@ -176,3 +176,24 @@ def test_the_shortening_limit_by_hand_in_numpy_and_in_ipopts_expressions(demo):
     for i in range(len(t)):
         g = lim.expressions(ca, ca.DM(t[i]), ca.DM(f[i]), ca.DM(lengths[i][:, None]), ca.DM(lfix[i]))[-1]
         assert (float(ca.mmax(ca.evalf(g))) <= 1e-12) == (short[i] <= limit + 1e-12)
+
+
+def test_the_verdicts_slack_and_force_match_checks_by_hand():
+    """Compliant mode's slack check counts the angles where the graft carries under 1 N while the intact ACL
+    carries over 10 N (not either); the force match is the weighted RMS error, with weights that are not uniform."""
+    from types import SimpleNamespace
+
+    from planner.planning.verdict import _force, _slack
+
+    ref = np.array([5.0, 50.0, 80.0, 2.0, 30.0])
+    force = np.array([0.5, 0.2, 60.0, 0.1, 31.0])  # slack where the ACL carries little (0, 3) and where it matters (1)
+    w = np.array([0.5, 2.0, 1.0, 1.5, 0.25])
+    prob = SimpleNamespace(mode="compliant", max_rms_force_error=10.0)
+    model = SimpleNamespace(problem=prob, reference=ref, flexion=np.radians([0, 20, 40, 60, 80]), weights=w)
+    curve = SimpleNamespace(force=force, length_change=None, message="")
+    slack = _slack(model, curve)
+    assert not slack.passed and slack.value == 1.0 and "at 1 of 5 angles (20-20 deg)" in slack.text
+    rms = np.sqrt(sum(wi * (a - b) ** 2 for wi, a, b in zip(w, force, ref)) / sum(w))
+    fm = _force(model, curve)
+    assert fm.value == pytest.approx(rms, rel=1e-14) and fm.passed == (rms <= 10.0)
+    assert not _slack(model, SimpleNamespace(force=np.maximum(force, 1.5), length_change=None, message="")).value

@@ -247,3 +247,27 @@ def test_the_move_towards_the_centre_keeps_the_force_match_cap(demo):
     n = prob.landmark_samples or SAMPLES[prob.mode]
     got, _, f_got = _towards_centre(model, centre, member, np.inf, n, {}, cap)
     assert np.allclose(got, pts[want], atol=1e-15) and f_got == pytest.approx(frac[want])
+
+
+def test_rms_errors_weigh_the_angles_as_the_objective_does(demo):
+    """rms_errors with unequal angle weights: sqrt(sum w (F - F_ref)^2 / sum w), the forces by the exact path
+    (Davies at every pose), the reference the knee's own ACL."""
+    from planner.planning.problem import ObjectiveSpec
+    from planner.planning.zone import rms_errors
+
+    prob, res = demo
+    w = np.linspace(0.2, 2.0, len(prob.flexion)) ** 2
+    prob = replace(prob, objective=ObjectiveSpec(weights=tuple(w)))
+    model = PlanModel(prob)
+    rng = np.random.default_rng(8)
+    x = np.hstack([res.tibial_uv + rng.uniform(-2e-3, 2e-3, (4, 2)), res.femoral_uv + rng.uniform(-2e-3, 2e-3, (4, 2))])
+    motion = KneeMotion(prob.knee)
+    flex = np.asarray(prob.flexion)
+    ref = davies_forces(prob.knee, motion.poses(flex), prob.load)[0][:, 0]
+    got = rms_errors(model, x)
+    for xi, gi in zip(x, got):
+        g = solve_graft(prob.knee, prob.tibial_region.plane.to_bone(xi[:2]), prob.femoral_region.plane.to_bone(xi[2:]),
+                        flex, intact=motion)
+        if np.isfinite(gi):
+            assert gi == pytest.approx(np.sqrt(np.sum(w * (g.graft_force - ref) ** 2) / np.sum(w)), rel=1e-9)
+    assert np.isfinite(got).sum() >= 2

@@ -271,3 +271,24 @@ def test_rms_errors_weigh_the_angles_as_the_objective_does(demo):
         if np.isfinite(gi):
             assert gi == pytest.approx(np.sqrt(np.sum(w * (g.graft_force - ref) ** 2) / np.sum(w)), rel=1e-9)
     assert np.isfinite(got).sum() >= 2
+
+
+def test_expected_rms_weighs_the_angles_as_the_objective_does(demo):
+    """The expected error with unequal angle weights, knee by knee against Davies on each sampled knee's own
+    intact motion: sqrt(sum w (F - F_ref)^2 / sum w)."""
+    from planner.planning.problem import ObjectiveSpec
+
+    prob, res = demo
+    w = np.linspace(0.2, 2.0, len(prob.flexion)) ** 2
+    prob = replace(prob, objective=ObjectiveSpec(weights=tuple(w)))
+    t = prob.knee.from_file_frame(res.tibial_insertion_tibia)
+    f = prob.knee.from_file_frame(res.femoral_insertion_femur)
+    got = expected_rms(prob, t[None], f[None], 1e-3, 2, seed=3)
+    flex = np.asarray(prob.flexion)
+    for s in range(2):
+        knee = perturbed_knee(prob.knee, 1e-3, 3 * 7919 + s)
+        motion = KneeMotion(knee)
+        ref = davies_forces(knee, motion.poses(flex), prob.load)[0][:, 0]
+        g = solve_graft(knee, t, f, flex, intact=motion)
+        want = np.sqrt(np.sum(w * (g.graft_force - ref) ** 2) / np.sum(w))
+        assert got["per_knee"][s, 0] == pytest.approx(want, abs=1e-6)

@@ -253,3 +253,36 @@ def test_the_objective_with_unequal_weights_equals_the_hand_formula_in_numpy_and
             assert float(ca.mmax(fn(zj - 1e-6)[1])) > 0
         else:
             assert float(ca.evalf(obj)) == pytest.approx(np.mean(want), rel=1e-13)
+
+
+def test_the_drilling_disc_is_even_over_its_area_and_the_placement_error_by_hand():
+    """vogel_disc: the centre first, every point within the radius, and as many points within half the radius
+    as a quarter of the area holds (k / (n - 1) <= 1/4); placement_error on the demo against its definition
+    evaluated here point by point: the mean and worst over both discs, and each bone alone with the other at
+    the plan."""
+    from planner.app.case import load_case
+    from planner.planning.model import PlanModel
+    from planner.planning.problem import vogel_disc
+    from planner.planning.robust import placement_error
+
+    n, r = 401, 2e-3
+    d = vogel_disc(n, r)
+    rho = np.linalg.norm(d, axis=1)
+    assert np.allclose(d[0], 0.0) and np.max(rho) == pytest.approx(r, rel=1e-12)
+    assert np.sum(rho <= 0.5 * r + 1e-15) == (n - 1) // 4 + 1
+    prob = load_case().problem
+    model = PlanModel(prob)
+    uv_t, uv_f = np.array([-0.008, 0.004]), np.array([0.008, 0.003])
+    m = 7
+    pe = placement_error(model, uv_t, uv_f, radius=r, samples=m)
+    disc = vogel_disc(m, r)
+    rt, rf = prob.tibial_region, prob.femoral_region
+
+    def j(a, b):
+        return float(model.deviation(rt.plane.to_bone(a)[None], rf.plane.to_bone(b)[None])[0])
+
+    both = np.array([[j(uv_t + a, uv_f + b) for b in disc] for a in disc])
+    assert np.all(np.isfinite(both))
+    assert pe.mean == pytest.approx(both.mean(), rel=1e-12) and pe.worst == pytest.approx(both.max(), rel=1e-12)
+    assert pe.tibial_only_worst == pytest.approx(max(j(uv_t + a, uv_f) for a in disc), rel=1e-12)
+    assert pe.femoral_only_worst == pytest.approx(max(j(uv_t, uv_f + b) for b in disc), rel=1e-12)

@@ -292,3 +292,31 @@ def test_expected_rms_weighs_the_angles_as_the_objective_does(demo):
         g = solve_graft(knee, t, f, flex, intact=motion)
         want = np.sqrt(np.sum(w * (g.graft_force - ref) ** 2) / np.sum(w))
         assert got["per_knee"][s, 0] == pytest.approx(want, abs=1e-6)
+
+
+def test_perturbed_knees_keep_each_fibres_reference_strain_and_each_concave_contact_closed():
+    """lenhart2015 (55 fibres, a femoral sphere in a concave tibial sphere and a sphere on a plane): every fibre
+    end and contact centre moves by sigma, each fibre keeps its reference strain at the reference pose (its slack
+    length re-derived from the moved ends), and the concave contact stays closed there (R_t = r + |c - s|)."""
+    import warnings
+
+    from anatomy import load_knee
+    from anatomy.geometry import SphereOnSphere
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee("lenhart2015")
+    moves = []
+    for s in range(6):
+        k = perturbed_knee(knee, 1e-3, s)
+        for a, b in zip(k.fibres, knee.fibres):
+            moves += [a.femur - b.femur, a.tibia - b.tibia]
+            assert np.linalg.norm(a.femur - a.tibia) / a.slack_length - 1.0 == pytest.approx(b.reference_strain, abs=1e-12)
+            assert (a.name, a.ligament, a.stiffness) == (b.name, b.ligament, b.stiffness)
+        for a, b in zip(k.contacts, knee.contacts):
+            if isinstance(b, SphereOnSphere):
+                moves += [a.sphere_centre_femur - b.sphere_centre_femur, a.tibial_centre_tibia - b.tibial_centre_tibia]
+                assert a.radius == b.radius
+                assert a.tibial_radius == pytest.approx(a.radius + np.linalg.norm(a.sphere_centre_femur - a.tibial_centre_tibia), abs=1e-15)
+    moves = np.array(moves)
+    assert np.std(moves) == pytest.approx(1e-3, rel=0.05) and abs(np.mean(moves)) < 1e-4

@@ -120,3 +120,17 @@ def test_ligament_resultants_equal_the_element_models_force_lines(name):
         for lig, v in ref.items():
             assert sim.ligament_forces[lig][i, 0] == pytest.approx(v, abs=1e-6), lig
         assert ref["ACL"] > 10.0
+
+
+def test_the_rest_offset_is_the_unloaded_states_distance_and_rotation_from_the_passive_motion():
+    """rest_offset by hand: |p_rest - p_passive| and the larger of the ab/adduction and rotation differences, the
+    passive pose from the knee's rigid motion at each angle."""
+    ck = CompliantKnee(load_quiet("sancisi2017"))
+    sim = drawer(ck, GRID, [110.0])
+    motion = KneeMotion(ck.knee)
+    for i, theta in enumerate(GRID):
+        pose = motion.pose(theta)
+        q = sim.rest_q[i]
+        assert sim.rest_offset[i, 0] == pytest.approx(np.linalg.norm(q[2:5] - pose.p), abs=1e-15)
+        assert sim.rest_offset[i, 1] == pytest.approx(max(abs(q[0] - pose.beta), abs(q[1] - pose.gamma)), abs=1e-15)
+    assert np.all(sim.rest_offset[:, 1] > 0)

@@ -147,3 +147,33 @@ def test_a_knee_that_cannot_hold_the_graft_fails_in_both_paths():
     assert REASONS[res.reason[0]] in res.reasons()
     with pytest.raises(CompliantGraftError, match="at fixation"):
         compliant_graft(knee, t, f, grid)
+
+
+def test_reason_codes_by_hand():
+    """The batch's reason codes on hand-made states (two closed contacts): ok; not converged; a contact force
+    below zero; a stable Hessian but one whose reduced stiffness (on the contacts' tangent space) is negative;
+    with the passive pose, a state 10 mm + 1 um from it, one 1 um short of that, and one whose fibres all carry
+    under the 1 N of the drawer's test."""
+    from planner.model.drawer import GRAFT_HOLD_DISTANCE, HOLD_FORCE
+
+    b = CompliantBatch.__new__(CompliantBatch)
+    b.nc = 2
+    n = 7
+    z = np.zeros((n, 5 + 2 + 1))
+    z[:, 5:7] = 50.0
+    z[2, 6] = -1e-6  # a contact pulls
+    jac = np.zeros((n, 2, 5))
+    jac[:, 0, 2], jac[:, 1, 3] = 1.0, 1.0  # the contacts fix px and py: the tangent space is (beta, gamma, pz)
+    hess = np.tile(np.eye(5), (n, 1, 1))
+    hess[3] = np.diag([1.0, 1.0, 1.0, 1.0, -1e-4])  # pz: unstable on the tangent space
+    hess[0, 2, 2] = hess[0, 3, 3] = -5.0  # negative only across the contacts: still stable
+    passive = np.zeros((n, 3))
+    z[4, 2:5] = [GRAFT_HOLD_DISTANCE + 1e-6, 0.0, 0.0]
+    z[5, 2:5] = [0.0, GRAFT_HOLD_DISTANCE - 1e-6, 0.0]
+    forces = np.full((n, 4), 30.0)
+    forces[6] = 0.9 * HOLD_FORCE
+    conv = np.array([True, False, True, True, True, True, True])
+    out = {"hessian": hess, "gap_jacobian": jac, "fibre_forces": forces}
+    np.testing.assert_array_equal(b._codes(z, conv, out), [0, 1, 2, 3, 0, 0, 0])
+    np.testing.assert_array_equal(b._codes(z, conv, out, passive), [0, 1, 2, 3, 4, 0, 4])
+    assert REASONS[3].startswith("an equilibrium is unstable") and "not held at rest" in REASONS[4]

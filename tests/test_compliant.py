@@ -225,3 +225,34 @@ def test_calibration_recovers_the_laxity_of_a_known_knee(sancisi_ck):
     assert cal.success
     np.testing.assert_allclose(cal.model_att, truth, atol=1e-4)
     assert np.max(np.abs(cal.default_att - truth)) > 2e-4  # the default knee was measurably off
+
+
+def test_the_reported_stiffness_is_the_lagrangians_hessian_on_the_contacts_tangent_space(sancisi_ck):
+    """State.min_eigenvalue by hand: the Hessian of the Lagrangian (CasADi's, at the state and its contact forces)
+    in coordinates scaled to energy (angles in rad, translations over 50 mm), restricted to the null space of the
+    closed contacts' gap Jacobian (scipy), its least eigenvalue -- under the drawer and at rest."""
+    from scipy.linalg import null_space
+
+    from planner.model.compliant import parameters
+
+    ck, knee = sancisi_ck, sancisi_ck.knee
+    from planner.model.kinematics import KneeMotion
+
+    motion = KneeMotion(knee)
+    scale = np.diag([1.0, 1.0, 0.05, 0.05, 0.05])
+    for theta in np.radians([15.0, 45.0, 75.0]):
+        pose = motion.pose(theta)
+        c = pose.R @ np.array([0.0, 1.0, 0.0])
+        s0 = ck.solve(theta, pose.coordinates, compression=10.0, comp_direction=c)
+        d = s0.R @ np.array([1.0, 0.0, 0.0])
+        for s, load in ((s0, {}), (ck.solve(theta, s0.q, force=110.0, direction=d, compression=10.0, comp_direction=c),
+                                   {"force": 110.0, "direction": d})):
+            p = parameters(knee, ck.fibres, theta, compression=10.0, comp_direction=c, **load)
+            out = ck.evaluate(q=s.q, p=p, lam=s.contact_forces)
+            h = scale @ np.array(out["hessian"]) @ scale
+            jac = np.array(out["gap_jacobian"]).reshape(len(knee.contacts), 5)[s.contact_forces > 1e-9] @ scale
+            z = null_space(jac) if len(jac) else np.eye(5)
+            assert s.contact_forces.max() > 1.0 and z.shape[1] == 5 - int(np.sum(s.contact_forces > 1e-9))
+            assert s.min_eigenvalue == pytest.approx(np.min(np.linalg.eigvalsh(z.T @ h @ z)), rel=1e-9)
+            # the full Hessian's least eigenvalue is another number (the contacts' directions matter)
+            assert abs(np.min(np.linalg.eigvalsh(h)) - s.min_eigenvalue) > 1e-6 * abs(s.min_eigenvalue)

@@ -11,7 +11,7 @@ from planner.model.kinematics import KneeMotion
 from planner.planning.apertures import fits
 from planner.planning.model import PlanModel
 from planner.planning.multistart import solve_plan
-from planner.planning.uncertainty import expected_rms, perturbed_knee
+from planner.planning.uncertainty import SAMPLES, expected_rms, perturbed_knee
 
 
 @pytest.fixture(scope="module")
@@ -152,12 +152,10 @@ def test_the_recommendation_is_the_admissible_pair_nearest_the_valleys_centre():
     assert rec[0] == 10.0
 
 
-def test_the_recommendation_moves_from_the_chosen_pair_towards_the_centre_as_far_as_it_stays_no_worse(demo):
-    """_towards_centre on the demo: the eight points of the segment from a pair to the valley's centre, their expected
-    errors recomputed here in one independent call (same seed, no cache); with the bound set between them, the point
-    returned is the one nearest the centre whose error is within it."""
-    from planner.planning.uncertainty import SAMPLES
-    from planner.planning.zone import STEPS, _towards_centre, zone_and_recommendation
+def _segment(demo):
+    """The demo's zone and the STEPS points of the segment from its first member to the valley's centre (the centre
+    first), with whether each point's tunnels fit: (prob, model, centre, member, fractions, points, fit)."""
+    from planner.planning.zone import STEPS, zone_and_recommendation
 
     prob, res = demo
     model = PlanModel(prob)
@@ -166,10 +164,21 @@ def test_the_recommendation_moves_from_the_chosen_pair_towards_the_centre_as_far
     frac = np.arange(STEPS, 0, -1) / STEPS
     pts = member + frac[:, None] * (centre - member)
     rt, rf = prob.tibial_region, prob.femoral_region
-    n = prob.landmark_samples or SAMPLES[prob.mode]
-    e = expected_rms(prob, rt.plane.to_bone(pts[:, :2]), rf.plane.to_bone(pts[:, 2:]), prob.landmark_sigma, n, prob.seed)["mean"]
     ok = np.array([fits(rt, p[:2], prob.aperture("tibial"), 0.0)[0] and fits(rf, p[2:], prob.aperture("femoral"), 0.0)[0]
                    for p in pts])
+    return prob, model, centre, member, frac, pts, ok
+
+
+def test_the_recommendation_moves_from_the_chosen_pair_towards_the_centre_as_far_as_it_stays_no_worse(demo):
+    """_towards_centre on the demo: the eight points of the segment from a pair to the valley's centre, their expected
+    errors recomputed here in one independent call (same seed, no cache); with the bound set between them, the point
+    returned is the one nearest the centre whose error is within it."""
+    from planner.planning.zone import _towards_centre
+
+    prob, model, centre, member, frac, pts, ok = _segment(demo)
+    rt, rf = prob.tibial_region, prob.femoral_region
+    n = prob.landmark_samples or SAMPLES[prob.mode]
+    e = expected_rms(prob, rt.plane.to_bone(pts[:, :2]), rf.plane.to_bone(pts[:, 2:]), prob.landmark_sigma, n, prob.seed)["mean"]
     assert ok.sum() >= 2
     bound = float(np.median(e[ok]))  # some points within it, some not
     got, e_got, f_got = _towards_centre(model, centre, member, bound, n, {})
@@ -223,18 +232,10 @@ def test_the_move_towards_the_centre_keeps_the_force_match_cap(demo):
     """_towards_centre with every point's expected error admissible and the force-match cap set between the points'
     RMS errors (each recomputed here by the exact path): the point returned is the one nearest the centre within the
     cap, not the centre itself."""
-    from planner.planning.uncertainty import SAMPLES
-    from planner.planning.zone import STEPS, _towards_centre, zone_and_recommendation
+    from planner.planning.zone import _towards_centre
 
-    prob, res = demo
-    model = PlanModel(prob)
-    z = zone_and_recommendation(model, res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
-    centre, member = z["centre"], z["members"][0]
-    frac = np.arange(STEPS, 0, -1) / STEPS
-    pts = member + frac[:, None] * (centre - member)
+    prob, model, centre, member, frac, pts, ok = _segment(demo)
     rt, rf = prob.tibial_region, prob.femoral_region
-    ok = np.array([fits(rt, p[:2], prob.aperture("tibial"), 0.0)[0] and fits(rf, p[2:], prob.aperture("femoral"), 0.0)[0]
-                   for p in pts])
     rms = np.array([_exact_rms(prob.knee, prob, rt.plane.to_bone(p[:2]), rf.plane.to_bone(p[2:])) if k else np.inf
                     for p, k in zip(pts, ok)])
     order = np.flatnonzero(ok)

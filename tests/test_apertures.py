@@ -287,3 +287,21 @@ def test_the_nlp_constraints_of_a_convex_outline_with_an_elliptic_exclusion_are_
         covered |= feasible
     np.testing.assert_array_equal(covered, want)
     assert want.sum() > 500 and (~want).sum() > 500
+
+
+def test_the_fraction_of_a_tunnel_outside_its_region_is_the_circular_segments_area():
+    """A 9 mm tunnel whose centre lies r/2 inside a straight limit of its region: the fraction reported outside is
+    the circular segment's share of the disc, (acos(1/2) - sqrt(3)/4) / pi = 0.1955 (by hand; 400 evenly spread
+    points estimate it within 1.5 %), half of it when the centre is on the line, none a radius inside it."""
+    from planner.app.case import load_case
+    from planner.planning.regions import Clip, Region
+    from planner.planning.summary import tunnel_outside
+
+    prob = load_case().problem
+    r = prob.tunnel_radius("tibial")
+    assert r == pytest.approx(4.5e-3)
+    rt = prob.tibial_region
+    base = Ellipse(np.zeros(2), np.array([1.0, 0.0]), np.array([0.05, 0.04]))
+    for d, want in ((0.5 * r, (np.arccos(0.5) - np.sqrt(3.0) / 4.0) / np.pi), (0.0, 0.5), (r + 1e-6, 0.0)):
+        region = Region(rt.name, rt.frame, rt.plane, base, (), clips=(Clip(np.array([1.0, 0.0]), 0.002 + d, "a limit"),))
+        assert tunnel_outside(prob, "tibial", region, np.array([0.002, 0.001])) == pytest.approx(want, abs=0.015)

@@ -112,3 +112,28 @@ def test_zero_load_is_a_clear_error(tmp_path):
     case.write_text(demo_case_path().read_text().replace("load_N = 110.0", "load_N = 0.0"))
     r = run_cli("plan", str(case))
     assert r.returncode == 2 and "reference force is zero" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
+    """The demo plan's JSON: the limits in the case's own figures (mm), the graft's length at fixation and its
+    change over the grid from the intact poses by hand (|R t + p - f|), in mm."""
+    from dataclasses import replace
+
+    from planner.app.case import load_case
+    from planner.app.plan_doc import to_dict
+    from planner.model.kinematics import KneeMotion
+    from planner.planning.multistart import solve_plan
+
+    prob = replace(load_case().problem, robust=False, recommendation="optimum")
+    res = solve_plan(prob)
+    doc = to_dict(res)
+    lim = doc["clinical_limits"]
+    assert lim["roof_clearance_mm"] == pytest.approx(prob.roof_clearance * 1e3, abs=1e-9)
+    assert lim["back_wall_mm"] == pytest.approx(prob.back_wall * 1e3, abs=1e-9)
+    assert lim["max_shortening_mm"] == pytest.approx(prob.max_shortening * 1e3, abs=1e-9) and prob.max_shortening == 1e-3
+    t, f = prob.tibial_region.plane.to_bone(res.tibial_uv), prob.femoral_region.plane.to_bone(res.femoral_uv)
+    motion = KneeMotion(prob.knee)
+    lfix = np.linalg.norm(motion.pose(prob.fixation).tibia2femur(t) - f)
+    lengths = np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(np.asarray(prob.flexion))])
+    assert doc["graft_length_at_fixation_mm"] == pytest.approx(lfix * 1e3, abs=1e-6)
+    np.testing.assert_allclose(doc["graft_length_change_mm"], (lengths - lfix) * 1e3, rtol=0, atol=1e-6)

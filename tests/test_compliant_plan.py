@@ -130,6 +130,9 @@ def test_small_compliant_plan(small):
     assert np.allclose(res.reference_force, model.intact_force) and np.allclose(res.intact_att, model.intact_att)
     doc = to_dict(res)
     assert doc["compliant"]["pretension_N"] == 90.0 and len(doc["compliant"]["graft_att_mm"]) == 4
+    diff = [1e3 * (a - b) for a, b in zip(res.graft.att, res.intact_att)]  # laxity restored: graft minus intact
+    assert doc["compliant"]["att_difference_max_mm"] == pytest.approx(max(abs(x) for x in diff), abs=1e-9)
+    assert doc["compliant"]["att_difference_rms_mm"] == pytest.approx(np.sqrt(np.mean(np.square(diff))), abs=1e-9)
 
 
 @pytest.mark.slow

@@ -297,3 +297,21 @@ def test_a_footprint_outline_may_be_numbered_points_of_the_point_list(tmp_path, 
     fp = build_knee(read_markups(write(tmp_path, doc))).knee.footprints["tibial"]
     ref = feikes.footprints["tibial"]
     assert np.allclose(fp.centre, ref.centre, atol=1e-9) and np.allclose(fp.semi_axes, ref.semi_axes, rtol=1e-9)
+
+
+def test_similarity_to_a_mirrored_copy_is_the_best_proper_rotation():
+    """A mirror image cannot be reached by a rotation: Umeyama's fit keeps det R = +1 and gives the best proper
+    rotation, the one scipy's Kabsch solution (align_vectors) finds, with the scale that is then least squares."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    src = rng.normal(size=(8, 3)) * [3.0, 2.0, 1.0]
+    dst = 1.2 * (src * [-1.0, 1.0, 1.0]) @ random_rotation(rng).T + rng.normal(size=3)
+    s, r, t = similarity(src, dst)
+    assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
+    a, b = dst - dst.mean(axis=0), src - src.mean(axis=0)
+    kabsch = Rotation.align_vectors(a, b)[0].as_matrix()
+    np.testing.assert_allclose(r, kabsch, atol=1e-9)
+    rb = b @ r.T
+    assert s == pytest.approx(np.sum(a * rb) / np.sum(b * b), rel=1e-9)  # the least-squares scale for that R
+    np.testing.assert_allclose(t, dst.mean(axis=0) - s * r @ src.mean(axis=0), atol=1e-12)

@@ -64,8 +64,8 @@ def _plane_guess(ca, ck, p_of, g, flexion, fix, nc):
     guess, zs, l0 = ck.plane_functions[1], np.zeros(3), g[5 + nc]
     out = [guess(g[0:5], p_of(fix, 0.0, zs, zs, l0))]
     for j, theta in enumerate(flexion):
-        o = head + per * j
-        out += [guess(g[o:o + 5], p_of(theta, 0.0, zs, zs, l0)), guess(g[o + 5 + nc:o + 10 + nc], p_of(theta, 0.0, zs, zs, l0))]
+        o, p = head + per * j, p_of(theta, 0.0, zs, zs, l0)  # the unloaded and the loaded state's planes alike
+        out += [guess(g[o:o + 5], p), guess(g[o + 5 + nc:o + 10 + nc], p)]
     return ca.vertcat(*out)
 
 

@@ -130,13 +130,20 @@ def crosses(ops, a, b, semi):
     return (_dot(ops, deep, deep) < 1.0) * (_dot(ops, big_a, big_a) > 1.0) * (_dot(ops, big_b, big_b) > 1.0)
 
 
+def _stepped_plane(ops, a, b, semi, frame, steps, psi=None, quadrature=(GL_NODES, GL_WEIGHTS)):
+    """The plane after ``steps`` safeguarded Newton steps from ``psi`` (default: the guess); a fixed count, for
+    CasADi expressions (numbers: :func:`_settle`)."""
+    psi = plane_guess(ops, a, b, semi, frame) if psi is None else psi
+    for _ in range(steps):
+        psi = psi + newton_step(ops, a, b, semi, psi, frame, quadrature)[0]
+    return psi
+
+
 def wrap_length(ops, a, b, semi, steps=NEWTON_STEPS, psi=None):
     """The length of the path from a to b over the ellipsoid (rows, its frame) after ``steps`` Newton steps on the
     plane from ``psi`` (default: the guess); a fixed count, for CasADi expressions (numbers: :func:`_settle`)."""
     frame = _frame(ops, a / semi, b / semi)
-    psi = plane_guess(ops, a, b, semi, frame) if psi is None else psi
-    for _ in range(steps):
-        psi = psi + newton_step(ops, a, b, semi, psi, frame)[0]
+    psi = _stepped_plane(ops, a, b, semi, frame, steps, psi)
     return ops.if_else(crosses(ops, a, b, semi), planar_length(ops, a, b, semi, psi, frame), _norm(ops, a - b))
 
 
@@ -160,11 +167,7 @@ def plane_guesses(ops, a, b, semi, steps=NEWTON_STEPS):
     """The planes (k x 1) the caller's Newton starts from, of CasADi rows a, b, semi: the guess's plane and ``steps``
     safeguarded Newton steps (bounded, a floor under the curvature): the caller's Newton, which has no safeguard,
     then starts within its quadratic convergence."""
-    frame = _frame(ops, a / semi, b / semi)
-    psi = plane_guess(ops, a, b, semi, frame)
-    for _ in range(steps):
-        psi = psi + newton_step(ops, a, b, semi, psi, frame, SETTLE_QUADRATURE)[0]
-    return psi
+    return _stepped_plane(ops, a, b, semi, _frame(ops, a / semi, b / semi), steps, quadrature=SETTLE_QUADRATURE)
 
 
 def settled_planes(a, b, semi) -> np.ndarray:

@@ -67,7 +67,7 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches, self._grid_intact, self._warm, self._rows, self.last_warm = {}, None, [], {}, []
+        self._batches, self._grid_intact, self._warm, self._rows = {}, None, [], {}
         #: IPOPT's graft Functions start each Newton from states already converged (compliant_warm)
         self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
@@ -120,20 +120,19 @@ class CompliantEvaluator:
         return res, ""
 
     def expressions(self, t, f, pretension, fixation, guesses):
-        """Graft force and ATT (n x K MX) of K symbolic pairs (columns of t, f), exact derivatives;
-        ``guesses`` (K x states) start each pair's Newton (from a batch at the start point)."""
+        """(graft force, ATT (n x K MX), the warm-started graft Functions (none without warm starts)) of K symbolic
+        pairs (columns of t, f), exact derivatives; ``guesses`` (K x states) start each pair's Newton (from a batch at
+        the start point)."""
         import casadi as ca
 
         fn, n = build(self.knee, self.flexion, self.problem.load.force)
-        self.last_warm = []
         if not self.warm_start:
             outs = [fn(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k])
                     for k in range(t.shape[1])]
-            return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs])
+            return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs]), []
         from ..graft.compliant_warm import WarmGraft
 
         warm = [WarmGraft(f"compliant_graft_warm_{len(self._warm) + k}", fn, n) for k in range(t.shape[1])]
         self._warm += warm  # the callbacks must outlive every Function that calls them
-        self.last_warm = warm
         outs = [w(t[:, k], f[:, k], pretension, fixation, self.problem.graft.stiffness, guesses[k]) for k, w in enumerate(warm)]
-        return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs])
+        return ca.horzcat(*[o[0].T for o in outs]), ca.horzcat(*[o[1].T for o in outs]), warm

@@ -101,8 +101,7 @@ class PlanNLP:
             self.n_states = head + per * len(model.flexion)
             p = ca.MX.sym("guess", self.n_states * k)
             guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
-            force, att = model.compliant.expressions(t, f, pret, fix, guesses)
-            self.warm = model.compliant.last_warm  # this problem's warm-started graft Functions (or none)
+            force, att, self.warm = model.compliant.expressions(t, f, pret, fix, guesses)  # the warm-started Functions
             length = ca.MX.zeros(len(model.flexion), k)
         else:
             (force, length), att = model.force_expressions(t, f), None

@@ -94,6 +94,13 @@ def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):
     axis = f2 + s * (t - f2)
     along, height = (axis - deep) @ d, (axis - deep) @ below
     assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
+    # the whole graft under the anterior half, its femoral end nearest the roof (25 mm along, 1 mm below; the
+    # tibial end 40 mm along, 6 mm below): the femoral end decides, 1 - 2 = -1 mm, and by the walk
+    f3, t3 = deep + 0.025 * d + 0.001 * below, deep + 0.040 * d + 0.006 * below
+    assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(-0.001, abs=1e-12)
+    axis = f3 + s * (t3 - f3)
+    along, height = (axis - deep) @ d, (axis - deep) @ below
+    assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-9)
 
 
 def test_the_roof_constraint_in_casadi_equals_numpy():

@@ -200,7 +200,18 @@ def test_primary_choice_by_hand():
     assert sol.psi[net.column("P")] == pytest.approx(10.0)
     with pytest.raises(StaticsError, match="not independent"):
         choose_primaries(a_n, [net.column("weld", 0)])
-    assert len(choose_primaries(a_n)) == 1
+    assert choose_primaries(a_n) in ([net.column("P")], [net.column("weld", 3)])  # never a moment action
+    with pytest.raises(StaticsError, match="2 primary variables given but the network admits 1"):
+        choose_primaries(a_n, [net.column("P"), net.column("weld", 3)])
+    # a second force along X: two primaries; a moment action given as one of them leaves the rest of rank 5 < 6,
+    # found by the pivoted QR (the last pivot's diagonal is zero, the one before it not)
+    two = CouplingNetwork(net.bodies, net.couplings + (Coupling("Q", 0, 1, force_wrench([1.0, 0, 0], [0, 0, 0])[:, None],
+                                                                "force"),))
+    a_2 = two.unit_action_matrix()
+    with pytest.raises(StaticsError, match="not independent"):
+        choose_primaries(a_2, [two.column("weld", 0)])
+    assert sorted(choose_primaries(a_2, [two.column("P")])) in ([two.column("weld", 3), two.column("P")],
+                                                               [two.column("P"), two.column("Q")])
 
 
 def test_indeterminate_network_asks_for_more_primaries(feikes):

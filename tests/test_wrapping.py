@@ -66,6 +66,17 @@ def test_the_cylinder_path_is_the_shortest_path_outside_the_cylinder():
     assert wraps == 4
 
 
+def test_an_end_inside_the_cylinder_gives_the_straight_line():
+    """As OpenSim does: a strand whose end lies inside the cylinder is straight, its gradient the unit chord --
+    here a segment across the axis (a path outside would have to wrap)."""
+    y, z = np.array([[0.010, 0.005, 0.002]]), np.array([[-0.030, -0.010, -0.004]])  # y 11.2 mm from the axis
+    for a, b in ((y, z), (z, y)):  # the inner end first, then last
+        length, grad = cylinder_path(NUMPY, a, b, np.array([R]))
+        chord = a[0] - b[0]
+        assert length[0] == pytest.approx(np.linalg.norm(chord), abs=1e-15)
+        np.testing.assert_allclose(grad[0], chord / np.linalg.norm(chord), atol=1e-15)
+
+
 def test_the_cylinder_paths_derivatives_equal_differences_and_automatic_ones():
     import casadi as ca
 

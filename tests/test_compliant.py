@@ -53,19 +53,25 @@ def test_equilibrium_by_an_independent_wrench_balance(sancisi_ck):
         s0 = ck.solve(theta, pose.coordinates, compression=10.0, comp_direction=c)
         d = s0.R @ np.array([1.0, 0.0, 0.0])
         s = ck.solve(theta, s0.q, force=110.0, direction=d, compression=10.0, comp_direction=c)
-        r, p = s.R, s.q[2:5]
-        w = 110.0 * _wrench(d, p) + 10.0 * _wrench(c, p)
-        for f, force in zip(ck.fibres, s.fibre_forces):
-            t = p + r @ f.tibia
-            w += force * _wrench((f.femur - t) / np.linalg.norm(f.femur - t), t)
-        for con, lam in zip(knee.contacts, s.contact_forces):
-            n = r @ con.plane_normal_tibia
-            w += lam * _wrench(-n, con.sphere_centre_femur - con.radius * n)
-        tw = coordinate_twists(theta, s.q[0], s.q[1], p, knee.reference_flexion)
-        work = w @ tw
+        work = _work(ck, theta, s, 110.0 * d, 10.0 * c)
         np.testing.assert_allclose(work[1:], 0.0, atol=1e-6)
         assert -work[0] == pytest.approx(-s.mz, abs=1e-6) or work[0] == pytest.approx(s.mz, abs=1e-6)
         assert sim.att[i, 0] == pytest.approx(d @ (s.load_point - s0.load_point), abs=1e-12)
+
+
+def _work(ck, theta, s, drawer_force, compression):
+    """The work of every wrench on the tibia (fibres, contacts, the drawer force at the origin and the
+    compression) on each coordinate twist, from the geometry in numpy (the state's forces and pose)."""
+    knee = ck.knee
+    r, p = s.R, s.q[2:5]
+    w = _wrench(drawer_force, p) + _wrench(compression, p)
+    for f, force in zip(ck.fibres, s.fibre_forces):
+        t = p + r @ f.tibia
+        w += force * _wrench((f.femur - t) / np.linalg.norm(f.femur - t), t)
+    for con, lam in zip(knee.contacts, s.contact_forces):
+        n = r @ con.plane_normal_tibia
+        w += lam * _wrench(-n, con.sphere_centre_femur - con.radius * n)
+    return w @ coordinate_twists(theta, s.q[0], s.q[1], p, knee.reference_flexion)
 
 
 def test_physical_signs_hold_at_every_converged_state(sancisi_ck):
@@ -185,6 +191,18 @@ def test_elastic_foundation_contacts(sancisi_ck):
     assert sim.ok.all()
     assert np.all(sim.contact_forces >= 0.0)
     assert sim.att[0, 0] > rigid.att[0, 0] - 1e-4
+    # the state balances by the wrenches written by hand, each contact force 200 N/mm times its penetration
+    theta = math.radians(30.0)
+    pose = ck.motion.pose(theta)
+    c = pose.R @ np.array([0.0, 1.0, 0.0])
+    s = ck.solve(theta, pose.coordinates, force=110.0, direction=pose.R @ [1.0, 0.0, 0.0], compression=10.0,
+                 comp_direction=c)
+    assert s.converged
+    np.testing.assert_allclose(_work(ck, theta, s, 110.0 * (pose.R @ [1.0, 0.0, 0.0]), 10.0 * c)[1:], 0.0, atol=1e-6)
+    for con, lam in zip(soft.contacts, s.contact_forces):
+        n = s.R @ con.plane_normal_tibia
+        gap = n @ (con.sphere_centre_femur - (s.q[2:5] + s.R @ con.plane_point_tibia)) - con.radius
+        assert lam == pytest.approx(2e5 * max(-gap, 0.0), rel=1e-9, abs=1e-9) and lam > 1.0
 
 
 def test_left_knee_compliant_in_its_own_frame(tmp_path, sancisi_ck):

@@ -76,6 +76,13 @@ def test_davies_equals_direct_tibia_equilibrium(name, request):
         assert sol.psi[net.network.column("Mz")] == pytest.approx(mz_direct, abs=1e-11)
         assert np.max(np.abs(net.network.body_residuals(sol.psi))) < 1e-10
         assert net.link_transverse(sol.psi) < 1e-9  # links are two-force members
+        # each link's direction is its own element's line (written from the geometry), no two alike
+        from planner.model.mechanism import element_lines
+
+        dirs = np.array([u for u, _ in element_lines(knee, pose)])
+        match = [int(np.argmax(np.abs(dirs @ u))) for _, u in net.links]
+        assert len(net.links) == 3 and len(set(match)) == 3  # the three ligaments (the contacts are pairs)
+        np.testing.assert_allclose([abs(dirs[j] @ u) for j, (_, u) in zip(match, net.links)], 1.0, atol=1e-12)
         assert sol.residual < 1e-10
 
 

@@ -85,6 +85,11 @@ def test_the_demo_verdict_and_its_numbers_by_hand(demo):
     assert checks["force_match"].value == pytest.approx(rms, rel=1e-12)
     for c in res.checks:
         assert c.passed
+    # the texts say what the numbers mean, in mm (a passing check reads as a clearance, not a breach)
+    assert f"the graft clears the roof by {checks['roof'].value * 1e3:.2f} mm at 0 deg" in checks["roof"].text
+    assert checks["roof"].value > 0 and "(required" not in checks["roof"].text
+    assert (f"{checks['back_wall'].value * 1e3:.2f} mm of bone behind the {2e3 * prob.tunnel_radius('femoral'):g} mm "
+            f"tunnel's edge (at least {prob.back_wall * 1e3:g} mm)") in checks["back_wall"].text
 
 
 def test_the_points_case_is_not_acceptable_and_says_why_in_order():
@@ -92,7 +97,10 @@ def test_the_points_case_is_not_acceptable_and_says_why_in_order():
     assert not res.acceptable
     failed = [c.key for c in res.checks if not c.passed]
     assert failed == ["roof", "back_wall", "tunnel_tibial", "tunnel_femoral", "slack"]  # ranked
-    assert next(c for c in res.checks if c.key == "roof").value < -5e-3  # the original method's plan impinges
+    roof, wall = (next(c for c in res.checks if c.key == k) for k in ("roof", "back_wall"))
+    assert roof.value < -5e-3  # the original method's plan impinges
+    assert f"comes {-roof.value * 1e3:.2f} mm into Blumensaat's line (the roof)" in roof.text
+    assert 0 < wall.value < 2e-3 and f"{wall.value * 1e3:.2f} mm of bone behind" in wall.text and "(at least 2 mm)" in wall.text
     assert res.warnings[:len(failed)] == tuple(c.text for c in res.checks if not c.passed)  # reasons first
     assert not any("rigid model" in c.text for c in res.checks)  # the model's diagnostics are not reasons
     assert any("rigid model" in d for d in res.diagnostics)

@@ -202,6 +202,8 @@ def test_reconstructed_plan_small(feikes):
                         "reconstructed")
     np.testing.assert_allclose(exact.graft_force, res.graft.force, atol=1e-9)
     assert res.deviation <= res.screening.deviation.min()
+    # the graft is the knee's isometric fifth link: no slack check, whatever the force curve
+    assert "slack" not in [c.key for c in res.checks] and "force_match" in [c.key for c in res.checks]
 
 
 def test_equal_local_optima_keep_the_first_start():

@@ -180,3 +180,23 @@ def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_rec
             eps = length / fb.slack_length - 1.0
             want = 0.0 if eps < 0 else fb.stiffness * eps ** 2 / 0.12 if eps <= 0.06 else fb.stiffness * (eps - 0.03)
             assert d["fibre_forces_N"][fb.name][i][0] == pytest.approx(want, abs=1e-6)
+
+
+def test_held_at_rest_means_within_6_mm_of_the_passive_motion_with_a_fibre_carrying_1_N():
+    """The drawer's rest test on hand-made unloaded states (the README's rule: within 6 mm of the rigid passive
+    motion, some fibre carrying at least 1 N): 5.9 mm and 1.1 N pass, 6.1 mm or 0.9 N do not, each named."""
+    from types import SimpleNamespace
+
+    from planner.model.drawer import _rest
+
+    pose = SimpleNamespace(R=np.eye(3), p=np.array([0.001, -0.002, 0.0]), coordinates=np.array([0.0, 0.0, 0.001, -0.002, 0.0]))
+
+    def state(dx, force):
+        q = pose.coordinates + [0.0, 0.0, dx, 0.0, 0.0]
+        return SimpleNamespace(q=q, converged=True, stable=True, fibre_forces=np.array([0.2, force]), status="", residual=0.0)
+
+    why = [_rest(None, 0.0, pose, 10.0, np.zeros(3), s0=state(dx, f))[3] for dx, f in
+           ((5.9e-3, 1.1), (6.1e-3, 1.1), (5.9e-3, 0.9))]
+    assert why[0] == "ok"
+    assert why[1].startswith("not held at rest: the fibres let the tibia slide 6.1 mm") and "(more than 6 mm)" in why[1]
+    assert why[2].startswith("not held at rest: the tibia slides 5.9 mm") and "every fibre is slack" in why[2]

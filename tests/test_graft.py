@@ -63,6 +63,8 @@ def test_native_batch_equals_davies_per_pair(setup):
     batch = NativeBatch(knee, poses, fixation_pose=fix)
     force, length, lfix = batch.evaluate(t, f)
     np.testing.assert_allclose(batch.graft_force(t, f), force, rtol=1e-13)
+    batch.CHUNK = 3  # blocks that do not divide the pairs: every row still computed once
+    np.testing.assert_allclose(batch.graft_force(t[::-1], f[::-1]), force[::-1], rtol=1e-13)
     for i in range(len(t)):
         g = solve_graft(knee, t[i], f[i], GRID, intact=motion)
         np.testing.assert_allclose(force[i], g.graft_force, atol=1e-9)

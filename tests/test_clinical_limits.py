@@ -205,3 +205,21 @@ def test_the_verdicts_slack_and_force_match_checks_by_hand():
     fm = _force(model, curve)
     assert fm.value == pytest.approx(rms, rel=1e-14) and fm.passed == (rms <= 10.0)
     assert not _slack(model, SimpleNamespace(force=np.maximum(force, 1.5), length_change=None, message="")).value
+
+
+def test_a_tunnel_through_the_back_wall_is_named_with_its_breach(demo):
+    """A femoral centre 1 mm beyond the notch's deep border (on the lateral view): the 9 mm tunnel breaks
+    through by 1 mm plus its half-width along Blumensaat's line (the region plane's axes projected, by hand)."""
+    from types import SimpleNamespace
+
+    from planner.planning.verdict import _back_wall
+
+    prob, _ = demo
+    deep, line, n, _, height = _lateral(prob.knee)
+    f2 = deep - 0.001 * line + 0.3 * height * n
+    f = np.array([f2[0], f2[1], prob.knee.landmarks["notch_floor_femur"][2]])
+    plane, r = prob.femoral_region.plane, prob.tunnel_radius("femoral")
+    half = r * np.hypot(line @ plane.e_u[:2], line @ plane.e_v[:2])
+    check = _back_wall(SimpleNamespace(problem=prob), f)
+    assert not check.passed and check.value == pytest.approx(-0.001 - half, abs=1e-12)
+    assert f"the tunnel breaks through the notch's deep border by {(0.001 + half) * 1e3:.2f} mm" in check.text

@@ -149,7 +149,6 @@ class ReconstructedBatch:
         self.d_der = np.stack([c.d_cheb_der for c in self.curves], axis=1)  # (deg, n, 17)
         self.n_cheb = np.stack([c.n_cheb for c in self.curves], axis=1)
         self.c_cheb = np.stack([c.c_cheb for c in self.curves], axis=1)  # (deg+1, n)
-        self.half_width = np.array([0.5 * (c.s_hi - c.s_lo) for c in self.curves])
         self.open_lo = np.array([c.open_lo for c in self.curves])
         self.open_hi = np.array([c.open_hi for c in self.curves])
         self.z0 = np.array([c.to_z(0.0) for c in self.curves])

@@ -200,3 +200,42 @@ def test_held_at_rest_means_within_6_mm_of_the_passive_motion_with_a_fibre_carry
     assert why[0] == "ok"
     assert why[1].startswith("not held at rest: the fibres let the tibia slide 6.1 mm") and "(more than 6 mm)" in why[1]
     assert why[2].startswith("not held at rest: the tibia slides 5.9 mm") and "every fibre is slack" in why[2]
+
+
+def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():
+    """A state whose forces balance but whose first contact pushes across a 1 mm gap (the true equilibrium's
+    pose and multipliers, with that contact's plateau moved 1 mm away along its normal: the same gap gradient, so
+    the same zero residual) is rejected by complementarity, named as not converged; one sunk 1 mm into its
+    plateau is rejected as infeasible."""
+    knee = load_quiet("sancisi2017")
+    from planner.model.kinematics import KneeMotion
+
+    theta = math.radians(30.0)
+    pose = KneeMotion(knee).pose(theta)
+    kw = dict(point=(0.0, 0.0, 0.0), compression=10.0, comp_direction=pose.R[:, 1])
+    ck = CompliantKnee(knee)
+    good = ck.solve(theta, pose.coordinates, **kw)
+    assert good.converged and np.all(good.contact_forces > 1.0) and np.all(np.abs(good.gaps) < 1e-9)
+    c0 = knee.contacts[0]
+    moved = replace(knee, contacts=(replace(c0, plane_point_tibia=c0.plane_point_tibia - 1e-3 * c0.plane_normal_tibia),)
+                    + knee.contacts[1:])
+    ck2 = CompliantKnee(moved)
+
+    class AtTheOldState:  # "IPOPT" returning the old equilibrium's pose and multipliers
+        def __call__(self, **a):
+            return {"x": good.q, "lam_g": -good.contact_forces}
+
+        def stats(self):
+            return {"success": True, "return_status": "Solve_Succeeded"}
+
+    ck2.solver = AtTheOldState()
+    s = ck2.solve(theta, good.q, **kw)
+    assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(1e-3, abs=1e-9) and s.contact_forces[0] > 1.0
+    assert not s.converged
+    # the plateau moved 1 mm the other way: the condyle sinks 1 mm into it, rejected too
+    sunk = replace(knee, contacts=(replace(c0, plane_point_tibia=c0.plane_point_tibia + 1e-3 * c0.plane_normal_tibia),)
+                   + knee.contacts[1:])
+    ck3 = CompliantKnee(sunk)
+    ck3.solver = AtTheOldState()
+    s = ck3.solve(theta, good.q, **kw)
+    assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(-1e-3, abs=1e-9) and not s.converged

@@ -122,6 +122,20 @@ def hand_j(force, length, lfix, ref, w, spec):
     return out
 
 
+def test_tension_only_rejects_a_compressed_graft_and_nothing_else():
+    """Hand-made force curves: a graft carrying 0.4 N at one angle is a candidate, one pushing 0.1 N is not
+    (the objective's values against hand_j, the independent one above)."""
+    from planner.planning.objective import deviation_values
+
+    ref = np.array([60.0, 50.0, 40.0])
+    force = np.array([[58.0, 0.4, 41.0], [58.0, -0.1, 41.0], [0.0, 50.0, 40.0]])
+    length, lfix, w = np.full((3, 3), 0.03), np.full(3, 0.03), np.ones(3)
+    spec = ObjectiveSpec(tension_only=True)
+    j = deviation_values(force, length - lfix[:, None], lfix, w, ref, spec)
+    np.testing.assert_allclose(j, hand_j(force, length, lfix, ref, w, spec), rtol=1e-14)
+    assert np.isfinite(j[0]) and j[1] == np.inf and np.isfinite(j[2])
+
+
 def dense_best(p, inside_t, inside_f, n=26):
     """Best J over a dense grid of each region's bounding box, membership by the given test."""
     motion = KneeMotion(p.knee)

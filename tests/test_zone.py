@@ -321,3 +321,26 @@ def test_perturbed_knees_keep_each_fibres_reference_strain_and_each_concave_cont
                 assert a.tibial_radius == pytest.approx(a.radius + np.linalg.norm(a.sphere_centre_femur - a.tibial_centre_tibia), abs=1e-15)
     moves = np.array(moves)
     assert np.std(moves) == pytest.approx(1e-3, rel=0.05) and abs(np.mean(moves)) < 1e-4
+
+
+def test_each_sampled_pair_weighs_its_two_grid_cells_areas(demo):
+    """The valley's centre weighs a pair by the area it stands for: the product of its two cells' areas, each the
+    square of its grid's spacing, measured here from the sampled points themselves (coarse grids, then the local
+    ones around the optimum)."""
+    from planner.planning.zone import sample
+
+    prob, res = demo
+    opt_t, opt_f = res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"]
+    x, w = sample(PlanModel(prob), opt_t, opt_f)
+    blocks = np.split(np.arange(len(w)), np.flatnonzero(np.diff(w) != 0) + 1)
+    assert len(blocks) == 2  # the coarse pairs, then the local ones
+
+    def spacing(pts):
+        u = np.unique(np.round(pts[:, 0], 12))
+        return float(np.min(np.diff(u)))
+
+    for rows in blocks:
+        area = spacing(x[rows, :2]) ** 2 * spacing(x[rows, 2:]) ** 2
+        np.testing.assert_allclose(w[rows], area, rtol=1e-6)  # (the spacings measured to 1e-12 m)
+    local = x[blocks[1]]
+    assert np.min(np.linalg.norm(local[:, :2] - opt_t, axis=1)) < 1e-12  # centred on the optimum

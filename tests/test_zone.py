@@ -344,3 +344,25 @@ def test_each_sampled_pair_weighs_its_two_grid_cells_areas(demo):
         np.testing.assert_allclose(w[rows], area, rtol=1e-6)  # (the spacings measured to 1e-12 m)
     local = x[blocks[1]]
     assert np.min(np.linalg.norm(local[:, :2] - opt_t, axis=1)) < 1e-12  # centred on the optimum
+
+
+def test_the_coarse_grid_covers_each_region_on_a_lattice_centred_on_its_box(demo):
+    """Each region's coarse grid: about the asked number of centres, every one where the tunnel fits, on a square
+    lattice through the outline's box centre (so a mirrored knee samples the mirrored points), and every
+    tunnel-fitting point of an independent fine grid of the box within one cell diagonal of a sampled centre."""
+    from planner.planning.zone import COARSE, _coarse
+
+    prob, _ = demo
+    n = COARSE[prob.mode]
+    for which, region in (("tibial", prob.tibial_region), ("femoral", prob.femoral_region)):
+        g, area = _coarse(prob, which, region, n)
+        h = np.sqrt(area)
+        lo, hi = region.base.bounding_box()
+        assert 0.5 * n <= len(g) <= 2 * n
+        assert np.all(fits(region, g, prob.aperture(which)))
+        k = (g - 0.5 * (lo + hi)) / h
+        np.testing.assert_allclose(k, np.round(k), atol=1e-9)
+        fine = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 60), np.linspace(lo[1], hi[1], 60)), -1).reshape(-1, 2)
+        fine = fine[fits(region, fine, prob.aperture(which))]
+        gap = np.min(np.linalg.norm(fine[:, None, :] - g[None], axis=2), axis=1)
+        assert len(fine) > 0 and np.max(gap) <= h * np.sqrt(2) + 1e-12

@@ -140,6 +140,12 @@ def test_the_recommendation_is_the_admissible_pair_nearest_the_valleys_centre():
     e2[10:] = 1.01
     rec, centre, _, n_adm = choose(x, np.ones(12), e2, 1.0)
     assert centre[0] == pytest.approx(53.805 / 9.812, abs=1e-12) and (n_adm, rec[0]) == (3, 10.0)
+    # the sampled pair at u = 10 worse (1.20 N) than the optimum there (1.05): admissibility is judged by the optimum
+    # (the last row), so u = 0, 1 and the optimum; centre 51.505 / 9.582 = 5.375, nearest u = 1
+    e3 = e.copy()
+    e3[10] = 1.20
+    rec, centre, _, n_adm = choose(x, np.ones(12), e3, 1.0)
+    assert centre[0] == pytest.approx(51.505 / 9.582, abs=1e-12) and (n_adm, rec[0]) == (3, 1.0)
     # tolerance 0.1 N: the shallow middle leaves the valley (rim 1.1; depths 0.101, 0.081, 0.041, 0.051, 0.051 at
     # u = 0, 1, 9, 10, 10): centre 1.47 / 0.325 = 4.523, nearest admissible u = 1
     rec, centre, n_valley, _ = choose(x, np.ones(12), e, 0.1)

@@ -372,3 +372,27 @@ def test_the_coarse_grid_covers_each_region_on_a_lattice_centred_on_its_box(demo
         fine = fine[fits(region, fine, prob.aperture(which))]
         gap = np.min(np.linalg.norm(fine[:, None, :] - g[None], axis=2), axis=1)
         assert len(fine) > 0 and np.max(gap) <= h * np.sqrt(2) + 1e-12
+
+
+def test_expected_rms_counts_the_failed_knees_and_keeps_the_first_reason(demo, monkeypatch):
+    """Two of four sampled knees fail (their errors' first lines differ): the count is 2, the reason the first
+    failure's first line, and the mean is over the two knees that held (recomputed here from per_knee)."""
+    import planner.planning.uncertainty as unc
+    from anatomy import AclplanError
+
+    prob, res = demo
+    real, calls = unc._forces, []
+
+    def flaky(problem, t, f, cache, s):
+        calls.append(s)
+        if s in (1, 3):
+            raise AclplanError(f"sampled knee {s} fails\nsecond line")
+        return real(problem, t, f, cache, s)
+
+    monkeypatch.setattr(unc, "_forces", flaky)
+    t = prob.knee.from_file_frame(res.tibial_insertion_tibia)[None]
+    f = prob.knee.from_file_frame(res.femoral_insertion_femur)[None]
+    out = unc.expected_rms(prob, t, f, prob.landmark_sigma, 4, prob.seed, {})
+    assert calls == [0, 1, 2, 3] and out["failed"] == 2 and out["reason"] == "sampled knee 1 fails"
+    assert np.all(np.isnan(out["per_knee"][[1, 3]])) and np.all(np.isfinite(out["per_knee"][[0, 2]]))
+    assert out["mean"][0] == pytest.approx(0.5 * (out["per_knee"][0, 0] + out["per_knee"][2, 0]), rel=1e-14)

@@ -192,3 +192,35 @@ def test_clips_cut_the_region():
     x = np.array([0.0, 8 * MM])  # above the clip line, inside the base: nearest on the line y = 5 mm
     assert r.nearest(x)[1] == pytest.approx(5 * MM, abs=1e-12)
     assert all(np.all(p.normals[:1] @ [0, 1] >= 0.999) for p in r.pieces())  # every piece carries the clip
+
+
+def _inside_polygon(p, v):
+    """Ray casting (an independent point-in-polygon test)."""
+    inside = False
+    for k in range(len(v)):
+        (x1, y1), (x2, y2) = v[k - 1], v[k]
+        if (y1 > p[1]) != (y2 > p[1]) and p[0] < x1 + (p[1] - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def test_ear_clipping_cuts_random_star_shaped_outlines_into_triangles_that_tile_them():
+    """Random simple outlines (star-shaped, 12-20 vertices with radii from 0.2 to 1, many reflex corners): the
+    triangles are counter-clockwise, their areas sum to the outline's (shoelace) and each lies inside it (its
+    centroid and the midpoints of its edges, by ray casting)."""
+    from planner.planning.shapes import triangulate
+
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        n = int(rng.integers(12, 21))
+        phi = np.sort(rng.uniform(0, 2 * np.pi, n))
+        v = np.column_stack([np.cos(phi), np.sin(phi)]) * rng.uniform(0.2, 1.0, n)[:, None]
+        area = 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+        tris = triangulate(v)
+        assert len(tris) == n - 2
+        tri_area = [0.5 * ((v[b] - v[a])[0] * (v[c] - v[a])[1] - (v[b] - v[a])[1] * (v[c] - v[a])[0]) for a, b, c in tris]
+        assert min(tri_area) > 0 and sum(tri_area) == pytest.approx(area, rel=1e-12)
+        for a, b, c in tris:
+            for p in ((v[a] + v[b] + v[c]) / 3, 0.5 * (v[a] + v[b]) * 0.999 + 0.001 * v[c],
+                      0.5 * (v[b] + v[c]) * 0.999 + 0.001 * v[a], 0.5 * (v[c] + v[a]) * 0.999 + 0.001 * v[b]):
+                assert _inside_polygon(p, v)

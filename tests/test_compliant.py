@@ -194,11 +194,15 @@ def test_elastic_foundation_contacts(sancisi_ck):
     # the state balances by the wrenches written by hand, each contact force 200 N/mm times its penetration
     theta = math.radians(30.0)
     pose = ck.motion.pose(theta)
-    c = pose.R @ np.array([0.0, 1.0, 0.0])
-    s = ck.solve(theta, pose.coordinates, force=110.0, direction=pose.R @ [1.0, 0.0, 0.0], compression=10.0,
-                 comp_direction=c)
-    assert s.converged
-    np.testing.assert_allclose(_work(ck, theta, s, 110.0 * (pose.R @ [1.0, 0.0, 0.0]), 10.0 * c)[1:], 0.0, atol=1e-6)
+    c, comp = pose.R @ np.array([0.0, 1.0, 0.0]), soft.compliance.joint_compression
+    s0 = ck.solve(theta, pose.coordinates, compression=comp, comp_direction=c)
+    d = s0.R[:, 0]
+    s = ck.solve(theta, s0.q, force=110.0, direction=d, compression=comp, comp_direction=c)
+    assert s.converged and not np.any(soft.compliance.load_point_tibia)  # the drawer force at the origin
+    np.testing.assert_allclose(_work(ck, theta, s, 110.0 * d, comp * c)[1:], 0.0, atol=1e-6)
+    # the drawer gives these states (its batched Newton is for rigid contacts only)
+    assert sim.att[0, 0] == pytest.approx(d @ (s.load_point - s0.load_point), abs=1e-9)
+    np.testing.assert_allclose(sim.contact_forces[0, 0], s.contact_forces, atol=1e-6)
     for con, lam in zip(soft.contacts, s.contact_forces):
         n = s.R @ con.plane_normal_tibia
         gap = n @ (con.sphere_centre_femur - (s.q[2:5] + s.R @ con.plane_point_tibia)) - con.radius

@@ -54,6 +54,11 @@ def test_sphere_plane_and_outline_fits_recover_known_shapes():
     plane = c + rng.normal(size=(8, 1)) * u + rng.normal(size=(8, 1)) * v
     p = fit_plane(plane)
     assert abs(abs(p.normal @ n) - 1) < 1e-12 and p.rms < 1e-12
+    # noisy: the RMS distance to the fitted plane is the least singular value of the centred points over sqrt(N)
+    bumpy = plane + 3e-4 * rng.normal(size=(8, 1)) * n
+    q = fit_plane(bumpy)
+    assert q.rms == pytest.approx(np.linalg.svd(bumpy - bumpy.mean(axis=0))[1][2] / np.sqrt(8), rel=1e-9)
+    assert 5e-5 < q.rms < 1e-3
     phi = 2 * math.pi * np.arange(24) / 24
     e = fit_outline(c + 9e-3 * np.cos(phi)[:, None] * u + 4e-3 * np.sin(phi)[:, None] * v)
     assert e.semi_axes == pytest.approx((9e-3, 4e-3), rel=1e-12) and abs(abs(e.axis_long @ u) - 1) < 1e-12

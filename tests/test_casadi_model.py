@@ -15,12 +15,12 @@ GRID = np.radians(np.arange(0.0, 90.0 + 1e-9, 10.0))
 FIX = math.radians(30.0)
 
 
-def call(knee, motion, fns, t, f, geometry=None):
+def call(knee, motion, fns, t, f, geometry=None, load=DrawerLoad()):
     poses = motion.poses(GRID)
     return fns.kinetostatic(
         tibial_insertion_tibia=t, femoral_insertion_femur=f,
         geometry=cm.geometry_vector(knee) if geometry is None else geometry,
-        flexion=GRID[None, :], fixation=FIX, load=cm.load_vector(DrawerLoad()),
+        flexion=GRID[None, :], fixation=FIX, load=cm.load_vector(load),
         pose_guess=np.array([p.coordinates for p in poses]).T, fixation_guess=motion.pose(FIX).coordinates)
 
 
@@ -38,6 +38,25 @@ def test_function_agrees_with_numpy_davies(feikes, mode):
         np.testing.assert_allclose(np.array(out["element_forces"]).T, ref.forces, atol=1e-8)
         np.testing.assert_allclose(np.array(out["graft_length"]).ravel(), ref.graft_length, atol=1e-13)
         np.testing.assert_allclose(np.array(out["pose"]).T, [p.coordinates for p in ref.poses], atol=1e-11)
+
+
+@pytest.mark.parametrize("mode", ["native", "reconstructed"])
+def test_a_load_away_from_the_tibial_origin_agrees_with_numpy_davies(feikes, mode):
+    """The drawer force applied 30 mm distal, 5 mm anterior and 2 mm lateral of the tibial origin, tilted, with
+    the flexion-locking moment about a tilted axis: the CasADi Function against the numpy Davies path."""
+    motion = KneeMotion(feikes)
+    fns = cm.functions_for(feikes, len(GRID), mode)
+    load = DrawerLoad(force=80.0, point_tibia=(0.005, -0.030, 0.002), direction_tibia=(1.0, 0.1, 0.05),
+                      moment_axis_femur=(0.05, 0.0, 1.0))
+    t0, f0 = native_insertions(feikes)
+    t, f = t0 + [1e-3, 0.0, -1e-3], f0 + [0.0, 1e-3, 1e-3]
+    out = call(feikes, motion, fns, t, f, load=load)
+    ref = solve_graft(feikes, t, f, GRID, mode=mode, load=load, intact=motion)
+    base = solve_graft(feikes, t, f, GRID, mode=mode, intact=motion)
+    assert np.max(np.abs(ref.graft_force * 110.0 / 80.0 - base.graft_force)) > 1.0  # the point and tilts matter
+    np.testing.assert_allclose(np.array(out["graft_force"]).ravel(), ref.graft_force, atol=1e-8)
+    np.testing.assert_allclose(np.array(out["element_forces"]).T, ref.forces, atol=1e-8)
+    np.testing.assert_allclose(np.array(out["Mz"]).ravel(), ref.moment, atol=1e-9)  # about the unit axis [N m]
 
 
 @pytest.mark.parametrize("mode", ["native", "reconstructed"])

@@ -171,3 +171,15 @@ def test_unnormalised_normal_warns(tmp_path):
     with pytest.warns(UserWarning, match="normalised"):
         k = load_knee(p)
     assert k.element("medial").radius == pytest.approx(20.8e-3)
+
+
+def test_footprint_axes_are_unit_and_perpendicular_to_the_normal(tmp_path):
+    """A footprint's long axis is the file's direction with its component along the normal removed, normalised
+    (feikes2003's femoral axis [0.64, -0.77, 0] has norm 1.0012; here also one tilted out of its plane)."""
+    k = load_knee("feikes2003")
+    fem = k.footprints["femoral"]
+    np.testing.assert_allclose(fem.axis_long, np.array([0.64, -0.77, 0.0]) / np.hypot(0.64, 0.77), atol=1e-15)
+    text = FEIKES_TOML + ("[footprint.tibial]\ncentre = [0.0, -15.2, 0.0]\naxis_long = [2.0, 0.5, 0.0]\n"
+                          "normal = [0.0, 1.0, 0.0]\nsemi_axes = [9.2, 4.6]\n")
+    tib = load_knee(write(tmp_path, text)).footprints["tibial"]
+    np.testing.assert_allclose(tib.axis_long, [1.0, 0.0, 0.0], atol=1e-15)  # the normal is Y

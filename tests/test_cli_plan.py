@@ -137,3 +137,13 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     lengths = np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(np.asarray(prob.flexion))])
     assert doc["graft_length_at_fixation_mm"] == pytest.approx(lfix * 1e3, abs=1e-6)
     np.testing.assert_allclose(doc["graft_length_change_mm"], (lengths - lfix) * 1e3, rtol=0, atol=1e-6)
+    # the graft's and tunnels' diameters as the case gives them; the back wall left behind the femoral tunnel by
+    # hand on the lateral view (the centre's depth from the deep border minus the tunnel's half-width along the line)
+    assert lim["graft_diameter_mm"] == pytest.approx(2e3 * prob.graft_radius, abs=1e-9) and 5 < lim["graft_diameter_mm"] < 12
+    lm = prob.knee.landmarks
+    deep, shallow = lm["blumensaat_deep_femur"][:2], lm["blumensaat_shallow_femur"][:2]
+    line = (shallow - deep) / np.linalg.norm(shallow - deep)
+    e_u, e_v = prob.femoral_region.plane.e_u[:2], prob.femoral_region.plane.e_v[:2]
+    wall = (f[:2] - deep) @ line - prob.tunnel_radius("femoral") * np.hypot(line @ e_u, line @ e_v)
+    assert doc["clinical"]["back_wall_mm"] == pytest.approx(wall * 1e3, abs=1e-9)
+    assert doc["clinical"]["required_back_wall_mm"] == pytest.approx(2.0, abs=1e-12)

@@ -147,3 +147,16 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     wall = (f[:2] - deep) @ line - prob.tunnel_radius("femoral") * np.hypot(line @ e_u, line @ e_v)
     assert doc["clinical"]["back_wall_mm"] == pytest.approx(wall * 1e3, abs=1e-9)
     assert doc["clinical"]["required_back_wall_mm"] == pytest.approx(2.0, abs=1e-12)
+    # the text a surgeon reads: the verdict first, then each passed check with its figure and limit in its unit
+    from planner.app.plan_text import text
+
+    lines = text(doc).splitlines()
+    assert lines[0] == "VERDICT: ACCEPTABLE -- RIGHT knee: every clinical check passed"
+    c = {k["criterion"]: k for k in doc["verdict"]["checks"]}
+    want = [f"roof impingement (Howell) in maximal extension ({c['roof']['value']:.2f} mm, at least 0 mm)",
+            f"femoral back wall ({c['back_wall']['value']:.2f} mm, at least 2 mm)",
+            "tibial tunnel inside its region (0 % outside)", "femoral tunnel inside its region (0 % outside)",
+            f"graft tension over flexion (shortens {c['slack']['value']:.2f} mm, at most 1 mm)",
+            f"force match (RMS {c['force_match']['value']:.2f} N, at most 10 N)"]
+    assert lines[1] == "  passed: " + "; ".join(want)
+    assert c["roof"]["value"] == pytest.approx(res.clinical["roof_clearance_mm"], abs=1e-6)

@@ -160,3 +160,11 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
             f"force match (RMS {c['force_match']['value']:.2f} N, at most 10 N)"]
     assert lines[1] == "  passed: " + "; ".join(want)
     assert c["roof"]["value"] == pytest.approx(res.clinical["roof_clearance_mm"], abs=1e-6)
+    # its table reads back as the JSON's curves (to the printed 0.01), and its evidence counts the screening
+    head = next(i for i, l in enumerate(lines) if l.split()[:2] == ["flexion_deg", "graft_N"])
+    rows = [l for l in lines[head + 1:] if l.strip() and not set(l.strip()) <= set("- ")][:len(doc["flexion_deg"])]
+    table = np.array([[float(x) for x in l.split()] for l in rows])
+    force, ref = np.array(doc["graft_force_N"]), np.array(doc["reference_force_N"])
+    np.testing.assert_allclose(table, np.column_stack([doc["flexion_deg"], force, ref, force - ref,
+                                                       doc["graft_length_change_mm"]]), atol=0.0051)
+    assert f"screening: {len(doc['screening'])} pairs" in text(doc) and len(doc["screening"]) > 100

@@ -29,6 +29,8 @@ def test_network_dimensions(feikes, kind, shape, bodies):
     net, sol = davies(knee, pose)
     assert (sol.rows, sol.cols, sol.rank) == shape
     assert len(net.network.bodies) == bodies
+    assert sol.rows == LAMBDA * net.network.graph.n_cuts == LAMBDA * (bodies - 1)  # lambda k rows, k = n - 1 cuts
+    assert net.network.graph.n_circuits == len(net.network.couplings) - bodies + 1  # l = e - n + 1
     assert sol.primary_labels == ("Fx",)
     assert sol.null_space.shape == (shape[1], 1)
 

@@ -147,6 +147,17 @@ def test_pretension_and_fixation_as_decision_variables(small):
     assert m["decided"] and 40.0 <= m["pretension"] <= 120.0 and 0.0 <= m["fixation"] <= math.radians(45.0) + 1e-12
     # the exact path at the decided values reproduces the plan's J
     assert res.graft.deviation == pytest.approx(res.deviation, rel=1e-6)
+    # and they are the optimum's: 5 % more or less pretension, or 1 deg off the fixation angle, is no better
+    t, f = prob.tibial_region.plane.to_bone(res.tibial_uv), prob.femoral_region.plane.to_bone(res.femoral_uv)
+    model = PlanModel(prob)
+
+    def j(pretension, fixation):
+        return float(model.checked(t[None], f[None], pretension, fixation)[0][0])
+
+    assert j(m["pretension"], m["fixation"]) == pytest.approx(res.deviation, rel=1e-9)
+    assert 42.0 < m["pretension"] < 114.0 and math.radians(1.0) < m["fixation"] < math.radians(44.0)  # interior here
+    for dp, dfix in ((0.95, 0.0), (1.05, 0.0), (1.0, -1.0), (1.0, 1.0)):
+        assert j(m["pretension"] * dp, m["fixation"] + math.radians(dfix)) >= res.deviation * (1 - 1e-7)
     fixed = solve_plan(replace(prob, graft=replace(prob.graft, pretension_bounds=None, fixation_bounds=None)))
     assert res.deviation <= fixed.deviation * (1 + 1e-6)  # more freedom never does worse
 

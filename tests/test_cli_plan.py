@@ -114,6 +114,40 @@ def test_zero_load_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "reference force is zero" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_candidates_json_curves_by_hand():
+    """A surgeon's candidate beside the demo plan: its force by the per-pair Davies path, its length change over
+    the grid from the intact poses by hand (|R t + p - f| minus the length at fixation), its RMS force error, in
+    the JSON's units (N, mm)."""
+    from dataclasses import replace
+
+    from planner.app.case import load_case
+    from planner.app.plan_doc import to_dict
+    from planner.graft.exact import solve_graft
+    from planner.model.kinematics import KneeMotion
+    from planner.planning.multistart import solve_plan
+    from planner.planning.problem import Candidate
+
+    prob = load_case().problem
+    t, f = np.array([0.004, -0.0152, 0.003]), np.array([-0.025, 0.008, 0.005])
+    prob = replace(prob, robust=False, recommendation="optimum", candidates=(Candidate("surgeon", t, f),))
+    doc = to_dict(solve_plan(prob))
+    (c,) = doc["candidates"]
+    motion = KneeMotion(prob.knee)
+    flex = np.asarray(prob.flexion)
+    g = solve_graft(prob.knee, t, f, flex, fixation=prob.fixation, intact=motion)
+    lfix = np.linalg.norm(motion.pose(prob.fixation).tibia2femur(t) - f)
+    lengths = np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(flex)])
+    assert c["name"] == "surgeon" and c["success"]
+    np.testing.assert_allclose(c["graft_force_N"], g.graft_force, atol=1e-8)
+    np.testing.assert_allclose(c["graft_length_change_mm"], (lengths - lfix) * 1e3, rtol=0, atol=1e-9)
+    ref = np.array(doc["reference_force_N"])
+    assert c["rms_force_error_N"] == pytest.approx(np.sqrt(np.mean((g.graft_force - ref) ** 2)), rel=1e-9)
+    np.testing.assert_allclose(c["tibial_insertion_tibia_mm"], t * 1e3, atol=1e-9)
+    fm = next(k for k in doc["verdict"]["checks"] if k["criterion"] == "force_match")
+    assert fm["value"] == pytest.approx(doc["objective"]["rms_force_error_N"], abs=1e-6) and fm["unit"] == "N"
+    assert fm["value"] == pytest.approx(np.sqrt(np.mean((np.array(doc["graft_force_N"]) - ref) ** 2)), abs=1e-6)
+
+
 def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     """The demo plan's JSON: the limits in the case's own figures (mm), the graft's length at fixation and its
     change over the grid from the intact poses by hand (|R t + p - f|), in mm."""

@@ -30,6 +30,9 @@ def test_plan_json_document(plan_doc):
     assert d["point_optimum"]["deviation"] <= s["best_screened"] and not d["point_optimum"]["is_the_recommendation"]
     z = d["near_optimal_zone"]
     assert z["expected_under_landmark_error"]["recommended_rms_N"] <= z["expected_under_landmark_error"]["optimum_rms_N"]
+    for bone in ("tibial", "femoral"):  # the zone's extent: its farthest member from the recommendation, in mm
+        far = np.max(np.linalg.norm(np.array(z[f"{bone}_plane_mm"]) - d[f"{bone}_insertion_plane_mm"], axis=1))
+        assert z["extent_from_recommendation_mm"][bone == "femoral"] == pytest.approx(far, abs=1e-5) and far > 0.5
     assert 1000 <= len(d["screening"]) <= 5000
     assert "clinical" in d and 0 < d["clinical"]["tibial"]["ap_depth_percent_from_anterior"] < 100
     # the deviation is what the two force curves say
@@ -158,10 +161,11 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     from planner.model.kinematics import KneeMotion
     from planner.planning.multistart import solve_plan
 
-    prob = replace(load_case().problem, robust=False, recommendation="optimum")
+    prob = replace(load_case().problem, robust=False, recommendation="optimum", roof_clearance=0.5e-3)
     res = solve_plan(prob)
     doc = to_dict(res)
     lim = doc["clinical_limits"]
+    assert lim["roof_clearance_mm"] == 0.5
     assert lim["roof_clearance_mm"] == pytest.approx(prob.roof_clearance * 1e3, abs=1e-9)
     assert lim["back_wall_mm"] == pytest.approx(prob.back_wall * 1e3, abs=1e-9)
     assert lim["max_shortening_mm"] == pytest.approx(prob.max_shortening * 1e3, abs=1e-9) and prob.max_shortening == 1e-3
@@ -187,7 +191,7 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     lines = text(doc).splitlines()
     assert lines[0] == "VERDICT: ACCEPTABLE -- RIGHT knee: every clinical check passed"
     c = {k["criterion"]: k for k in doc["verdict"]["checks"]}
-    want = [f"roof impingement (Howell) in maximal extension ({c['roof']['value']:.2f} mm, at least 0 mm)",
+    want = [f"roof impingement (Howell) in maximal extension ({c['roof']['value']:.2f} mm, at least 0.5 mm)",
             f"femoral back wall ({c['back_wall']['value']:.2f} mm, at least 2 mm)",
             "tibial tunnel inside its region (0 % outside)", "femoral tunnel inside its region (0 % outside)",
             f"graft tension over flexion (shortens {c['slack']['value']:.2f} mm, at most 1 mm)",

@@ -116,3 +116,27 @@ def test_unusable_out_folder_fails_before_any_work(tmp_path):
         r = run_cli(*cmd, "--out", str(blocker / "sub"))
         assert r.returncode == 2 and "is not a folder" in r.stderr
         assert r.stdout == ""  # nothing computed or printed first
+
+
+def test_the_compliant_text_tables_read_back_as_the_json():
+    """`simulate --model compliant` with two loads: the text's main table (at the largest load) and its load-ATT
+    table give the JSON's ATT [mm], rotation [deg] and ACL force [N] to the printed 0.01."""
+    import json
+
+    args = ("simulate", "--model", "compliant", "--flexion-deg", "0,30", "--load-N", "50,110")
+    doc = json.loads(run_cli(*args, "--json").stdout)
+    lines = run_cli(*args).stdout.splitlines()
+    att, rot = np.array(doc["att_mm"]), np.array(doc["rotation_deg"])
+
+    def table(marker):
+        """(header, the two data rows as numbers) of the table whose header line holds marker."""
+        h = next(i for i, l in enumerate(lines) if l.startswith("flexion_deg") and marker in l)
+        head = lines[h].split()
+        return head, np.array([[float(x) for x in l.split()[:len(head) - 1]] for l in lines[h + 2:h + 4]])
+
+    head, main = table("ATT_mm")
+    np.testing.assert_allclose(main[:, [0, head.index("ATT_mm"), head.index("rotation_deg"), head.index("ACL_N")]],
+                               np.column_stack([[0.0, 30.0], att[:, 1], rot[:, 1], np.array(doc["ligament_forces_N"]["ACL"])[:, 1]]),
+                               atol=0.0051)
+    _, laxity = table("110N")
+    np.testing.assert_allclose(laxity, np.column_stack([[0.0, 30.0], att[:, 0]]), atol=0.0051)

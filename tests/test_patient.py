@@ -320,3 +320,19 @@ def test_similarity_to_a_mirrored_copy_is_the_best_proper_rotation():
     rb = b @ r.T
     assert s == pytest.approx(np.sum(a * rb) / np.sum(b * b), rel=1e-9)  # the least-squares scale for that R
     np.testing.assert_allclose(t, dst.mean(axis=0) - s * r @ src.mean(axis=0), atol=1e-12)
+
+
+def test_knee_build_reports_its_fits_rms_in_mm(tmp_path):
+    """The example patient's markups (picked by hand, so the fits leave residuals): `knee build --json` gives each
+    fit's RMS in mm, the in-process fits' [m] times 1000."""
+    from anatomy.markups import read_markups
+    from anatomy.patient import build_knee
+    from studies.example_patient.make import HERE
+
+    src = HERE / "data" / "patient.mrk.json"
+    r = run_cli("knee", "build", str(src), "--out", str(tmp_path / "p.toml"), "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)["fit_rms_mm"]
+    built = build_knee(read_markups(src), None, None, "plane", "patient")
+    assert got == pytest.approx({k: v * 1e3 for k, v in built.fits.items()}, rel=1e-9)
+    assert max(got.values()) > 0.05

@@ -302,3 +302,46 @@ def test_the_drilling_disc_is_even_over_its_area_and_the_placement_error_by_hand
     assert pe.mean == pytest.approx(both.mean(), rel=1e-12) and pe.worst == pytest.approx(both.max(), rel=1e-12)
     assert pe.tibial_only_worst == pytest.approx(max(j(uv_t + a, uv_f) for a in disc), rel=1e-12)
     assert pe.femoral_only_worst == pytest.approx(max(j(uv_t, uv_f + b) for b in disc), rel=1e-12)
+
+
+def test_when_every_local_search_fails_the_plan_is_the_best_screened_pair_and_says_so(monkeypatch):
+    """IPOPT failing from every start (a stub that returns the start with a failure status): the plan falls back to
+    the best screened pair, its evidence says the solver did not succeed and that the fallback was used."""
+    from dataclasses import replace
+
+    from planner.planning import nlp
+
+    def failing(self, x0_mm, graft0=None):
+        self.last_graft = {}
+        return np.asarray(x0_mm, float)[:4], "Restoration_Failed", False, 3
+
+    monkeypatch.setattr(nlp.PlanNLP, "solve", failing)
+    prob = replace(load_case().problem, robust=False, recommendation="optimum")
+    res = solve_plan(prob)
+    scr = res.screening
+    k = int(np.argmin(scr.deviation))
+    assert res.solver.fallback_used and not res.solver.success and res.solver.ipopt_best is None
+    assert not any(o.success for o in res.solver.optima) and len(res.solver.optima) >= 2
+    np.testing.assert_allclose(res.tibial_insertion_tibia, scr.tibial_tibia[k], atol=1e-12)
+    np.testing.assert_allclose(res.femoral_insertion_femur, scr.femoral_femur[k], atol=1e-12)
+    assert res.deviation == pytest.approx(float(scr.deviation[k]), rel=1e-9)
+
+
+def test_local_optima_worse_than_the_best_screened_pair_are_not_a_solver_success(monkeypatch):
+    """A stub "IPOPT" that succeeds but ends 0.2 mm off each start (here every such point is worse than the best
+    screened pair): the plan is the screened pair, and the evidence does not call the solve a success."""
+    from dataclasses import replace
+
+    from planner.planning import nlp
+
+    def off(self, x0_mm, graft0=None):
+        self.last_graft = {}
+        return np.asarray(x0_mm, float)[:4] + [0.2, 0.0, 0.0, 0.0], "Solve_Succeeded", True, 3
+
+    monkeypatch.setattr(nlp.PlanNLP, "solve", off)
+    res = solve_plan(replace(load_case().problem, robust=False, recommendation="optimum"))
+    k = int(np.argmin(res.screening.deviation))
+    good = [o.deviation for o in res.solver.optima if o.success]
+    assert good and min(good) > res.screening.deviation[k]  # the stub's points are all worse
+    assert res.solver.fallback_used and not res.solver.success
+    np.testing.assert_allclose(res.femoral_insertion_femur, res.screening.femoral_femur[k], atol=1e-12)

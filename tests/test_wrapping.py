@@ -212,3 +212,7 @@ def test_vectorised_fibre_lengths_equal_the_element_model(lenhart_imported):
     groups = groups_numpy(elements)
     ref = np.array([evaluate(groups, rotation(NUMPY, t[0], t[1], t[2]), t[3:], len(elements))[0] for t in poses])
     np.testing.assert_allclose(got, ref, atol=1e-15)
+    # every wrapped strand is wrapped (none is reported as a straight line)
+    from planner.model.compliant import straightened
+
+    assert sum(1 for f in fibres if f.wrap) == 24 and straightened(knee, fibres) == ()

@@ -223,3 +223,27 @@ def test_a_tunnel_through_the_back_wall_is_named_with_its_breach(demo):
     check = _back_wall(SimpleNamespace(problem=prob), f)
     assert not check.passed and check.value == pytest.approx(-0.001 - half, abs=1e-12)
     assert f"the tunnel breaks through the notch's deep border by {(0.001 + half) * 1e3:.2f} mm" in check.text
+
+
+def test_the_back_wall_of_a_tunnel_on_a_tilted_wall_by_a_walk_round_its_rim(demo):
+    """A femoral region plane tilted 30 deg out of the sagittal plane: the tunnel's rim (a circle in that plane)
+    seen on the lateral view reaches less far along Blumensaat's line than its radius; the bone left behind it is
+    the centre's depth minus the rim's farthest reach towards the deep end, found here by walking the rim."""
+    from types import SimpleNamespace
+
+    from planner.planning.clinical import back_wall
+
+    prob, _ = demo
+    deep, line, n, _, height = _lateral(prob.knee)
+    c2 = deep + 0.008 * line + 0.4 * height * n
+    x = np.array([c2[0], c2[1], prob.knee.landmarks["notch_floor_femur"][2]])
+    a = np.radians(30.0)
+    e_u = np.array([line[0] * np.cos(a), line[1] * np.cos(a), np.sin(a)])  # tilted out of the lateral view
+    e_v = np.array([n[0], n[1], 0.0])
+    r = 4.5e-3
+    phi = np.linspace(0.0, 2 * np.pi, 200001)
+    rim = x + r * (np.cos(phi)[:, None] * e_u + np.sin(phi)[:, None] * e_v)
+    reach = np.max((x[:2] - rim[:, :2]) @ line)  # the rim's farthest point towards the deep end, along the line
+    assert reach < r * 0.9
+    got = back_wall(prob.knee, SimpleNamespace(e_u=e_u, e_v=e_v), x, r)
+    assert got == pytest.approx((x[:2] - deep) @ line - reach, abs=1e-9)

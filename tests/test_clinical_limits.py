@@ -85,6 +85,7 @@ def test_the_demo_verdict_and_its_numbers_by_hand(demo):
     assert checks["force_match"].value == pytest.approx(rms, rel=1e-12)
     for c in res.checks:
         assert c.passed
+    assert checks["tunnel_tibial"].value == 0.0 and checks["tunnel_femoral"].value == 0.0  # wholly inside: 0 %
     # the texts say what the numbers mean, in mm (a passing check reads as a clearance, not a breach)
     assert f"the graft clears the roof by {checks['roof'].value * 1e3:.2f} mm at 0 deg" in checks["roof"].text
     assert checks["roof"].value > 0 and "(required" not in checks["roof"].text

@@ -64,6 +64,15 @@ def test_the_roof_is_a_constraint_of_the_plan_and_a_check_of_its_verdict():
     res3 = solve_plan(replace(prob, roof_clearance=need, clinical_constraints=False))
     roof = next(k for k in res3.checks if k.key == "roof")
     assert not roof.passed and roof.text.startswith("roof impingement") and not res3.acceptable
+    # res2's plan (clear of the roof by `need`) judged against 1 mm more: clear, but not enough, and says so
+    from planner.planning.model import PlanModel
+    from planner.planning.verdict import _roof
+
+    more = PlanModel(replace(prob, roof_clearance=need + 1e-3))
+    t2, f2 = (r.plane.to_bone(uv)[None] for r, uv in ((prob.tibial_region, res2.tibial_uv), (prob.femoral_region, res2.femoral_uv)))
+    check = _roof(more, t2, f2)
+    assert need > 0 and not check.passed and check.value == pytest.approx(need, abs=1e-7)
+    assert check.text.endswith(f"clears the roof by {need * 1e3:.2f} mm at 0 deg (required {(need + 1e-3) * 1e3:g} mm)")
 
 
 def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):

@@ -162,12 +162,14 @@ def test_state_sizes_follow_the_contacts():
 
 def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_recompute_it(capsys):
     """From the document alone: each fibre's length is |f - (p + R t)| at the state's pose (knee file frame),
-    and its force the Blankevoort law at that length (k and L0 from the knee file)."""
+    its force the Blankevoort law at that length (k and L0 from the knee file), and the ATT and internal rotation
+    follow from the rest and loaded poses (the load 30 mm distal of the tibial origin)."""
     import json
 
     from planner.app.cli import main
 
-    assert main(["simulate", "--model", "compliant", "--knee", "sancisi2017", "--flexion-deg", "0,30,60", "--json"]) == 0
+    assert main(["simulate", "--model", "compliant", "--knee", "sancisi2017", "--flexion-deg", "0,30,60", "--load-point-mm",
+                 "5,-30,2", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     knee = load_quiet("sancisi2017")
     for i in range(3):
@@ -180,6 +182,16 @@ def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_rec
             eps = length / fb.slack_length - 1.0
             want = 0.0 if eps < 0 else fb.stiffness * eps ** 2 / 0.12 if eps <= 0.06 else fb.stiffness * (eps - 0.03)
             assert d["fibre_forces_N"][fb.name][i][0] == pytest.approx(want, abs=1e-6)
+        # the ATT and the internal rotation from the rest and loaded poses: the load point's displacement along the
+        # unloaded tibia's anterior axis, and the change of gamma = atan2(-R[2, 0], R[2, 2]) (R = Rz Rx Ry by hand)
+        rest = d["rest"]["pose"][i]
+        r0, p0 = np.array(rest["R"]), np.array(rest["p_mm"]) * 1e-3
+        point = np.array(d["load_point_tibia_mm"]) * 1e-3
+        np.testing.assert_allclose(point, [0.005, -0.030, 0.002], atol=1e-12)
+        att = r0[:, 0] @ ((p + r @ point) - (p0 + r0 @ point))
+        assert d["att_mm"][i][0] == pytest.approx(att * 1e3, abs=1e-6) and att > 5e-4
+        gamma = [math.atan2(-m[2, 0], m[2, 2]) for m in (r0, r)]
+        assert d["rotation_deg"][i][0] == pytest.approx(math.degrees(gamma[1] - gamma[0]), abs=1e-6)
 
 
 def test_held_at_rest_means_within_6_mm_of_the_passive_motion_with_a_fibre_carrying_1_N():

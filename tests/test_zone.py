@@ -93,6 +93,14 @@ def test_without_landmark_uncertainty_the_recommendation_is_the_zones_centre(dem
     prob, _ = demo
     res = solve_plan(replace(prob, landmark_sigma=0.0))
     assert "expected" not in res.zone and "no landmark uncertainty" in res.zone["method"]
+    from planner.planning.zone import zone_and_recommendation
+
+    z = zone_and_recommendation(PlanModel(replace(prob, landmark_sigma=0.0)), res.point_optimum["tibial_uv"],
+                                res.point_optimum["femoral_uv"])
+    m = z["members"]
+    near = m[int(np.argmin(np.linalg.norm(m - z["centre"], axis=1)))]  # the member nearest the zone's centre
+    assert np.array_equal(z["recommended"], near) and np.allclose(np.concatenate([res.tibial_uv, res.femoral_uv]), near)
+    assert np.all(np.min(m, axis=0) <= z["centre"]) and np.all(z["centre"] <= np.max(m, axis=0))
     opt = solve_plan(replace(prob, recommendation="optimum"))
     assert not opt.zone and np.allclose(opt.tibial_uv, opt.point_optimum["tibial_uv"])
 

@@ -224,3 +224,17 @@ def test_ear_clipping_cuts_random_star_shaped_outlines_into_triangles_that_tile_
             for p in ((v[a] + v[b] + v[c]) / 3, 0.5 * (v[a] + v[b]) * 0.999 + 0.001 * v[c],
                       0.5 * (v[b] + v[c]) * 0.999 + 0.001 * v[a], 0.5 * (v[c] + v[a]) * 0.999 + 0.001 * v[b]):
                 assert _inside_polygon(p, v)
+
+
+def test_an_outline_whose_edges_overlap_along_a_line_is_refused_as_crossing_itself():
+    """Edge 4-5 runs back along edge 1-2 from beyond its end (overlapping its last mm): no proper crossing of
+    the two, only a collinear overlap, found first; named as the outline crossing itself."""
+    spike = (np.array([[0.0, 0.0], [4.0, 0.0], [6.0, 1.0], [5.0, 0.0], [3.0, 0.0], [0.0, 2.0]]) + [10.0, 5.0]) * 1e-3
+    with pytest.raises(RegionError, match="the outline crosses itself: edge 1-2 meets edge 4-5"):
+        Polygon(spike)
+
+
+def test_a_plane_normalises_its_axes_and_makes_them_orthogonal():
+    p = Plane(np.zeros(3), np.array([2.0, 0.0, 0.0]), np.array([1.0, 3.0, 0.0]))
+    np.testing.assert_allclose(p.e_u, [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(p.e_v, [0.0, 1.0, 0.0], atol=1e-15)

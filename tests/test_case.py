@@ -86,3 +86,18 @@ femoral_mm = [-22.69, 6.55, 5.0]
     np.testing.assert_allclose(p.reference, np.interp(np.degrees(p.flexion), [0, 90], [90, 45]))
     assert p.reference_label == "test curve"
     assert case.problem.candidates[0].name == "surgeon"
+
+
+def test_the_case_load_point_is_read_in_mm_and_a_footprint_plane_is_u_long_axis_v_normal_cross_u(tmp_path):
+    """load_point_mm = [5, -30, 2] is (0.005, -0.030, 0.002) m in the tibia frame (a right knee); the tibial
+    footprint's plane of feikes2003 (normal +Y, long axis +X) has v = normal x u = -Z, by hand."""
+    from planner.app.case import demo_case_path, footprint_plane
+
+    text = demo_case_path().read_text()
+    assert "load_point_mm" not in text
+    text = text.replace("load_N = 110.0", "load_N = 110.0\nload_point_mm = [5.0, -30.0, 2.0]", 1)
+    p = load_case(write(tmp_path, text)).problem
+    np.testing.assert_allclose(p.load.point_tibia, [0.005, -0.030, 0.002], atol=1e-15)
+    plane = footprint_plane(p.knee, "tibial")
+    np.testing.assert_allclose(plane.e_u, [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(plane.e_v, [0.0, 0.0, -1.0], atol=1e-15)

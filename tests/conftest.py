@@ -4,11 +4,23 @@ import sys
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import anatomy
 
 DATA = Path(__file__).parent / "data"
+
+
+def lateral_by_hand(knee):
+    """The lateral view by hand from the landmarks: (deep end, unit line, unit normal to the floor, L, H)."""
+    lm = knee.landmarks
+    deep, shallow, floor = (lm[k][:2] for k in ("blumensaat_deep_femur", "blumensaat_shallow_femur", "notch_floor_femur"))
+    line = (shallow - deep) / np.linalg.norm(shallow - deep)
+    n = np.array([-line[1], line[0]])
+    if n @ (floor - deep) < 0:
+        n = -n
+    return deep, line, n, np.linalg.norm(shallow - deep), (floor - deep) @ n
 
 
 def load_quiet(name):

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import lateral_by_hand, run_cli
 from planner.app.case import demo_case_path
 
 pytestmark = pytest.mark.slow  # runs the installed commands and the studies
@@ -117,6 +117,12 @@ def test_zero_load_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "reference force is zero" in r.stderr and "Traceback" not in r.stderr
 
 
+def _graft_lengths(motion, prob, t, f):
+    """(the graft's length at each angle of the grid, at fixation) [m] on the intact poses, by hand: |R t + p - f|."""
+    lfix = np.linalg.norm(motion.pose(prob.fixation).tibia2femur(t) - f)
+    return np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(np.asarray(prob.flexion))]), lfix
+
+
 def test_a_candidates_json_curves_by_hand():
     """A surgeon's candidate beside the demo plan: its force by the per-pair Davies path, its length change over
     the grid from the intact poses by hand (|R t + p - f| minus the length at fixation), its RMS force error, in
@@ -136,10 +142,8 @@ def test_a_candidates_json_curves_by_hand():
     doc = to_dict(solve_plan(prob))
     (c,) = doc["candidates"]
     motion = KneeMotion(prob.knee)
-    flex = np.asarray(prob.flexion)
-    g = solve_graft(prob.knee, t, f, flex, fixation=prob.fixation, intact=motion)
-    lfix = np.linalg.norm(motion.pose(prob.fixation).tibia2femur(t) - f)
-    lengths = np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(flex)])
+    g = solve_graft(prob.knee, t, f, np.asarray(prob.flexion), fixation=prob.fixation, intact=motion)
+    lengths, lfix = _graft_lengths(motion, prob, t, f)
     assert c["name"] == "surgeon" and c["success"]
     np.testing.assert_allclose(c["graft_force_N"], g.graft_force, atol=1e-8)
     np.testing.assert_allclose(c["graft_length_change_mm"], (lengths - lfix) * 1e3, rtol=0, atol=1e-9)
@@ -170,17 +174,13 @@ def test_the_json_documents_lengths_and_limits_in_mm_by_hand():
     assert lim["back_wall_mm"] == pytest.approx(prob.back_wall * 1e3, abs=1e-9)
     assert lim["max_shortening_mm"] == pytest.approx(prob.max_shortening * 1e3, abs=1e-9) and prob.max_shortening == 1e-3
     t, f = prob.tibial_region.plane.to_bone(res.tibial_uv), prob.femoral_region.plane.to_bone(res.femoral_uv)
-    motion = KneeMotion(prob.knee)
-    lfix = np.linalg.norm(motion.pose(prob.fixation).tibia2femur(t) - f)
-    lengths = np.array([np.linalg.norm(p.tibia2femur(t) - f) for p in motion.poses(np.asarray(prob.flexion))])
+    lengths, lfix = _graft_lengths(KneeMotion(prob.knee), prob, t, f)
     assert doc["graft_length_at_fixation_mm"] == pytest.approx(lfix * 1e3, abs=1e-6)
     np.testing.assert_allclose(doc["graft_length_change_mm"], (lengths - lfix) * 1e3, rtol=0, atol=1e-6)
     # the graft's and tunnels' diameters as the case gives them; the back wall left behind the femoral tunnel by
     # hand on the lateral view (the centre's depth from the deep border minus the tunnel's half-width along the line)
     assert lim["graft_diameter_mm"] == pytest.approx(2e3 * prob.graft_radius, abs=1e-9) and 5 < lim["graft_diameter_mm"] < 12
-    lm = prob.knee.landmarks
-    deep, shallow = lm["blumensaat_deep_femur"][:2], lm["blumensaat_shallow_femur"][:2]
-    line = (shallow - deep) / np.linalg.norm(shallow - deep)
+    deep, line, *_ = lateral_by_hand(prob.knee)
     e_u, e_v = prob.femoral_region.plane.e_u[:2], prob.femoral_region.plane.e_v[:2]
     wall = (f[:2] - deep) @ line - prob.tunnel_radius("femoral") * np.hypot(line @ e_u, line @ e_v)
     assert doc["clinical"]["back_wall_mm"] == pytest.approx(wall * 1e3, abs=1e-9)

@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import lateral_by_hand
 from planner.app.case import demo_case_path, load_case, points_case_path
 from planner.planning.apertures import fits
 from planner.planning.multistart import solve_plan
@@ -16,17 +17,6 @@ from planner.planning.problem import PlanError
 def demo():
     case = load_case()
     return case.problem, solve_plan(replace(case.problem, robust=False))
-
-
-def _lateral(knee):
-    """The lateral view by hand from the landmarks: (deep end, unit line, unit normal to the floor, L, H)."""
-    lm = knee.landmarks
-    deep, shallow, floor = (lm[k][:2] for k in ("blumensaat_deep_femur", "blumensaat_shallow_femur", "notch_floor_femur"))
-    line = (shallow - deep) / np.linalg.norm(shallow - deep)
-    n = np.array([-line[1], line[0]])
-    if n @ (floor - deep) < 0:
-        n = -n
-    return deep, line, n, np.linalg.norm(shallow - deep), (floor - deep) @ n
 
 
 def test_the_notch_clips_are_the_lateral_views_limits(demo):
@@ -40,7 +30,7 @@ def test_the_notch_clips_are_the_lateral_views_limits(demo):
     from planner.planning.shapes import Ellipse
 
     big = Region("big", "femur", region.plane, Ellipse([0, 0], [1, 0], (0.05, 0.05)), (), clips=region.clips)
-    deep, line, n, length, height = _lateral(prob.knee)
+    deep, line, n, length, height = lateral_by_hand(prob.knee)
     r = prob.tunnel_radius("femoral")
     uv = np.random.default_rng(2).uniform(-0.03, 0.03, (20000, 2))
     x = region.plane.to_bone(uv)[:, :2]
@@ -77,7 +67,7 @@ def test_the_demo_verdict_and_its_numbers_by_hand(demo):
     assert res.acceptable
     checks = {c.key: c for c in res.checks}
     assert list(checks) == ["roof", "back_wall", "tunnel_tibial", "tunnel_femoral", "slack", "force_match"]
-    deep, line, _, _, _ = _lateral(prob.knee)
+    deep, line, _, _, _ = lateral_by_hand(prob.knee)
     f = prob.knee.from_file_frame(res.femoral_insertion_femur)
     assert checks["back_wall"].value == pytest.approx((f[:2] - deep) @ line - prob.tunnel_radius("femoral"), abs=1e-12)
     assert checks["slack"].value == pytest.approx(max(0.0, -np.min(res.graft.length_change)), abs=1e-15)
@@ -216,7 +206,7 @@ def test_a_tunnel_through_the_back_wall_is_named_with_its_breach(demo):
     from planner.planning.verdict import _back_wall
 
     prob, _ = demo
-    deep, line, n, _, height = _lateral(prob.knee)
+    deep, line, n, _, height = lateral_by_hand(prob.knee)
     f2 = deep - 0.001 * line + 0.3 * height * n
     f = np.array([f2[0], f2[1], prob.knee.landmarks["notch_floor_femur"][2]])
     plane, r = prob.femoral_region.plane, prob.tunnel_radius("femoral")
@@ -235,7 +225,7 @@ def test_the_back_wall_of_a_tunnel_on_a_tilted_wall_by_a_walk_round_its_rim(demo
     from planner.planning.clinical import back_wall
 
     prob, _ = demo
-    deep, line, n, _, height = _lateral(prob.knee)
+    deep, line, n, _, height = lateral_by_hand(prob.knee)
     c2 = deep + 0.008 * line + 0.4 * height * n
     x = np.array([c2[0], c2[1], prob.knee.landmarks["notch_floor_femur"][2]])
     a = np.radians(30.0)

@@ -91,25 +91,26 @@ def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):
     assert roof_clearance(knee, t, f, 0.002) == pytest.approx(want, abs=1e-12)
     # the same by a dense walk along the graft (an independent computation)
     s = np.linspace(0.0, 1.0, 200001)[:, None]
-    axis = f + s * (t - f)
-    along, height = (axis - deep) @ d, (axis - deep) @ below
-    assert roof_clearance(knee, t, f, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
+
+    def walked(t, f):
+        """The least height of the graft's axis under the anterior half, by a dense walk along it, minus 2 mm."""
+        axis = f + s * (t - f)
+        along, height = (axis - deep) @ d, (axis - deep) @ below
+        return np.min(height[along >= 0.5 * length]) - 0.002
+
+    assert roof_clearance(knee, t, f, 0.002) == pytest.approx(walked(t, f), abs=1e-7)
     # the femoral end 30 mm behind the roof's deep end: the axis meets the half's start past its own middle
     # (s = (18.03 + 30) / (46.06 + 30) = 0.63); by hand 1 + 8 s - 2 mm, and by the walk
     f2 = deep - 0.030 * d + 0.001 * below
     s_half = (0.5 * length + 0.030) / (length + 0.040)
     assert 0.5 < s_half < 1.0
     assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(0.001 + 0.008 * s_half - 0.002, abs=1e-12)
-    axis = f2 + s * (t - f2)
-    along, height = (axis - deep) @ d, (axis - deep) @ below
-    assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-7)
+    assert roof_clearance(knee, t, f2, 0.002) == pytest.approx(walked(t, f2), abs=1e-7)
     # the whole graft under the anterior half, its femoral end nearest the roof (25 mm along, 1 mm below; the
     # tibial end 40 mm along, 6 mm below): the femoral end decides, 1 - 2 = -1 mm, and by the walk
     f3, t3 = deep + 0.025 * d + 0.001 * below, deep + 0.040 * d + 0.006 * below
     assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(-0.001, abs=1e-12)
-    axis = f3 + s * (t3 - f3)
-    along, height = (axis - deep) @ d, (axis - deep) @ below
-    assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(np.min(height[along >= 0.5 * length]) - 0.002, abs=1e-9)
+    assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(walked(t3, f3), abs=1e-9)
 
 
 def test_the_roof_constraint_in_casadi_equals_numpy():

@@ -229,9 +229,6 @@ def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():
     good = ck.solve(theta, pose.coordinates, **kw)
     assert good.converged and np.all(good.contact_forces > 1.0) and np.all(np.abs(good.gaps) < 1e-9)
     c0 = knee.contacts[0]
-    moved = replace(knee, contacts=(replace(c0, plane_point_tibia=c0.plane_point_tibia - 1e-3 * c0.plane_normal_tibia),)
-                    + knee.contacts[1:])
-    ck2 = CompliantKnee(moved)
 
     class AtTheOldState:  # "IPOPT" returning the old equilibrium's pose and multipliers
         def __call__(self, **a):
@@ -240,14 +237,16 @@ def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():
         def stats(self):
             return {"success": True, "return_status": "Solve_Succeeded"}
 
-    ck2.solver = AtTheOldState()
-    s = ck2.solve(theta, good.q, **kw)
+    def with_plateau_moved(down):
+        """The state the stub returns on the knee whose first plateau is moved ``down`` [m] against its normal."""
+        moved = replace(c0, plane_point_tibia=c0.plane_point_tibia - down * c0.plane_normal_tibia)
+        ck = CompliantKnee(replace(knee, contacts=(moved,) + knee.contacts[1:]))
+        ck.solver = AtTheOldState()
+        return ck.solve(theta, good.q, **kw)
+
+    s = with_plateau_moved(1e-3)
     assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(1e-3, abs=1e-9) and s.contact_forces[0] > 1.0
     assert not s.converged
     # the plateau moved 1 mm the other way: the condyle sinks 1 mm into it, rejected too
-    sunk = replace(knee, contacts=(replace(c0, plane_point_tibia=c0.plane_point_tibia + 1e-3 * c0.plane_normal_tibia),)
-                   + knee.contacts[1:])
-    ck3 = CompliantKnee(sunk)
-    ck3.solver = AtTheOldState()
-    s = ck3.solve(theta, good.q, **kw)
+    s = with_plateau_moved(-1e-3)
     assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(-1e-3, abs=1e-9) and not s.converged

@@ -23,6 +23,13 @@ def lateral_by_hand(knee):
     return deep, line, n, np.linalg.norm(shallow - deep), (floor - deep) @ n
 
 
+def random_rotation(rng):
+    """A random proper rotation (QR of a Gaussian matrix, signs fixed)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q @ np.diag(np.sign(np.diag(r)))
+    return q if np.linalg.det(q) > 0 else -q
+
+
 def load_quiet(name):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

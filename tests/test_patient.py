@@ -12,17 +12,11 @@ from anatomy.fits import FitError, fit_outline, fit_plane, fit_sphere
 from anatomy.markups import MarkupsError, read_markups
 from anatomy.patient import build_knee, similarity
 from anatomy.synthetic import SUPINE, markups_document
-from conftest import load_quiet, run_cli
+from conftest import load_quiet, random_rotation, run_cli
 from planner.app.plan_markups import from_scan, to_scan
 from planner.model.simulate import simulate
 
 GRID = np.radians(np.arange(0.0, 91.0, 15.0))
-
-
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q @ np.diag(np.sign(np.diag(r)))
-    return q if np.linalg.det(q) > 0 else -q
 
 
 def write(tmp_path, doc, name="p.mrk.json"):

@@ -4,12 +4,8 @@ the same force line there (and keeps its power on the re-expressed twist)."""
 
 import numpy as np
 
+from conftest import random_rotation
 from planner.model import screws as sc
-
-
-def _rotation(rng):
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    return q * np.sign(np.linalg.det(q))
 
 
 def test_power_of_a_force_on_a_rotation_is_its_moment_about_the_axis():
@@ -42,7 +38,7 @@ def test_point_velocities_of_rotation_and_translation_twists():
 def test_a_wrench_in_another_frame_is_the_same_force_line_and_keeps_its_power():
     rng = np.random.default_rng(5)
     for _ in range(20):
-        r, t = _rotation(rng), rng.normal(size=3)
+        r, t = random_rotation(rng), rng.normal(size=3)
         d, p = rng.normal(size=3), rng.normal(size=3)
         d /= np.linalg.norm(d)
         got = sc.transform_wrench(sc.force_wrench(d, p), r, t)

@@ -112,18 +112,20 @@ def bench_compliant_plan(figures, say):
     one = _timed(lambda: model.compliant.exact(t, f))
     n = len(res["plan"].screening.deviation)
     figures["baseline_compliant_screening_exact_s"] = one * n
-    from planner.planning import compliant_eval
+    from planner.planning import multistart
 
-    compliant_eval.WARM_START = False  # the same plan with each IPOPT evaluation's Newton from the batch's guess
+    multistart.LINEARISED_SEARCH = False  # the same plan with IPOPT through the graft's rootfinder (warm-started)
     try:
-        cold = {}
-        figures["baseline_plan_compliant_cold_newton_s"] = _timed(lambda: cold.setdefault("plan", solve_plan(case.problem)))
+        ipopt = {}
+        figures["baseline_plan_compliant_ipopt_rootfinder_s"] = _timed(
+            lambda: ipopt.setdefault("plan", solve_plan(case.problem)))
     finally:
-        compliant_eval.WARM_START = True
-    same = abs(cold["plan"].deviation - res["plan"].deviation) <= 1e-9 * max(1.0, abs(res["plan"].deviation))
-    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s   baselines, the same plan "
-        f"with every IPOPT evaluation's Newton started from the batch's guess: "
-        f"{figures['baseline_plan_compliant_cold_newton_s']:.1f} s ({'the same' if same else 'a DIFFERENT'} optimum); "
+        multistart.LINEARISED_SEARCH = True
+    same = abs(ipopt["plan"].deviation - res["plan"].deviation) <= 1e-7 * max(1e-12, abs(res["plan"].deviation))
+    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s (local searches by the "
+        f"linearised graft)   baselines, the same plan with IPOPT through the graft's rootfinder: "
+        f"{figures['baseline_plan_compliant_ipopt_rootfinder_s']:.1f} s ({'the same' if same else 'a DIFFERENT'} "
+        f"optimum: J {res['plan'].deviation:.8g} vs {ipopt['plan'].deviation:.8g}); "
         f"screening its {n:,} pairs by the exact path alone: {figures['baseline_compliant_screening_exact_s']:.0f} s "
         f"({one:.2f} s per pair)")
 

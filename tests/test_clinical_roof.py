@@ -111,6 +111,17 @@ def test_howell_counts_only_the_graft_under_the_anterior_half_of_the_roof(knee):
     f3, t3 = deep + 0.025 * d + 0.001 * below, deep + 0.040 * d + 0.006 * below
     assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(-0.001, abs=1e-12)
     assert roof_clearance(knee, t3, f3, 0.002) == pytest.approx(walked(t3, f3), abs=1e-9)
+    # the optimisers' smooth form: each of the three candidate heights at least radius + requirement (CasADi rows);
+    # the worst row is the requirement less the walked clearance, whichever candidate decides (f2: the crossing,
+    # f3: the femoral end, f: the crossing at the half's start)
+    import casadi as ca
+
+    from planner.planning.clinical import CasadiNamespace, LateralView
+
+    view = LateralView(knee)
+    for tt, ff in ((t, f), (t, f2), (t3, f3)):
+        rows = [0.002 + 0.001 - float(h) for h in view.roof_candidates(ca.DM(tt), ca.DM(ff), CasadiNamespace(ca))]
+        assert max(rows) == pytest.approx(0.001 - walked(tt, ff), abs=1e-7)
 
 
 def test_the_roof_constraint_in_casadi_equals_numpy():

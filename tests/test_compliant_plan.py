@@ -205,3 +205,18 @@ def test_a_small_compliant_plan_on_the_measured_knee_equals_the_exact_path():
     batch = model.compliant.evaluate(t[None], f[None], pretension=m["pretension"], fixation=m["fixation"])
     np.testing.assert_allclose(res.graft.force, batch.graft_force[0], rtol=0, atol=1e-4)
     np.testing.assert_allclose(res.graft.att, batch.att[0], rtol=0, atol=1e-8)
+
+
+def test_the_graft_bounds_print_in_degrees_without_float_noise():
+    """30 deg stored in radians and back is 29.999999999999996 in float: the JSON gives the surgeon's 30."""
+    from types import SimpleNamespace
+
+    from planner.app.plan_doc import _compliant
+
+    m = {"stiffness": 171e3, "pretension": 50.0, "fixation": math.radians(10.0), "decided": True,
+         "pretension_bounds": (20.0, 90.0), "fixation_bounds": (0.0, math.radians(30.0))}
+    assert math.degrees(math.radians(30.0)) != 30.0
+    res = SimpleNamespace(graft_mechanics=m, graft=SimpleNamespace(att=None, slack_length=None), intact_att=np.zeros(2),
+                          screening_failures={})
+    doc = _compliant(res)
+    assert doc["fixation_bounds_deg"] == [0.0, 30.0] and doc["pretension_bounds_N"] == [20.0, 90.0]

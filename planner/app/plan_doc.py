@@ -64,7 +64,7 @@ def _compliant(result) -> dict:
             "graft_stiffness_N_per_mm": m["stiffness"] * 1e-3, "pretension_N": m["pretension"],
             "fixation_deg": math.degrees(m["fixation"]), "decided_by_optimiser": m["decided"],
             "pretension_bounds_N": None if m["pretension_bounds"] is None else list(m["pretension_bounds"]),
-            "fixation_bounds_deg": None if m["fixation_bounds"] is None else [math.degrees(b) for b in m["fixation_bounds"]],
+            "fixation_bounds_deg": None if m["fixation_bounds"] is None else [_num(math.degrees(b)) for b in m["fixation_bounds"]],
             "intact_att_mm": (result.intact_att * 1e3).tolist(),
             "graft_att_mm": None if g.att is None else (g.att * 1e3).tolist(),
             "graft_slack_length_mm": None if g.slack_length is None else g.slack_length * 1e3,
@@ -81,7 +81,7 @@ def _pe(pe) -> dict:
 def _solver(result) -> dict:
     s = result.solver
     succ = [o.deviation for o in s.optima if o.success]
-    return {"name": "ipopt (casadi.nlpsol, exact derivatives)", "success": s.success, "status": s.status,
+    return {"name": s.method, "success": s.success, "status": s.status,
             "message": s.message, "nit": s.nit, "starts": len(s.optima), "succeeded": len(succ), "pieces": list(s.pieces),
             "best": min(succ) if succ else None, "worst_local_optimum": max(succ) if succ else None,
             "spread": (max(succ) - min(succ)) if succ else None, "best_screened": s.best_screened,

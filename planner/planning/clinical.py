@@ -45,6 +45,8 @@ FEMORAL = ("blumensaat_deep_femur", "blumensaat_shallow_femur", "notch_floor_fem
 ROOF_FROM = 0.5
 #: sides of the polygon inscribed in the plateau's outline
 PLATEAU_SIDES = 32
+#: a height [m] under the roof that never wins the least of the candidates: "this candidate does not apply"
+ROOF_NONE = 1e3
 DROP = np.array([1.0, 1.0, 0.0])  # the lateral view: drop the femoral Z axis
 
 
@@ -87,21 +89,26 @@ class LateralView:
         """Howell's clearance [m] of a graft from its femoral point to its tibial point (femur frame, the
         knee extended), points (..., 3) or CasADi 3-vectors; NaN (numpy) where no part of the graft lies
         under the anterior half of the roof.  ``ops``: numpy, or a namespace with CasADi's functions."""
+        cands = self.roof_candidates(x_tibia_femur, x_femur, ops)
+        least = ops.fmin(ops.fmin(cands[0], cands[1]), cands[2])
+        if ops is np:
+            return np.where(least >= ROOF_NONE, np.nan, least - radius)
+        return least - radius
+
+    def roof_candidates(self, x_tibia_femur, x_femur, ops=np) -> list:
+        """The three heights [m] under Blumensaat's line whose least is the clearance plus the radius: the femoral end's
+        and the tibial end's where each lies under the roof's anterior half, and the graft's where it crosses into that
+        half (ROOF_NONE where a candidate does not apply).  A clearance of at least c is each of them at least c + r:
+        the smooth form the optimisers take (the least of them has a kink where two are equal)."""
         a_f, h_f = self._ah(x_femur, ops)
         a_t, h_t = self._ah(x_tibia_femur, ops)
         half = ROOF_FROM * self.length
-        ends = [(a_f, h_f), (a_t, h_t)]
-        big = 1e3  # [m]: a height that never wins the minimum
         denom = a_t - a_f
         safe = ops.where(ops.fabs(denom) > 1e-12, denom, 1e-12)
         s = (half - a_f) / safe
-        h_cross = h_f + s * (h_t - h_f)
         crosses = ops.logical_and(s > 0.0, s < 1.0)
-        cands = [ops.where(a >= half, h, big) for a, h in ends] + [ops.where(crosses, h_cross, big)]
-        least = ops.fmin(ops.fmin(cands[0], cands[1]), cands[2])
-        if ops is np:
-            return np.where(least >= big, np.nan, least - radius)
-        return least - radius
+        return [ops.where(a >= half, h, ROOF_NONE) for a, h in ((a_f, h_f), (a_t, h_t))] + [
+            ops.where(crosses, h_f + s * (h_t - h_f), ROOF_NONE)]
 
     def _ah(self, x, ops):
         if ops is np:

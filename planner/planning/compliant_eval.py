@@ -67,7 +67,7 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches, self._grid_intact, self._warm, self._rows = {}, None, [], {}
+        self._batches, self._grid_intact, self._warm, self._rows, self._linear = {}, None, [], {}, None
         #: IPOPT's graft Functions start each Newton from states already converged (compliant_warm)
         self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
@@ -118,6 +118,22 @@ class CompliantEvaluator:
             j = int(np.flatnonzero(~res.ok)[0])
             return None, f"the reconstructed compliant knee fails at {math.degrees(self.flexion[j]):g} deg ({res.status[j]})"
         return res, ""
+
+    def graft_functions(self):
+        """(values, values with Jacobians, n) of the graft Function (:func:`planner.graft.compliant_functions.build`) in
+        (tibial, femoral insertion, pretension, fixation, stiffness, guess): the first -> (force (n), ATT (n), ok, states),
+        the second also d(force; ATT; states)/d(tibial, femoral, pretension, fixation) (one forward sweep; built once)."""
+        if self._linear is None:
+            import casadi as ca
+
+            fn, n = build(self.knee, self.flexion, self.problem.load.force)
+            ins = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(6)]
+            out = fn(*ins)
+            force, att = ca.vec(out[0]), ca.vec(out[1])
+            jac = ca.jacobian(ca.vertcat(force, att, out[3]), ca.vertcat(*ins[:4]))
+            self._linear = (ca.Function("graft_values", ins, [force, att, out[2], out[3]]),
+                            ca.Function("graft_jacobians", ins, [force, att, out[2], out[3], jac]), n)
+        return self._linear
 
     def expressions(self, t, f, pretension, fixation, guesses):
         """(graft force, ATT (n x K MX), the warm-started graft Functions (none without warm starts)) of K symbolic

@@ -64,7 +64,9 @@ class Limits:
         g = []
         if self.view is not None:
             x_ext = ca.DM(self.roof_pose.p) + ca.mtimes(ca.DM(self.roof_pose.R), t)
-            g.append(self.required - self.view.roof_clearance(x_ext, f, self.radius, CasadiNamespace(ca)))
+            # the clearance (the least of three heights less the radius) at least the requirement: each height at least
+            # the requirement plus the radius (the same set, without the least's kink)
+            g += [self.required + self.radius - h for h in self.view.roof_candidates(x_ext, f, CasadiNamespace(ca))]
         if self.native:
             g.append(-(length - lfix) - self.max_short)
         return g

@@ -17,6 +17,7 @@ import numpy as np
 
 from .apertures import fits
 from .model import PlanModel
+from .linearised import LinearisedNLP
 from .nlp import MM, PlanNLP
 from .problem import PlanError, PlanProblem
 from .result import LocalOptimum, finite_or_none
@@ -27,6 +28,9 @@ from .robust import placement_error, robust_plan
 #: listed first (the better screened), not whichever rounding favours -- e.g. equal optima along a valley of the
 #: graft's pretension and fixation angle, which would otherwise flip between runs that differ at 1e-9
 TIE = 1e-7
+#: compliant mode's local searches by the linearised graft (False: IPOPT through the graft's rootfinder, as before; the
+#: benchmark's baseline)
+LINEARISED_SEARCH = True
 
 
 def _fitting(region, r, n):
@@ -146,6 +150,12 @@ def starts(model: PlanModel, scr: dict, rng) -> list[tuple]:
     return out[:prob.max_starts]
 
 
+def local_search_class(prob):
+    """IPOPT on the problem itself (:class:`PlanNLP`), or in compliant mode (with LINEARISED_SEARCH) the trust-region
+    Gauss-Newton whose steps are IPOPT problems on the graft's linearised curves (:mod:`planner.planning.linearised`)."""
+    return LinearisedNLP if prob.mode == "compliant" and LINEARISED_SEARCH else PlanNLP
+
+
 def own_constraints(region, piece) -> bool:
     """Whether a piece's NLP differs from the region's: a polygon exclusion's cut, or a convex part of
     a non-convex outline."""
@@ -161,7 +171,7 @@ def local_searches(model: PlanModel, start_list, progress=False) -> list[LocalOp
     for d0, ut, uf, i, j in _progress(start_list, progress, "local searches"):
         key = (i if own_constraints(rt, pt[i]) else -1, j if own_constraints(rf, pf[j]) else -1)
         if key not in nlps:
-            nlps[key] = PlanNLP(model, pt[i] if key[0] >= 0 else None, pf[j] if key[1] >= 0 else None)
+            nlps[key] = local_search_class(prob)(model, pt[i] if key[0] >= 0 else None, pf[j] if key[1] >= 0 else None)
         x, status, ok, nit = nlps[key].solve(np.concatenate([ut, uf]) / MM)
         u_t, u_f = x[:2] * MM, x[2:] * MM
         if prob.tunnel_apertures:

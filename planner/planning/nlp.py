@@ -93,15 +93,13 @@ class PlanNLP:
         t = _points(prob.tibial_region.plane, uv_t, self.d_t)
         f = _points(prob.femoral_region.plane, uv_f, self.d_f)
         pret, fix, ys, lb, ub = _graft_variables(prob, decide)
-        self.n_y, p, self.warm = len(ys), ca.MX.sym("guess", 0), []
+        self.n_y, p, self.warm, self.held = len(ys), ca.MX.sym("guess", 0), [], []
         if self.compliant:
             from ..graft.compliant_functions import state_sizes
 
             head, per = state_sizes(len(prob.knee.contacts))
             self.n_states = head + per * len(model.flexion)
-            p = ca.MX.sym("guess", self.n_states * k)
-            guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
-            force, att, self.warm = model.compliant.expressions(t, f, pret, fix, guesses)  # the warm-started Functions
+            force, att, p = self._compliant_graft(t, f, pret, fix, k, x, ys)
             length = ca.MX.zeros(len(model.flexion), k)
         else:
             (force, length), att = model.force_expressions(t, f), None
@@ -111,6 +109,7 @@ class PlanNLP:
         obj, g, z = expressions(ca, prob.objective, force, length, lfix, model.weights, model.reference, k,
                                 prob.mode == "native", att, model.att_reference)
         g += model.limits.expressions(ca, t[:, 0], f[:, 0], length[:, 0], lfix[0])  # at the plan (the disc's centre)
+        g += self.held  # compliant mode's linearised search: the graft's states held (else none)
         for region, uv, piece, which in ((prob.tibial_region, uv_t, piece_t, "tibial"),
                                          (prob.femoral_region, uv_f, piece_f, "femoral")):
             if prob.tunnel_apertures:  # the whole tunnel (plus any margin) in the region, clear of exclusions
@@ -121,11 +120,18 @@ class PlanNLP:
         x_all = ca.vertcat(x, *ys, *([] if z is None else [z]))
         self.lbx = np.concatenate([np.full(4, -np.inf), lb, np.full(self.n_z, -np.inf)])
         self.ubx = np.concatenate([np.full(4, np.inf), ub, np.full(self.n_z, np.inf)])
-        opts = dict(IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode != "native" else {}),
-                    **({"ipopt.max_iter": COMPLIANT_ITER, **COMPLIANT_TOLERANCES} if self.compliant else {}),
-                    **(options or {}))
+        opts = {**IPOPT_OPTIONS, **(RECONSTRUCTED_OPTIONS if prob.mode != "native" else {}),
+                **({"ipopt.max_iter": COMPLIANT_ITER, **COMPLIANT_TOLERANCES} if self.compliant else {}), **(options or {})}
         self.solver = ca.nlpsol("plan", "ipopt", {"x": x_all, "f": obj, "g": ca.vertcat(*g), "p": p}, opts)
         self.last_graft = {}
+
+    def _compliant_graft(self, t, f, pret, fix, k, x, ys):
+        """(graft force, ATT (n x K), parameter): the graft Functions of the K pairs, each pair's Newton from its guess
+        (the parameter: K guesses of the states, from the batch at the start point)."""
+        p = ca.MX.sym("guess", self.n_states * k)
+        guesses = [p[i * self.n_states:(i + 1) * self.n_states] for i in range(k)]
+        force, att, self.warm = self.model.compliant.expressions(t, f, pret, fix, guesses)  # the warm-started Functions
+        return force, att, p
 
     def _guesses(self, x0_mm, graft0):
         """The batch's states at the start point (one row per offset pair), or None if a pair fails there."""
@@ -135,18 +141,23 @@ class PlanNLP:
         res = self.model.compliant.evaluate(t, f, graft0.get("pretension"), graft0.get("fixation"))
         return res.states.ravel() if res.ok.all() else None
 
-    def solve(self, x0_mm, graft0=None):
-        """(x [mm] (4,), IPOPT return status, success, iterations); the graft's decided pretension [N]
-        and fixation [rad] (compliant mode) in ``last_graft``."""
-        prob, graft0 = self.model.problem, dict(graft0 or {})
-        y0 = []
+    def _x0(self, x0_mm, graft0) -> np.ndarray:
+        """The start of every variable: the insertions [mm], the graft's decided pretension and fixation (scaled) from
+        graft0 or the case, the minimax bounds 1."""
+        prob, y0 = self.model.problem, []
         if self.n_y:
             g = prob.graft
             if g.pretension_bounds is not None:
                 y0.append(graft0.get("pretension", g.pretension) / 100.0)
             if g.fixation_bounds is not None:
                 y0.append(np.degrees(graft0.get("fixation", prob.fixation)) / 10.0)
-        x0 = np.array(list(x0_mm) + y0 + [1.0] * self.n_z, dtype=float)
+        return np.array(list(x0_mm) + y0 + [1.0] * self.n_z, dtype=float)
+
+    def solve(self, x0_mm, graft0=None):
+        """(x [mm] (4,), IPOPT return status, success, iterations); the graft's decided pretension [N]
+        and fixation [rad] (compliant mode) in ``last_graft``."""
+        graft0 = dict(graft0 or {})
+        x0 = self._x0(x0_mm, graft0)
         nit = 0
         for r in range(COMPLIANT_ROUNDS if self.compliant else 1):
             params = []

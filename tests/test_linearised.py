@@ -1,0 +1,173 @@
+"""Compliant mode's local search by the linearised graft (planner.planning.linearised): its curves, Jacobians and held
+conditions against the numpy batch (a second, hand-derived Newton) and its differences; its optimum against the batch
+around it and against IPOPT through the graft's rootfinder; its failures named."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.app.case import load_case
+from planner.graft.compliant_functions import state_sizes
+from planner.model.drawer import GRAFT_HOLD_DISTANCE
+from planner.planning import linearised as lin
+from planner.planning.apertures import fits
+from planner.planning.model import PlanModel
+from planner.planning.nlp import MM, PlanNLP
+
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+W = np.array([-9.5, 1.0, 1.0, 3.5, 0.7, 2.2])  # (u_t, v_t, u_f, v_f) mm, pretension 70 N, fixation 22 deg
+
+
+@pytest.fixture(scope="module")
+def small():
+    prob = load_case(BUNDLED).problem  # the graft's pretension and fixation decided by the optimiser
+    prob = replace(prob, flexion=tuple(np.radians([0.0, 30.0, 60.0, 90.0])), screening_points=5, max_starts=2,
+                   robust=False, placement_samples=3, recommendation="optimum")
+    model = PlanModel(prob)
+    from planner.planning import multistart as ms
+
+    best = ms.starts(model, ms.screen(model), np.random.default_rng(0))[0]  # the best screened pair: its tunnels fit
+    return prob, model, lin.LinearisedNLP(model), np.concatenate([best[1], best[2]]) / MM
+
+
+def batch(prob, model, w):
+    """The numpy batch at w (insertions in mm, pretension in 100 N, fixation in 10 deg): its result."""
+    t = prob.tibial_region.plane.to_bone(w[:2] * MM)
+    f = prob.femoral_region.plane.to_bone(w[2:4] * MM)
+    return model.compliant.evaluate(t[None], f[None], 100.0 * w[4], math.radians(10.0 * w[5]))
+
+
+def linearised_at(nlp, w):
+    g = nlp._guesses(w[:4], nlp._decided(w[4:]))
+    assert g is not None
+    at = nlp._at(w, g.reshape(1, -1), True)
+    assert at is not None
+    return at
+
+
+def test_the_curves_and_their_jacobians_are_the_batchs_and_its_differences(small):
+    """Force and ATT at w equal the batch's; each column of their Jacobian (insertions, pretension, fixation) equals
+    central differences of the batch (a separate Newton, hand-derived, fixation by its own batch)."""
+    prob, model, nlp, x0 = small
+    at = linearised_at(nlp, W)
+    res = batch(prob, model, W)
+    assert res.ok[0]
+    np.testing.assert_allclose(at[0][:, 0], res.graft_force[0], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(at[1][:, 0], res.att[0], rtol=0, atol=1e-10)
+    for i, h in enumerate((1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3)):
+        e = np.zeros(6)
+        e[i] = h
+        up, down = batch(prob, model, W + e), batch(prob, model, W - e)
+        fd_force = (up.graft_force[0] - down.graft_force[0]) / (2 * h)
+        fd_att = (up.att[0] - down.att[0]) / (2 * h)
+        assert np.allclose(at[3][:, i], fd_force, rtol=1e-4, atol=1e-4 * np.abs(fd_force).max()), i
+        assert np.allclose(at[4][:, i], fd_att, rtol=1e-4, atol=1e-4 * np.abs(fd_att).max()), i
+
+
+def test_the_held_conditions_are_the_states_contact_forces_and_distances_from_the_passive_motion(small):
+    """Every contact force less the margin (in 100 N) and every unloaded tibia's distance from the rigid passive motion
+    less the hold distance (in mm), read by hand from the batch's states; their Jacobian the differences of those."""
+    prob, model, nlp, x0 = small
+    nc = len(prob.knee.contacts)
+    head, per = state_sizes(nc)
+
+    def by_hand(w):
+        s = batch(prob, model, w).states[0]
+        lam = [s[5:5 + nc]] + [s[head + per * j + 5:head + per * j + 5 + nc] for j in range(len(prob.flexion))] + \
+              [s[head + per * j + 10 + nc:head + per * (j + 1)] for j in range(len(prob.flexion))]
+        fix_pose = model.intact.pose(math.radians(10.0 * w[5]))
+        dist = [np.linalg.norm(s[2:5] - fix_pose.p)] + [np.linalg.norm(s[head + per * j + 2:head + per * j + 5] - pose.p)
+                                                      for j, pose in enumerate(model.poses)]
+        return np.sort((lin.LAMBDA_MARGIN - np.concatenate(lam)) / 100.0), \
+            1e3 * (np.array(dist) - (GRAFT_HOLD_DISTANCE - lin.DISTANCE_MARGIN))
+
+    at = linearised_at(nlp, W)
+    n_lam = len(nlp.lam_idx)
+    assert n_lam == nc * (1 + 2 * len(prob.flexion))
+    lam, dist = by_hand(W)
+    np.testing.assert_allclose(np.sort(at[5][:n_lam, 0]), lam, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(at[5][n_lam:, 0], dist, rtol=0, atol=1e-7)  # mm
+    h = 1e-3
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = h
+        fd = (by_hand(W + e)[1] - by_hand(W - e)[1]) / (2 * h)
+        assert np.allclose(at[6][n_lam:, i], fd, rtol=1e-4, atol=1e-6), i
+
+
+def test_the_optimum_is_ipopts_through_the_rootfinder_and_no_nearby_pair_beats_it(small):
+    """From one start: the same J as IPOPT on the problem itself (PlanNLP, a second method), and no pair of a small
+    random cloud around it (insertions and graft, inside the regions; the batch's J) is lower."""
+    prob, model, nlp, x0 = small
+    x, status, ok, steps = nlp.solve(x0)
+    assert ok and status == lin.CONVERGED and 0 < steps < lin.MAX_STEPS
+    graft = nlp.last_graft
+    w = np.concatenate([x, [graft["pretension"] / 100.0, math.degrees(graft["fixation"]) / 10.0]])
+    j = float(model.objective(*(lambda r: (r.graft_force, np.zeros_like(r.graft_force), r.fixation_length, r.att))(
+        batch(prob, model, w)))[0])
+    ref = PlanNLP(model)
+    x_ref, _, ok_ref, _ = ref.solve(x0)
+    assert ok_ref
+    g_ref = ref.last_graft
+    w_ref = np.concatenate([x_ref, [g_ref["pretension"] / 100.0, math.degrees(g_ref["fixation"]) / 10.0]])
+    j_ref = float(model.objective(*(lambda r: (r.graft_force, np.zeros_like(r.graft_force), r.fixation_length, r.att))(
+        batch(prob, model, w_ref)))[0])
+    assert j == pytest.approx(j_ref, rel=1e-6)
+    rng = np.random.default_rng(3)
+    lo = np.array([prob.graft.pretension_bounds[0] / 100.0, math.degrees(prob.graft.fixation_bounds[0]) / 10.0])
+    hi = np.array([prob.graft.pretension_bounds[1] / 100.0, math.degrees(prob.graft.fixation_bounds[1]) / 10.0])
+    kept = 0
+    for _ in range(200):
+        cand = w + np.concatenate([rng.normal(0.0, 0.05, 4), rng.normal(0.0, 0.005, 2)])
+        cand[4:] = np.clip(cand[4:], lo, hi)
+        uv_t, uv_f = cand[:2] * MM, cand[2:4] * MM
+        if not (fits(prob.tibial_region, uv_t, prob.aperture("tibial"))[0] and
+                fits(prob.femoral_region, uv_f, prob.aperture("femoral"))[0]):
+            continue  # a tunnel leaves its region
+        if any(m[0] for m in model.limits.violations(prob.tibial_region.plane.to_bone(uv_t)[None],
+                                                     prob.femoral_region.plane.to_bone(uv_f)[None], np.zeros((1, 4))).values()):
+            continue
+        res = batch(prob, model, cand)
+        if not res.ok[0]:
+            continue
+        kept += 1
+        j_c = float(model.objective(res.graft_force, np.zeros_like(res.graft_force), res.fixation_length, res.att)[0])
+        assert j_c >= j * (1 - 1e-7) - 1e-15
+    assert kept >= 10
+
+
+def test_a_start_the_knee_cannot_hold_and_a_collapsing_trust_region_are_named_failures(small, monkeypatch):
+    prob, model, nlp, x0 = small
+    monkeypatch.setattr(nlp, "_guesses", lambda *a: None)
+    x, status, ok, steps = nlp.solve(W[:4])
+    assert not ok and status == "start pair fails in the compliant knee" and steps == 0
+    monkeypatch.undo()
+    real = nlp._at
+    calls = []
+
+    def only_the_start(w, states, jacobian):  # every trial point fails: the region shrinks to nothing
+        calls.append(jacobian)
+        return real(w, states, jacobian) if len(calls) == 1 else None
+
+    monkeypatch.setattr(nlp, "_at", only_the_start)
+    x, status, ok, steps = nlp.solve(x0)
+    assert not ok and steps == 0 and status.startswith("the trust region collapsed")
+    np.testing.assert_array_equal(x, x0)  # the start, never a failed trial point
+    assert len(calls) > 5
+
+
+def test_too_many_steps_is_a_named_failure(small, monkeypatch):
+    prob, model, nlp, x0 = small
+    monkeypatch.setattr(lin, "MAX_STEPS", 1)
+    x, status, ok, steps = nlp.solve(x0)
+    assert not ok and status == "did not converge in 1 steps (trust-region Gauss-Newton)" and steps <= 1
+
+
+def test_the_linearised_search_is_compliant_modes_only():
+    from planner.app.case import demo_case_path
+
+    model = PlanModel(load_case(demo_case_path()).problem)
+    with pytest.raises(ValueError, match="compliant mode"):
+        lin.LinearisedNLP(model)

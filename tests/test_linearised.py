@@ -171,3 +171,51 @@ def test_the_linearised_search_is_compliant_modes_only():
     model = PlanModel(load_case(demo_case_path()).problem)
     with pytest.raises(ValueError, match="compliant mode"):
         lin.LinearisedNLP(model)
+
+
+def test_a_state_past_the_hold_distance_is_no_answer(small, monkeypatch):
+    """An unloaded tibia farther than the graft's hold distance from the passive motion (the batch's 'not held at
+    rest') makes the point fail, whatever the Newton says: shifted by hand 0.1 mm past it, and 0.1 mm short of it."""
+    prob, model, nlp, x0 = small
+    at = linearised_at(nlp, W)
+    states = at[2][0]
+    j = 2  # the unloaded state at the third grid angle
+    idx, passive = nlp.rest_idx[1 + j], nlp.passive[1 + j]
+    for dist, loose in ((GRAFT_HOLD_DISTANCE + 1e-4, True), (GRAFT_HOLD_DISTANCE - 1e-4, False)):
+        s = states.copy()
+        s[idx] = passive + dist * np.array([0.0, 0.6, 0.8])
+        assert nlp._loose(s) is loose
+        real = nlp.values
+
+        def shifted(*args, s=s):
+            out = real(*args)
+            return out[0], out[1], out[2], s
+        monkeypatch.setattr(nlp, "values", shifted)
+        assert (nlp._at(W, at[2], False) is None) is loose
+        monkeypatch.setattr(nlp, "values", real)
+
+
+def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisation(small, monkeypatch):
+    """The guess of a trial point's Newton is the iterate's states plus dstates/dw times the step: off the trial's
+    converged states by the step's square, far less than the step moves them."""
+    prob, model, nlp, x0 = small
+    real, seen = nlp._at, []
+
+    def recording(w, states, jacobian):
+        out = real(w, states, jacobian)
+        seen.append((np.array(w), np.array(states), jacobian, out))
+        return out
+
+    monkeypatch.setattr(nlp, "_at", recording)
+    nlp.solve(x0)
+    checked = 0
+    for k in range(1, len(seen)):
+        w, guess, jac, out = seen[k]
+        prev = next((s for s in reversed(seen[:k]) if s[2] and s[3] is not None), None)
+        if jac or out is None or prev is None:
+            continue
+        moved = np.abs(out[2] - prev[3][2]).max()
+        if moved > 1e-6:
+            assert np.abs(out[2] - guess).max() < 0.2 * moved
+            checked += 1
+    assert checked >= 2

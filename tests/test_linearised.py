@@ -219,3 +219,31 @@ def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisatio
             assert np.abs(out[2] - guess).max() < 0.2 * moved
             checked += 1
     assert checked >= 2
+
+
+@pytest.mark.parametrize("variant", ["minimax", "tension_only_att", "fixed_graft", "fixation_only"])
+def test_every_objective_and_graft_option_plans_as_well_as_ipopt_through_the_rootfinder(variant, monkeypatch):
+    """Whole small plans by both local searches (LINEARISED_SEARCH on and off): the linearised one's J no worse, and
+    every start's optimum no worse than IPOPT's from the same start, for the minimax objective, tension-only with the
+    ATT term, a graft fixed by the case, and only the fixation angle decided."""
+    from planner.planning import multistart as ms
+    from planner.planning.problem import ObjectiveSpec
+
+    base = load_case(BUNDLED).problem
+    base = replace(base, flexion=tuple(np.radians([0.0, 30.0, 60.0, 90.0])), screening_points=5, max_starts=2,
+                   robust=False, placement_samples=3, recommendation="optimum")
+    prob = {"minimax": replace(base, objective=ObjectiveSpec(kind="minimax")),
+            "tension_only_att": replace(base, objective=ObjectiveSpec(tension_only=True, att_weight=0.5)),
+            "fixed_graft": replace(base, graft=replace(base.graft, pretension_bounds=None, fixation_bounds=None)),
+            "fixation_only": replace(base, graft=replace(base.graft, pretension_bounds=None))}[variant]
+    plans = {}
+    for on in (True, False):
+        monkeypatch.setattr(ms, "LINEARISED_SEARCH", on)
+        plans[on] = ms.solve_plan(prob)
+        assert plans[on].success, plans[on].message
+    assert plans[True].deviation <= plans[False].deviation * (1 + 1e-6)
+    assert plans[True].solver.method.startswith("trust-region Gauss-Newton")
+    assert plans[False].solver.method.startswith("ipopt")
+    for a, b in zip(plans[True].solver.optima, plans[False].solver.optima):
+        if b.success:
+            assert a.success and a.deviation <= b.deviation * (1 + 1e-6) + 1e-12

@@ -154,7 +154,7 @@ class LinearisedNLP(PlanNLP):
         return float(np.mean(j))
 
     def _trust(self, w, delta):
-        scale = np.concatenate([np.ones(4), Y_SCALE[:self.m - 4] if self.m > 4 else []])
+        scale = np.concatenate([np.ones(4), [y for y, decided in zip(Y_SCALE, self._decides) if decided]])
         lo, hi = self.lbx.copy(), self.ubx.copy()
         lo[:self.m] = np.maximum(lo[:self.m], w - delta * scale)
         hi[:self.m] = np.minimum(hi[:self.m], w + delta * scale)

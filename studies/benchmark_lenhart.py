@@ -59,6 +59,48 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     _drawer(ck, figures, say)
     _batch(knee, figures, say, quick)
     _graft_function(knee, figures, say, quick)
+    _local_search(figures, say, quick)
+
+
+def _local_search(figures, say, quick):
+    """One local search of the bundled lenhart2015 case (0-50 deg by 5, the graft's pretension and fixation decided)
+    from its best screened pair: the trust-region Gauss-Newton on the linearised graft, next to IPOPT through the
+    graft's rootfinder from the same start (the baseline; not in quick runs: ~3 min).  Each search's own NLP is built
+    first (the graft Function and its Jacobian once, ~16 s, not timed)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from planner.app.case import load_case
+    from planner.planning import multistart as ms
+    from planner.planning.linearised import LinearisedNLP
+    from planner.planning.model import PlanModel
+    from planner.planning.nlp import PlanNLP
+
+    case = Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "lenhart2015_compliant.toml"
+    prob = load_case(case).problem
+    prob = replace(prob, screening_points=6 if quick else prob.screening_points)
+    model = PlanModel(prob)
+    start = ms.starts(model, ms.screen(model), np.random.default_rng(prob.seed))[0]
+    x0 = np.concatenate([start[1], start[2]]) / 1e-3
+    runs = (("linearised", LinearisedNLP),) if quick else (("linearised", LinearisedNLP), ("baseline_ipopt_rootfinder", PlanNLP))
+    found = {}
+    for name, cls in runs:
+        nlp = cls(model)
+        t0 = time.perf_counter()
+        x, status, ok, nit = nlp.solve(x0)
+        figures[f"lenhart_local_search_{name}_s"] = time.perf_counter() - t0
+        g = nlp.last_graft
+        t = prob.tibial_region.plane.to_bone(x[:2] * 1e-3)
+        f = prob.femoral_region.plane.to_bone(x[2:] * 1e-3)
+        found[name] = (float(model.deviation(t[None], f[None], g.get("pretension"), g.get("fixation"))[0]), ok, nit)
+    j, ok, nit = found["linearised"]
+    base = "" if quick else (
+        f"   baseline, IPOPT through the graft's rootfinder from the same start: "
+        f"{figures['lenhart_local_search_baseline_ipopt_rootfinder_s']:.0f} s ({found['baseline_ipopt_rootfinder'][2]} "
+        f"iterations, J {found['baseline_ipopt_rootfinder'][0]:.6g})")
+    say(f"one local search of the lenhart2015 case (11 angles, 6 variables) from its best screened pair: "
+        f"{figures['lenhart_local_search_linearised_s']:.1f} s ({nit} steps, J {j:.6g}, "
+        f"{'converged' if ok else 'FAILED'}; trust-region Gauss-Newton on the linearised graft)" + base)
 
 
 def _graft_function(knee, figures, say, quick):

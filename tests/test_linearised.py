@@ -247,3 +247,35 @@ def test_every_objective_and_graft_option_plans_as_well_as_ipopt_through_the_roo
     for a, b in zip(plans[True].solver.optima, plans[False].solver.optima):
         if b.success:
             assert a.success and a.deviation <= b.deviation * (1 + 1e-6) + 1e-12
+
+
+def test_linearised_problems_ipopt_cannot_solve_shrink_the_region_then_fail_named(small, monkeypatch):
+    """Every linearised problem unsolved (its last point breaking a constraint): the box shrinks by 4 each time down to
+    DELTA_MIN, then the search fails with IPOPT's status, at its start; an unsolved problem whose last point keeps every
+    constraint and lowers the linearised J is still tried as a step."""
+    prob, model, nlp, x0 = small
+    real, calls = nlp.solver, []
+
+    class Unsolved:
+        def __init__(self, keeps):
+            self.keeps = keeps
+
+        def __call__(self, **kw):
+            sol = real(**kw)
+            calls.append(kw["ubx"][0] - kw["lbx"][0])
+            return {"x": sol["x"], "f": sol["f"], "g": sol["g"] if self.keeps else sol["g"] + 1.0}
+
+        def stats(self):
+            return {"success": False, "return_status": "Restoration_Failed"}
+
+    monkeypatch.setattr(nlp, "solver", Unsolved(False))
+    x, status, ok, steps = nlp.solve(x0)
+    assert not ok and steps == 0 and status == "a linearised step failed (Restoration_Failed)"
+    np.testing.assert_array_equal(x, x0)
+    widths = np.array(calls)
+    assert widths[0] == pytest.approx(2 * lin.DELTA0) and np.allclose(widths[1:] / widths[:-1], 0.25)
+    assert widths[-1] / 2 >= lin.DELTA_MIN / 4 and widths[-1] / 2 * 0.25 < lin.DELTA_MIN
+    monkeypatch.setattr(nlp, "solver", Unsolved(True))
+    monkeypatch.setattr(lin, "MAX_STEPS", 3)
+    x, status, ok, steps = nlp.solve(x0)
+    assert steps >= 1 and not np.array_equal(x, x0)  # its points taken as steps

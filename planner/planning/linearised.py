@@ -184,9 +184,9 @@ class LinearisedNLP(PlanNLP):
             x_new = np.array(sol["x"]).ravel()
             if not stats["success"] and not self._usable(x_new, sol, j_w):
                 # no step found within this trust region (IPOPT stuck at a kink of a clinical limit, say): a smaller one
-                status = f"a linearised step failed ({stats['return_status']})"
                 delta *= 0.25
                 if delta < DELTA_MIN:
+                    status = f"a linearised step failed ({stats['return_status']})"
                     break
                 continue
             predicted = j_w - float(sol["f"])
@@ -200,7 +200,9 @@ class LinearisedNLP(PlanNLP):
             rho = (j_w - j_new) / predicted
             if rho > ETA:
                 full = self._at(x_new[:self.m], trial[2], True)
-                if full is not None:
+                if full is None:  # no Jacobian there: a rejected step
+                    rho = -np.inf
+                else:
                     w, at, j_w, x, steps = x_new[:self.m].copy(), full, j_new, x_new, steps + 1
             delta = 0.25 * step if rho < 0.25 else (min(2.0 * delta, DELTA_MAX) if rho > 0.75 and step > 0.9 * delta
                                                      else delta)

@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from .apertures import fits
-from .model import PlanModel
 from .linearised import LinearisedNLP
+from .model import PlanModel
 from .nlp import MM, PlanNLP
 from .problem import PlanError, PlanProblem
 from .result import LocalOptimum, finite_or_none

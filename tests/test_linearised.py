@@ -247,6 +247,14 @@ def test_every_objective_and_graft_option_plans_as_well_as_ipopt_through_the_roo
     for a, b in zip(plans[True].solver.optima, plans[False].solver.optima):
         if b.success:
             assert a.success and a.deviation <= b.deviation * (1 + 1e-6) + 1e-12
+    if variant == "fixed_graft":  # the printout names the method that found the plan
+        from planner.app.plan_doc import to_dict
+        from planner.app.plan_text import text
+
+        for on, label in ((True, "trust-region Gauss-Newton (IPOPT steps)"), (False, "IPOPT")):
+            lines = text(to_dict(plans[on])).splitlines()
+            assert any(ln.startswith(f"solver: {label} from 2 starts") for ln in lines)
+            assert any(ln.endswith(f"the {label} optimum is the plan") for ln in lines)
 
 
 def test_linearised_problems_ipopt_cannot_solve_shrink_the_region_then_fail_named(small, monkeypatch):

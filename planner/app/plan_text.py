@@ -94,15 +94,20 @@ def _evidence(doc) -> list[str]:
                      f"femoral {np.round(r['femoral_insertion_femur_mm'], 2).tolist()} mm; J {_fmt(r['deviation'])}, "
                      f"mean J over the disc {_fmt(r['placement_error']['mean'])} [{r['status']}]")
     if s["best"] is not None:
-        lines.append(f"solver: IPOPT from {s['starts']} starts over {s['pieces'][0]} x {s['pieces'][1]} convex pieces, "
+        lines.append(f"solver: {search_label(s)} from {s['starts']} starts over {s['pieces'][0]} x {s['pieces'][1]} convex pieces, "
                      f"{s['succeeded']} succeeded ({s['starts'] - s['succeeded']} failed), {len(s['distinct_optima'])} "
                      f"distinct optima (J from {s['best']:.4g} to {s['worst_local_optimum']:.4g}); status {s['status']}")
     else:
         lines.append(f"solver: no local search succeeded; status {s['status']}")
     lines.append(f"screening: {len(doc['screening'])} pairs ({doc['screening_widened']} followed past the batch's span), best J "
                  f"{s['best_screened']:.4g}; " + ("the plan IS the best screened pair (no local optimum improved on it)"
-                                                 if s["fallback_to_screening"] else "IPOPT's optimum is the plan"))
+                                                 if s["fallback_to_screening"] else f"the {search_label(s)} optimum is the plan"))
     return lines
+
+
+def search_label(solver: dict) -> str:
+    """The local searches' method in a few words (the JSON's ``solver.name`` says it in full)."""
+    return "trust-region Gauss-Newton (IPOPT steps)" if solver["name"].startswith("trust-region") else "IPOPT"
 
 
 def verdict_lines(doc) -> list[str]:

@@ -17,6 +17,7 @@ import json
 
 import numpy as np
 
+from .plan_text import search_label
 from .report_js import SCRIPT
 
 STYLE = """
@@ -168,7 +169,7 @@ def _evidence(doc) -> str:
              for c in doc["candidates"]]
     out = [_table(["starts", "succeeded", "distinct optima", "best J", "best screened J", "point optimum is"],
                   [[s["starts"], s["succeeded"], len(s["distinct_optima"]), _f(s["best"], ".4g"), _f(s["best_screened"], ".4g"),
-                    "the best screened pair" if s["fallback_to_screening"] else "IPOPT's optimum"]], left=0),
+                    "the best screened pair" if s["fallback_to_screening"] else f"the {search_label(s)} optimum"]], left=0),
            _table(["drilling error", "mean J", "worst J", "outside (tibia)", "outside (femur)"],
                   [[f"{pe['radius_mm']:g} mm disc", _f(pe["mean"], ".4g"), _f(pe["worst"], ".4g"),
                     f"{pe['outside_region_fraction_tibial']:.0%}", f"{pe['outside_region_fraction_femoral']:.0%}"]])]

@@ -177,3 +177,29 @@ def test_reason_codes_by_hand():
     np.testing.assert_array_equal(b._codes(z, conv, out), [0, 1, 2, 3, 0, 0, 0])
     np.testing.assert_array_equal(b._codes(z, conv, out, passive), [0, 1, 2, 3, 4, 0, 4])
     assert REASONS[3].startswith("an equilibrium is unstable") and "not held at rest" in REASONS[4]
+
+
+def test_the_batched_reduced_eigenvalues_are_the_smallest_on_each_states_contact_tangent_space():
+    """Against scipy's null space (an SVD) state by state, coordinates scaled as the module says: random symmetric
+    Hessians and gap gradients of two contacts, one contact, and none; a Hessian indefinite only across the tangent
+    space still counts as stable."""
+    from scipy.linalg import eigvalsh, null_space
+
+    from planner.model.compliant import LENGTH_SCALE
+    from planner.model.compliant_kkt import reduced_min_eigenvalues
+
+    rng = np.random.default_rng(5)
+    s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    for nc in (2, 1, 0):
+        h = rng.normal(size=(6, 5, 5))
+        h = h + np.swapaxes(h, 1, 2)
+        g = rng.normal(size=(6, nc, 5))
+        got = reduced_min_eigenvalues(h, g)
+        for i in range(6):
+            hs = h[i] * s[:, None] * s[None, :]
+            z = null_space(g[i] * s[None, :]) if nc else np.eye(5)
+            assert got[i] == pytest.approx(eigvalsh(z.T @ hs @ z)[0], rel=1e-10, abs=1e-10)
+    # positive on the tangent space of one contact along x, negative across it (along x): stable
+    h = np.diag([-5.0, 1.0, 2.0, 3.0, 4.0])[None] / (s[:, None] * s[None, :])
+    g = np.array([[[1.0, 0.0, 0.0, 0.0, 0.0]]])
+    assert reduced_min_eigenvalues(h, g)[0] == pytest.approx(1.0)

@@ -39,6 +39,12 @@ def batch(prob, model, w):
     return model.compliant.evaluate(t[None], f[None], 100.0 * w[4], math.radians(10.0 * w[5]))
 
 
+def batch_j(prob, model, w) -> float:
+    """J of the batch at w."""
+    r = batch(prob, model, w)
+    return float(model.objective(r.graft_force, np.zeros_like(r.graft_force), r.fixation_length, r.att)[0])
+
+
 def linearised_at(nlp, w):
     g = nlp._guesses(w[:4], nlp._decided(w[4:]))
     assert g is not None
@@ -105,15 +111,13 @@ def test_the_optimum_is_ipopts_through_the_rootfinder_and_no_nearby_pair_beats_i
     assert ok and status == lin.CONVERGED and 0 < steps < lin.MAX_STEPS
     graft = nlp.last_graft
     w = np.concatenate([x, [graft["pretension"] / 100.0, math.degrees(graft["fixation"]) / 10.0]])
-    j = float(model.objective(*(lambda r: (r.graft_force, np.zeros_like(r.graft_force), r.fixation_length, r.att))(
-        batch(prob, model, w)))[0])
+    j = batch_j(prob, model, w)
     ref = PlanNLP(model)
     x_ref, _, ok_ref, _ = ref.solve(x0)
     assert ok_ref
     g_ref = ref.last_graft
     w_ref = np.concatenate([x_ref, [g_ref["pretension"] / 100.0, math.degrees(g_ref["fixation"]) / 10.0]])
-    j_ref = float(model.objective(*(lambda r: (r.graft_force, np.zeros_like(r.graft_force), r.fixation_length, r.att))(
-        batch(prob, model, w_ref)))[0])
+    j_ref = batch_j(prob, model, w_ref)
     assert j == pytest.approx(j_ref, rel=1e-6)
     rng = np.random.default_rng(3)
     lo = np.array([prob.graft.pretension_bounds[0] / 100.0, math.degrees(prob.graft.fixation_bounds[0]) / 10.0])
@@ -129,11 +133,10 @@ def test_the_optimum_is_ipopts_through_the_rootfinder_and_no_nearby_pair_beats_i
         if any(m[0] for m in model.limits.violations(prob.tibial_region.plane.to_bone(uv_t)[None],
                                                      prob.femoral_region.plane.to_bone(uv_f)[None], np.zeros((1, 4))).values()):
             continue
-        res = batch(prob, model, cand)
-        if not res.ok[0]:
-            continue
+        j_c = batch_j(prob, model, cand)
+        if not np.isfinite(j_c):
+            continue  # the knee fails there
         kept += 1
-        j_c = float(model.objective(res.graft_force, np.zeros_like(res.graft_force), res.fixation_length, res.att)[0])
         assert j_c >= j * (1 - 1e-7) - 1e-15
     assert kept >= 10
 

@@ -106,19 +106,24 @@ class LinearisedNLP(PlanNLP):
         self.xp_idx = np.arange(8 + nc, 11 + nc)  # the passive position at the (decided) fixation angle
         self.n_rows = len(self.lam_idx) + len(self.rest_idx)
 
+    def _rest_offsets(self, states, jac=None):
+        """Each unloaded state's tibial position less the passive motion's (the fixation state's: its own passive
+        pose in the states), and with ``jac`` (dstates/dw) its derivative."""
+        for idx, passive in zip(self.rest_idx, self.passive):
+            own = passive is None
+            d = states[idx] - (states[self.xp_idx] if own else passive)
+            yield (d, None) if jac is None else (d, jac[idx] - (jac[self.xp_idx] if own else 0.0))
+
     def _loose(self, states) -> bool:
         """Whether an unloaded state of one pair's states lies beyond the graft's hold distance from the passive motion."""
-        return any(np.linalg.norm(states[idx] - (states[self.xp_idx] if passive is None else passive)) > GRAFT_HOLD_DISTANCE
-                   for idx, passive in zip(self.rest_idx, self.passive))
+        return any(np.linalg.norm(d) > GRAFT_HOLD_DISTANCE for d, _ in self._rest_offsets(states))
 
     def _held(self, states, jac):
         """(c (rows,), dc/dw (rows, m)) of one pair's states: every contact force at least LAMBDA_MARGIN, every
         unloaded tibia within the graft's hold distance (less DISTANCE_MARGIN) of the passive motion; c <= 0 where held."""
         c = [(LAMBDA_MARGIN - states[self.lam_idx]) / 100.0]  # rows in units of 100 N and of mm: scaled alike
         dc = [-jac[self.lam_idx] / 100.0]
-        for idx, passive in zip(self.rest_idx, self.passive):
-            d = states[idx] - (states[self.xp_idx] if passive is None else passive)
-            dd = jac[idx] - (jac[self.xp_idx] if passive is None else 0.0)
+        for d, dd in self._rest_offsets(states, jac):
             norm = max(float(np.linalg.norm(d)), 1e-12)
             c.append([1e3 * (norm - (GRAFT_HOLD_DISTANCE - DISTANCE_MARGIN))])
             dc.append(1e3 * (d / norm) @ dd)

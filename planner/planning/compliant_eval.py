@@ -67,7 +67,7 @@ class CompliantEvaluator:
         self.knee = replace(knee, compliance=replace(knee.compliance, load_point_tibia=tuple(problem.load.point_tibia)))
         self.problem, self.motion = problem, motion
         self.flexion = np.asarray(problem.flexion, float)
-        self._batches, self._grid_intact, self._warm, self._rows, self._linear = {}, None, [], {}, None
+        self._batches, self._grid_intact, self._warm, self._rows, self._linear = {}, None, [], {}, {}
         #: IPOPT's graft Functions start each Newton from states already converged (compliant_warm)
         self.warm_start = WARM_START
         batch = self.batch(problem.fixation)
@@ -119,21 +119,28 @@ class CompliantEvaluator:
             return None, f"the reconstructed compliant knee fails at {math.degrees(self.flexion[j]):g} deg ({res.status[j]})"
         return res, ""
 
-    def graft_functions(self):
+    def graft_functions(self, planes):
         """(values, values with Jacobians, n) of the graft Function (:func:`planner.graft.compliant_functions.build`) in
         (tibial, femoral insertion, pretension, fixation, stiffness, guess): the first -> (force (n), ATT (n), ok, states),
-        the second also d(force; ATT; states)/d(tibial, femoral, pretension, fixation) (one forward sweep; built once)."""
-        if self._linear is None:
+        the second also d(force; ATT; states)/d(u_t, v_t, u_f, v_f [m], pretension, fixation), the insertions moving in
+        their regions' planes ``planes`` (3 x 2 each: e_u, e_v) -- six directions, one forward sweep; built once per
+        pair of planes (its last input: six zeros)."""
+        key = np.concatenate([np.ravel(e) for e in planes]).tobytes()
+        if key not in self._linear:
             import casadi as ca
 
             fn, n = build(self.knee, self.flexion, self.problem.load.force)
             ins = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(6)]
-            out = fn(*ins)
+            v = ca.MX.sym("directions", 6)
+            moved = [ins[0] + ca.mtimes(ca.DM(planes[0]), v[0:2]), ins[1] + ca.mtimes(ca.DM(planes[1]), v[2:4]),
+                     ins[2] + v[4], ins[3] + v[5]]
+            out = fn(*moved, ins[4], ins[5])
             force, att = ca.vec(out[0]), ca.vec(out[1])
-            jac = ca.jacobian(ca.vertcat(force, att, out[3]), ca.vertcat(*ins[:4]))
-            self._linear = (ca.Function("graft_values", ins, [force, att, out[2], out[3]]),
-                            ca.Function("graft_jacobians", ins, [force, att, out[2], out[3], jac]), n)
-        return self._linear
+            jac = ca.jacobian(ca.vertcat(force, att, out[3]), v)
+            values = fn(*ins)
+            self._linear[key] = (ca.Function("graft_values", ins, [ca.vec(values[0]), ca.vec(values[1]), values[2], values[3]]),
+                                 ca.Function("graft_jacobians", ins + [v], [force, att, out[2], out[3], jac]), n)
+        return self._linear[key]
 
     def expressions(self, t, f, pretension, fixation, guesses):
         """(graft force, ATT (n x K MX), the warm-started graft Functions (none without warm starts)) of K symbolic

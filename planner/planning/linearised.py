@@ -60,7 +60,9 @@ class LinearisedNLP(PlanNLP):
     def _compliant_graft(self, t, f, pret, fix, k, x, ys):
         """The linearised curves F0 + JF (w - w0) of the K pairs and their held conditions C0 + JC (w - w0) <= 0
         (parameters: w0, F0, JF, A0, JA, C0, JC; w the insertions' x and the decided graft variables)."""
-        self.values, self.jacobians, n = self.model.compliant.graft_functions()
+        prob = self.model.problem
+        planes = [np.column_stack([r.plane.e_u, r.plane.e_v]) for r in (prob.tibial_region, prob.femoral_region)]
+        self.values, self.jacobians, n = self.model.compliant.graft_functions(planes)
         w = ca.vertcat(x, *ys)
         m = w.numel()
         self.m, self.k = m, k
@@ -77,17 +79,16 @@ class LinearisedNLP(PlanNLP):
 
     def _inputs(self, w, j) -> tuple:
         """The graft Function's inputs (tibial and femoral insertion [m], pretension [N], fixation [rad], stiffness) of
-        pair j at w, and d(insertions, pretension, fixation)/dw (8, m)."""
+        pair j at w, and d(the Function's six directions)/dw (6, m)."""
         prob = self.model.problem
         pt, pf = prob.tibial_region.plane, prob.femoral_region.plane
-        chain = np.zeros((8, self.m))
-        chain[0:3, 0:2] = np.column_stack([pt.e_u, pt.e_v]) * MM
-        chain[3:6, 2:4] = np.column_stack([pf.e_u, pf.e_v]) * MM
+        chain = np.zeros((6, self.m))  # the Function's directions: u_t, v_t, u_f, v_f [m], pretension, fixation
+        chain[0:4, 0:4] = MM * np.eye(4)
         pret, fix, col = prob.graft.pretension, prob.fixation, 4
         if self._decides[0]:
-            pret, chain[6, col], col = 100.0 * w[col], 100.0, col + 1
+            pret, chain[4, col], col = 100.0 * w[col], 100.0, col + 1
         if self._decides[1]:
-            fix, chain[7, col] = np.radians(10.0 * w[col]), np.radians(10.0)
+            fix, chain[5, col] = np.radians(10.0 * w[col]), np.radians(10.0)
         t = pt.to_bone(w[0:2] * MM + self.d_t[:, j])
         f = pf.to_bone(w[2:4] * MM + self.d_f[:, j])
         return (t, f, pret, fix, prob.graft.stiffness), chain
@@ -137,7 +138,7 @@ class LinearisedNLP(PlanNLP):
         forces, atts, new, jfs, jas, dss, held = [], [], [], [], [], [], []
         for j in range(self.k):
             args, chain = self._inputs(w, j)
-            out = (self.jacobians if jacobian else self.values)(*args, states[j])
+            out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
             s_j = np.array(out[3]).ravel()
             if float(out[2]) < 0.5 or self._loose(s_j):
                 return None

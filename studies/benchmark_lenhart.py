@@ -66,7 +66,7 @@ def _local_search(figures, say, quick):
     """One local search of the bundled lenhart2015 case (0-50 deg by 5, the graft's pretension and fixation decided)
     from its best screened pair: the trust-region Gauss-Newton on the linearised graft, next to IPOPT through the
     graft's rootfinder from the same start (the baseline; not in quick runs: ~3 min).  Each search's own NLP is built
-    first (the graft Function and its Jacobian once, ~16 s, not timed)."""
+    first (the graft Function and its Jacobian once, ~13 s, not timed)."""
     from dataclasses import replace
     from pathlib import Path
 

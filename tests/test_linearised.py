@@ -146,6 +146,7 @@ def test_a_start_the_knee_cannot_hold_and_a_collapsing_trust_region_are_named_fa
     monkeypatch.setattr(nlp, "_guesses", lambda *a: None)
     x, status, ok, steps = nlp.solve(W[:4])
     assert not ok and status == "start pair fails in the compliant knee" and steps == 0
+    np.testing.assert_array_equal(x, W[:4])  # the start's four insertion coordinates, nothing else
     monkeypatch.undo()
     real = nlp._at
     calls = []

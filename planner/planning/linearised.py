@@ -52,6 +52,9 @@ class LinearisedNLP(PlanNLP):
     """:class:`PlanNLP` (same variables, constraints, ``solve`` signature) with the graft's curves linearised at each
     iterate; compliant mode only."""
 
+    METHOD = ("trust-region Gauss-Newton, each step ipopt (casadi.nlpsol) on the graft's force and ATT curves "
+              "linearised with exact derivatives")
+
     def __init__(self, model, piece_t=None, piece_f=None, offsets=None, options=None, decide=True, margin=0.0):
         if model.problem.mode != "compliant":
             raise ValueError("the linearised local search is compliant mode's")

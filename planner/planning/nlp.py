@@ -80,6 +80,8 @@ class PlanNLP:
     Compliant mode: the graft's pretension and fixation angle are variables too when the case gives
     their bounds (``decide``); each pair's Newton starts from the batch's states at the start point."""
 
+    METHOD = "ipopt (casadi.nlpsol, exact derivatives)"  # what a plan's JSON calls these local searches
+
     def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None, decide=True,
                  margin=0.0):
         prob = model.problem

@@ -128,7 +128,7 @@ class SolverEvidence:
     ipopt_best: float | None  # best deviation IPOPT itself reached (None if no start succeeded)
     seed: int
     pieces: tuple  # convex pieces per region (tibial, femoral)
-    method: str = "ipopt (casadi.nlpsol, exact derivatives)"  # the local searches' method
+    method: str  # the local searches' method (the NLP class's METHOD)
 
 
 @dataclass(frozen=True)

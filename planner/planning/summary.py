@@ -187,25 +187,17 @@ def _screening(knee, scr) -> Screening:
                      knee.to_file_frame(scr["femoral"]), scr["deviation"], scr["exact_fallback"])
 
 
-def search_method(prob) -> str:
-    """What the local searches were (:func:`planner.planning.multistart.local_search_class`)."""
-    from .linearised import LinearisedNLP
+def _evidence(prob, optima, best, fallback, best_scr, status) -> SolverEvidence:
     from .multistart import local_search_class
 
-    if local_search_class(prob) is LinearisedNLP:
-        return ("trust-region Gauss-Newton, each step ipopt (casadi.nlpsol) on the graft's force and ATT curves "
-                "linearised with exact derivatives")
-    return "ipopt (casadi.nlpsol, exact derivatives)"
-
-
-def _evidence(prob, optima, best, fallback, best_scr, status) -> SolverEvidence:
     succ = [o for o in optima if o.success]
     message = (f"{len(optima)} local searches from {len(prob.tibial_region.pieces())} x {len(prob.femoral_region.pieces())} "
                f"convex pieces, {len(succ)} succeeded; best screened J {best_scr:.4g}"
                + (f", best local optimum J {best.deviation:.4g}" if best else ""))
     return SolverEvidence(bool(best is not None and not fallback), status, message, sum(o.nit for o in optima),
                           tuple(optima), best_scr, fallback, best.deviation if best else None, prob.seed,
-                          (len(prob.tibial_region.pieces()), len(prob.femoral_region.pieces())), search_method(prob))
+                          (len(prob.tibial_region.pieces()), len(prob.femoral_region.pieces())),
+                          local_search_class(prob).METHOD)
 
 
 def _optimum(model, knee, optimum, zone) -> dict:

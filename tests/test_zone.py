@@ -404,3 +404,46 @@ def test_expected_rms_counts_the_failed_knees_and_keeps_the_first_reason(demo, m
     assert calls == [0, 1, 2, 3] and out["failed"] == 2 and out["reason"] == "sampled knee 1 fails"
     assert np.all(np.isnan(out["per_knee"][[1, 3]])) and np.all(np.isfinite(out["per_knee"][[0, 2]]))
     assert out["mean"][0] == pytest.approx(0.5 * (out["per_knee"][0, 0] + out["per_knee"][2, 0]), rel=1e-14)
+
+
+def _recommend_with(demo, monkeypatch, towards):
+    """zone_and_recommendation on the demo with _towards_centre replaced by ``towards(centre, member, e_opt)``."""
+    import planner.planning.zone as zone
+
+    prob, res = demo
+    monkeypatch.setattr(zone, "_towards_centre", lambda model, centre, member, e_opt, n, cache, cap=np.inf:
+                        towards(centre, member, e_opt))
+    return prob, zone.zone_and_recommendation(PlanModel(prob), res.point_optimum["tibial_uv"], res.point_optimum["femoral_uv"])
+
+
+def test_where_no_point_towards_the_centre_is_no_worse_the_chosen_pair_and_its_own_expected_error_are_reported(demo, monkeypatch):
+    """No point of the segment no worse than the optimum: the recommendation is the admissible pair nearest the centre,
+    the method says so, and the expected error reported for it is that pair's own, recomputed here in a fresh call
+    (the same seed and knees, no cache)."""
+    prob, z = _recommend_with(demo, monkeypatch, lambda centre, member, e_opt: (member, None, 0.0))
+    assert z["method"].startswith("of the ") and "sampled pairs no worse in expectation than the point optimum" in z["method"]
+    rt, rf = prob.tibial_region, prob.femoral_region
+    x = np.vstack([z["recommended"], np.asarray(z["recommended"])])  # one pair (twice: a 2-row call like the planner's)
+    e = expected_rms(prob, rt.plane.to_bone(x[:, :2]), rf.plane.to_bone(x[:, 2:]), prob.landmark_sigma,
+                     prob.landmark_samples or SAMPLES[prob.mode], prob.seed)["mean"][0]
+    assert z["expected"]["mean"][1] == pytest.approx(e, abs=1e-9)
+    assert z["expected"]["mean"][1] <= z["expected"]["mean"][0] + 1e-12
+
+
+def test_where_the_centre_itself_is_no_worse_the_method_names_the_centre(demo, monkeypatch):
+    prob, z = _recommend_with(demo, monkeypatch, lambda centre, member, e_opt: (centre, e_opt, 1.0))
+    assert z["method"].startswith("the centre of the ") and np.allclose(z["recommended"], z["centre"], atol=1e-15)
+    prob, z = _recommend_with(demo, monkeypatch, lambda centre, member, e_opt: (0.5 * (centre + member), e_opt, 0.5))
+    assert z["method"].startswith("the point 0.5 of the way")
+
+
+def test_a_centre_without_weight_is_the_last_row():
+    """_nearest_centre with every weight zero (a zone of the optimum alone, whose appended row weighs nothing): the
+    centre is the last row (the optimum) and so is the member returned."""
+    from planner.planning.zone import _nearest_centre
+
+    x = np.array([[0.0, 0, 0, 0], [1e-3, 0, 0, 0], [2e-3, 1e-3, 0, 0]])
+    member, centre = _nearest_centre(x, np.zeros(3))
+    assert np.array_equal(centre, x[-1]) and np.array_equal(member, x[-1])
+    member, centre = _nearest_centre(x, np.array([1.0, 1.0, 0.0]))
+    np.testing.assert_allclose(centre, [0.5e-3, 0, 0, 0], atol=1e-18)

@@ -447,3 +447,22 @@ def test_a_centre_without_weight_is_the_last_row():
     assert np.array_equal(centre, x[-1]) and np.array_equal(member, x[-1])
     member, centre = _nearest_centre(x, np.array([1.0, 1.0, 0.0]))
     np.testing.assert_allclose(centre, [0.5e-3, 0, 0, 0], atol=1e-18)
+
+
+def test_the_landmark_noise_studys_blocks_and_target_line():
+    """block_p95: numpy's interpolated 95th percentile of each whole block of 20, by hand (0..19 -> 18.05); fewer than
+    two blocks give none.  The table says the target is met overall and in how many blocks it is not."""
+    import importlib
+
+    study = importlib.import_module("studies.landmark_noise.run")
+    d = list(range(20)) + [x + 100.0 for x in range(20)] + [1.0] * 5  # a partial third block is left out
+    assert study.block_p95(d) == pytest.approx([18.05, 118.05]) and study.block_p95(list(range(39))) == []
+    stats = lambda p95, blocks: {"median": 1.0, "p95": p95, "max": 9.0, "p95_blocks": blocks}  # noqa: E731
+    case = {"seeds": 60, "noise_mm": 0.5, "frame": "scan", "expected_gain_N": None,
+            "recommended_tibial_mm": stats(2.98, [3.10, 2.31, 3.49]), "recommended_femoral_mm": stats(2.1, [2.3, 1.9, 2.6]),
+            "optimum_tibial_mm": stats(4.8, []), "optimum_femoral_mm": stats(4.5, [])}
+    text = study.table({"target_mm": 3.0, "cases": {"p": case}})
+    assert "tibial 3.10 / 2.31 / 3.49   femoral 2.30 / 1.90 / 2.60" in text
+    assert "target: 95th percentile <= 3 mm: met (2.98 mm); not in 2 of 3 blocks of 20" in text
+    case["recommended_tibial_mm"] = stats(2.5, [2.4, 2.3, 2.9])
+    assert study.table({"target_mm": 3.0, "cases": {"p": case}}).endswith("met (2.50 mm)")

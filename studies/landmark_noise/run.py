@@ -32,6 +32,7 @@ from ..common import StudyError, load_config, main as study_main, parser as stud
 
 HERE = Path(__file__).parent
 CASES = ("demo", "example_patient")
+BLOCK = 20  # inputs per block for the blocks' 95th percentiles (the target speaks of >= 20)
 
 
 def _positions(plan, scan=None):
@@ -85,6 +86,12 @@ def _stats(d) -> dict:
     return {"median": float(np.median(d)), "p95": float(np.percentile(d, 95)), "max": float(np.max(d))}
 
 
+def block_p95(d, block=BLOCK) -> list:
+    """The 95th percentile of each whole block of ``block`` values in order (none unless there are two blocks)."""
+    n = len(d) // block
+    return [float(np.percentile(d[i * block:(i + 1) * block], 95)) for i in range(n)] if n >= 2 else []
+
+
 def _case(name, seeds, noise) -> dict:
     plans = _demo_plans if name == "demo" else _patient_plans
     rows, ref = [], None
@@ -104,6 +111,8 @@ def _case(name, seeds, noise) -> dict:
            "rows": rows, "noise_free_acceptable": rows[0]["acceptable"]}
     for k in ("recommended_tibial_mm", "recommended_femoral_mm", "optimum_tibial_mm", "optimum_femoral_mm"):
         out[k] = _stats([r[k] for r in moved])
+        # the 95th percentile of each whole block of BLOCK inputs (that of few draws rests on their largest two)
+        out[k]["p95_blocks"] = block_p95([r[k] for r in moved])
     gain = [r["expected_optimum_rms_N"] - r["expected_recommended_rms_N"] for r in rows
             if r["expected_optimum_rms_N"] is not None and r["expected_recommended_rms_N"] is not None]
     out["expected_gain_N"] = {"mean": float(np.mean(gain)), "min": float(np.min(gain)), "plans": len(gain)} if gain else None
@@ -136,13 +145,20 @@ def table(res) -> str:
                      f"noise-free plan's insertions in the {c['frame']} [mm]: median / 95th percentile / largest")
         for who in ("recommended", "optimum"):
             lines.append(f"  {who:12s} tibial {_s(c[who + '_tibial_mm'])}   femoral {_s(c[who + '_femoral_mm'])}")
+        blocks = c["recommended_tibial_mm"].get("p95_blocks")
+        if blocks:
+            lines.append(f"  recommended, 95th percentile of each block of {BLOCK} inputs: tibial "
+                         f"{' / '.join(f'{b:.2f}' for b in blocks)}   femoral "
+                         f"{' / '.join(f'{b:.2f}' for b in c['recommended_femoral_mm']['p95_blocks'])}")
         g = c["expected_gain_N"]
         if g:
             lines.append(f"  expected RMS force error under landmark error: the recommendation is {g['mean']:.2f} N lower on "
                          f"average than the point optimum's (at least {g['min']:.2f} N lower) over {g['plans']} plans")
         p95 = max(c["recommended_tibial_mm"]["p95"], c["recommended_femoral_mm"]["p95"])
+        over = sum(max(a, b) > res["target_mm"] for a, b in zip(c["recommended_tibial_mm"].get("p95_blocks", []),
+                                                             c["recommended_femoral_mm"].get("p95_blocks", [])))
         lines.append(f"  target: 95th percentile <= {res['target_mm']:g} mm: {'met' if p95 <= res['target_mm'] else 'NOT met'} "
-                     f"({p95:.2f} mm)")
+                     f"({p95:.2f} mm)" + (f"; not in {over} of {len(blocks)} blocks of {BLOCK}" if blocks and over else ""))
     return "\n".join(lines)
 
 

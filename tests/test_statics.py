@@ -231,5 +231,33 @@ def test_indeterminate_network_asks_for_more_primaries(feikes):
     net = knee_network(feikes, pose, elements=(am, pl) + feikes.elements[1:])
     from planner.model.statics import StaticsError
 
-    with pytest.raises(StaticsError, match="indeterminate: 2 primary variables"):
-        solve_davies(net.network, {net.network.column("Fx"): 110.0})
+    fx = net.network.column("Fx")
+    with pytest.raises(StaticsError, match="indeterminate: 2 primary variables") as err:
+        solve_davies(net.network, {fx: 110.0})
+    # the message names the one primary still to be given, not the one given
+    named = str(err.value).split("values missing for ")[1].split(", ")
+    assert len(named) == 1 and named[0] in net.network.action_labels and named[0] != net.network.action_labels[fx]
+
+
+def test_numerical_rank_is_relative_to_the_largest_singular_value(feikes):
+    """The rank of A_N does not depend on the units of the actions (a network written in N and N mm, or scaled by any
+    factor, has the same rank), and a singular value below 1e-10 of the largest does not count, by hand."""
+    from planner.model.statics import Coupling, batch_rank
+
+    knee = sphere_on_sphere_knee(feikes, 0.1)  # five spherical-pair links: A_N 36 x 32, rank 31
+    net = knee_network(knee, KneeMotion(knee).pose(math.radians(30)))
+    a_n = net.network.unit_action_matrix()
+    assert a_n.shape == (36, 32)
+    for c in (1e-8, 1.0, 1e8):
+        assert numerical_rank(c * a_n)[0] == 31 and list(batch_rank(np.stack([c * a_n, a_n]))) == [31, 31]
+        assert solve_davies(net.network, {net.network.column("Fx"): 110.0}, a_n=c * a_n).rank == 31
+    q = Rotation.from_euler("xyz", [0.3, -0.5, 1.1]).as_matrix()
+    for c in (1e-8, 1e8):  # diag(1, 1e-3, 1e-12) rotated: rank 2 at any scale
+        m = c * q @ np.diag([1.0, 1e-3, 1e-12]) @ q.T
+        assert numerical_rank(m)[0] == 2 and batch_rank(m[None])[0] == 2
+    assert numerical_rank(np.zeros((3, 4)))[0] == 0 and batch_rank(np.zeros((1, 3, 4)))[0] == 0
+    # a spherical coupling (3 unit wrenches) leaves 3 freedoms, whatever the scale of its wrenches
+    w = np.vstack([np.zeros((3, 3)), np.eye(3)])
+    for c in (1e-8, 1e8):
+        t = Coupling("s", 0, 1, c * w).freedom_twists()
+        assert t.shape == (6, 3) and np.allclose((c * w).T @ t, 0.0, atol=1e-9 * c)

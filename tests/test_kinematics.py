@@ -135,3 +135,24 @@ def test_non_assembling_geometry_is_reported(feikes):
     broken = feikes.replace_element(replace(acl, length=0.2))  # far longer than any reachable distance
     with pytest.raises(KinematicsError, match="does not assemble.*ACL"):
         KneeMotion(broken).branch
+
+
+def test_the_traced_branch_is_ordered_and_closed_and_its_guess_is_exact_on_quadratics(feikes):
+    """The branch's samples run in increasing flexion and each closes; the Newton guess between them is quadratic
+    interpolation: exact on a quadratic of theta (three samples, any point, either end), linear with two samples."""
+    from planner.model.kinematics import _interpolate
+
+    b = KneeMotion(feikes).branch
+    assert np.all(np.diff(b.theta) > 0) and len(b.theta) > 10
+    for th, x in zip(b.theta[::7], b.x[::7]):
+        assert np.max(np.abs(closure(feikes, th, x)[0])) < CLOSURE_TOL
+    rng = np.random.default_rng(3)
+    thetas = np.sort(rng.uniform(-1.0, 2.0, 9))
+    coef = rng.normal(size=(3, 5))
+    quad = lambda t: coef[0] + coef[1] * t + coef[2] * t * t  # noqa: E731
+    xs = np.array([quad(t) for t in thetas])
+    for th in np.concatenate([rng.uniform(thetas[0], thetas[-1], 20), thetas[[0, -1]], [thetas[-1] + 0.1]]):
+        np.testing.assert_allclose(_interpolate(thetas, xs, th), quad(th), rtol=1e-10, atol=1e-10)
+    line = lambda t: coef[0] + coef[1] * t  # noqa: E731
+    two = thetas[[2, 5]]
+    np.testing.assert_allclose(_interpolate(two, np.array([line(t) for t in two]), 0.3), line(0.3), rtol=1e-12, atol=1e-12)

@@ -70,6 +70,10 @@ def test_native_batch_equals_davies_per_pair(setup):
         np.testing.assert_allclose(force[i], g.graft_force, atol=1e-9)
         np.testing.assert_allclose(length[i], g.graft_length, atol=1e-15)
         assert lfix[i] == pytest.approx(g.fixation_length, abs=1e-15)
+    # without a fixation pose the graft is fixed at the first angle of the grid: its length there
+    _, length0, lfix0 = NativeBatch(knee, poses).evaluate(t, f)
+    np.testing.assert_allclose(lfix0, length0[:, 0], atol=1e-15)
+    np.testing.assert_allclose(lfix0, np.linalg.norm(poses[0].p + t @ poses[0].R.T - f, axis=1), atol=1e-15)
 
 
 def test_reconstructed_batch_equals_continuation_per_pair(setup):

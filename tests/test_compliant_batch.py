@@ -203,3 +203,22 @@ def test_the_batched_reduced_eigenvalues_are_the_smallest_on_each_states_contact
     h = np.diag([-5.0, 1.0, 2.0, 3.0, 4.0])[None] / (s[:, None] * s[None, :])
     g = np.array([[[1.0, 0.0, 0.0, 0.0, 0.0]]])
     assert reduced_min_eigenvalues(h, g)[0] == pytest.approx(1.0)
+
+
+def test_a_pair_that_fails_away_from_its_fixation_is_a_failure_not_a_number():
+    """sancisi2017, 40 N at 30 deg over 0-90 by 15: the native pair holds at every angle in both paths (forces equal);
+    a graft from (11.7, -21.9, -9.1) to (5.6, 4.7, 6.2) mm holds at fixation and at 0-60 deg but the exact path (IPOPT
+    state by state) finds its knee failing at 75 and 90 deg; the batch (which stops a pair at its first failure in
+    march order) names it failed -- "not held at rest" -- and gives no number for it at any angle."""
+    knee = load_quiet("sancisi2017")
+    grid, fix = np.radians(np.arange(0.0, 91.0, 15.0)), math.radians(30.0)
+    t0, f0 = native_insertions(knee)
+    t = np.array([t0, [11.7e-3, -21.9e-3, -9.1e-3]])
+    f = np.array([f0, [5.6e-3, 4.7e-3, 6.2e-3]])
+    exact = [compliant_graft(knee, t[i], f[i], grid, fixation=fix, pretension=40.0) for i in range(2)]
+    assert exact[0].ok.all() and list(exact[1].ok) == [True] * 5 + [False] * 2
+    res = CompliantBatch(knee, grid, fix).solve(t, f, 171e3, 40.0)
+    assert list(res.ok) == [True, False] and REASONS[res.reason[1]] == "the knee is not held at rest"
+    np.testing.assert_allclose(res.graft_force[0], exact[0].graft_force, atol=1e-4)
+    assert np.all(np.isnan(res.graft_force[1])) and np.all(np.isnan(res.att[1]))
+    assert res.reasons() == {"the knee is not held at rest": 1}

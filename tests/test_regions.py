@@ -238,3 +238,22 @@ def test_a_plane_normalises_its_axes_and_makes_them_orthogonal():
     p = Plane(np.zeros(3), np.array([2.0, 0.0, 0.0]), np.array([1.0, 3.0, 0.0]))
     np.testing.assert_allclose(p.e_u, [1.0, 0.0, 0.0], atol=1e-15)
     np.testing.assert_allclose(p.e_v, [0.0, 1.0, 0.0], atol=1e-15)
+
+
+def test_corners_of_a_circle_bitten_by_a_square_and_of_two_crossing_squares_by_hand():
+    """A 10 mm circle whose right end a square [8, 12] x [-3, 3] mm bites off: the square's vertices and the two points
+    where its top and bottom edges cross the circle, (sqrt(91), +-3) mm (its left edge, x = 8, meets the circle at
+    y = +-6, outside the square).  Two squares [-10, 10]^2 and [5, 15] x [-2, 2]: their vertices and (10, +-2)."""
+    sq = Polygon(np.array([[8, -3], [12, -3], [12, 3], [8, 3]]) * MM)
+    r = Region("bite", "tibia", PLANE, Ellipse([0, 0], [1, 0], (10 * MM, 10 * MM)), (sq,))
+    got = r.corners()
+    meet = got[~np.any(np.all(np.isclose(got[:, None], sq.vertices[None], atol=1e-12), axis=2), axis=1)]
+    assert len(got) == 6 and len(meet) == 2
+    np.testing.assert_allclose(sorted(meet.tolist(), key=lambda p: p[1]), [[math.sqrt(91) * MM, -3 * MM],
+                                                                            [math.sqrt(91) * MM, 3 * MM]], atol=1e-9)
+    bar = Polygon(np.array([[5, -2], [15, -2], [15, 2], [5, 2]]) * MM)
+    s = Region("sq", "femur", PLANE, Polygon(np.array([[-10, -10], [10, -10], [10, 10], [-10, 10]]) * MM), (bar,))
+    got = s.corners()
+    assert len(got) == 10
+    np.testing.assert_allclose(sorted(got[-2:].tolist(), key=lambda p: p[1]), [[10 * MM, -2 * MM], [10 * MM, 2 * MM]],
+                               atol=1e-15)

@@ -160,24 +160,37 @@ def test_state_sizes_follow_the_contacts():
     assert state_sizes(2) == (13, 14) and state_sizes(3) == (14, 16) and state_sizes(4) == (15, 18)
 
 
-def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_recompute_it(capsys):
-    """From the document alone: each fibre's length is |f - (p + R t)| at the state's pose (knee file frame),
-    its force the Blankevoort law at that length (k and L0 from the knee file), and the ATT and internal rotation
-    follow from the rest and loaded poses (the load 30 mm distal of the tibial origin)."""
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_recompute_it(capsys, tmp_path, side):
+    """From the document alone: each fibre's length is |f - (p + R t)| at the state's pose (knee file frame: for the
+    left knee, sancisi2017 mirrored in its file, the file's own z -> -z points), its force the Blankevoort law at that
+    length (k and L0 from the knee file, L0 also as the document gives it), the ATT and internal rotation follow from
+    the rest and loaded poses (the load 30 mm distal of the tibial origin), and the rest's offset from the passive
+    motion is the distance of its origin from the rigid model's pose."""
     import json
+    from dataclasses import replace
 
+    from anatomy.writer import knee_toml
     from planner.app.cli import main
+    from planner.model.kinematics import KneeMotion
 
-    assert main(["simulate", "--model", "compliant", "--knee", "sancisi2017", "--flexion-deg", "0,30,60", "--load-point-mm",
-                 "5,-30,2", "--json"]) == 0
-    d = json.loads(capsys.readouterr().out)
     knee = load_quiet("sancisi2017")
+    m = np.diag([1.0, 1.0, -1.0]) if side == "left" else np.eye(3)
+    where, z = "sancisi2017", 2
+    if side == "left":
+        where, z = str(tmp_path / "left.toml"), -2
+        (tmp_path / "left.toml").write_text(knee_toml(replace(knee, side="left", mirrored=True), ["a left knee"]))
+    assert main(["simulate", "--model", "compliant", "--knee", where, "--flexion-deg", "0,30,60", "--load-point-mm",
+                 f"5,-30,{z}", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(d["fibre_slack_lengths_mm"], [fb.slack_length * 1e3 for fb in knee.fibres], atol=1e-6)
+    passive = KneeMotion(knee).poses(np.radians([0.0, 30.0, 60.0]))
     for i in range(3):
         pose = d["pose"][i][0]
         r, p = np.array(pose["R"]), np.array(pose["p_mm"]) * 1e-3
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-10)
         for fb in knee.fibres:
-            length = np.linalg.norm(fb.femur - (p + r @ fb.tibia))
+            length = np.linalg.norm(m @ fb.femur - (p + r @ (m @ fb.tibia)))
             assert d["fibre_lengths_mm"][fb.name][i][0] == pytest.approx(length * 1e3, abs=1e-6)
             eps = length / fb.slack_length - 1.0
             want = 0.0 if eps < 0 else fb.stiffness * eps ** 2 / 0.12 if eps <= 0.06 else fb.stiffness * (eps - 0.03)
@@ -187,7 +200,8 @@ def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_rec
         rest = d["rest"]["pose"][i]
         r0, p0 = np.array(rest["R"]), np.array(rest["p_mm"]) * 1e-3
         point = np.array(d["load_point_tibia_mm"]) * 1e-3
-        np.testing.assert_allclose(point, [0.005, -0.030, 0.002], atol=1e-12)
+        np.testing.assert_allclose(point, [0.005, -0.030, z * 1e-3], atol=1e-12)
+        assert d["rest"]["offset_from_passive_mm"][i] == pytest.approx(np.linalg.norm(p0 - m @ passive[i].p) * 1e3, abs=1e-6)
         att = r0[:, 0] @ ((p + r @ point) - (p0 + r0 @ point))
         assert d["att_mm"][i][0] == pytest.approx(att * 1e3, abs=1e-6) and att > 5e-4
         gamma = [math.atan2(-m[2, 0], m[2, 2]) for m in (r0, r)]

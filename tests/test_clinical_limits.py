@@ -238,3 +238,22 @@ def test_the_back_wall_of_a_tunnel_on_a_tilted_wall_by_a_walk_round_its_rim(demo
     assert reach < r * 0.9
     got = back_wall(prob.knee, SimpleNamespace(e_u=e_u, e_v=e_v), x, r)
     assert got == pytest.approx((x[:2] - deep) @ line - reach, abs=1e-9)
+
+
+def test_the_compliant_slack_check_by_hand():
+    """Compliant mode: the graft is slack where it carries less than 1 N while the intact ACL carries more than 10 N.
+    Reference 5 / 12 / 30 / 10 N, graft 0.5 / 0.9 / 1.0 / 0 N at 0 / 30 / 60 / 90 deg: slack at 30 deg only (1.0 N is
+    not below 1 N; 10 N is not more than 10 N; at 0 deg the ACL carries 5 N).  Reconstructed mode has no such check."""
+    from types import SimpleNamespace
+
+    from planner.planning.verdict import _slack
+
+    model = SimpleNamespace(problem=SimpleNamespace(mode="compliant"), reference=np.array([5.0, 12.0, 30.0, 10.0]),
+                            flexion=np.radians([0.0, 30.0, 60.0, 90.0]))
+    curve = SimpleNamespace(force=np.array([0.5, 0.9, 1.0, 0.0]), length_change=None)
+    c = _slack(model, curve)
+    assert not c.passed and c.value == 1.0 and c.unit == "angles"
+    assert "at 1 of 4 angles (30-30 deg) where the intact ACL carries more than 10 N" in c.text
+    assert _slack(model, SimpleNamespace(force=np.array([1.0, 1.0, 1.0, 0.0]), length_change=None)).passed
+    model.problem.mode = "reconstructed"
+    assert _slack(model, curve) is None

@@ -111,7 +111,6 @@ def _case(name, seeds, noise) -> dict:
            "rows": rows, "noise_free_acceptable": rows[0]["acceptable"]}
     for k in ("recommended_tibial_mm", "recommended_femoral_mm", "optimum_tibial_mm", "optimum_femoral_mm"):
         out[k] = _stats([r[k] for r in moved])
-        # the 95th percentile of each whole block of BLOCK inputs (that of few draws rests on their largest two)
         out[k]["p95_blocks"] = block_p95([r[k] for r in moved])
     gain = [r["expected_optimum_rms_N"] - r["expected_recommended_rms_N"] for r in rows
             if r["expected_optimum_rms_N"] is not None and r["expected_recommended_rms_N"] is not None]

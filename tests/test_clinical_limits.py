@@ -76,6 +76,10 @@ def test_the_demo_verdict_and_its_numbers_by_hand(demo):
     for c in res.checks:
         assert c.passed
     assert checks["tunnel_tibial"].value == 0.0 and checks["tunnel_femoral"].value == 0.0  # wholly inside: 0 %
+    # each check's limit is the case's own figure (SI; 0 % of a tunnel may lie outside its region)
+    assert [checks[k].limit for k in ("roof", "back_wall", "slack", "force_match")] == [
+        prob.roof_clearance, prob.back_wall, prob.max_shortening, prob.max_rms_force_error]
+    assert checks["tunnel_tibial"].limit == 0.0 and checks["tunnel_femoral"].limit == 0.0
     # the texts say what the numbers mean, in mm (a passing check reads as a clearance, not a breach)
     assert f"the graft clears the roof by {checks['roof'].value * 1e3:.2f} mm at 0 deg" in checks["roof"].text
     assert checks["roof"].value > 0 and "(required" not in checks["roof"].text

@@ -80,6 +80,10 @@ def test_the_demo_verdict_and_its_numbers_by_hand(demo):
     assert [checks[k].limit for k in ("roof", "back_wall", "slack", "force_match")] == [
         prob.roof_clearance, prob.back_wall, prob.max_shortening, prob.max_rms_force_error]
     assert checks["tunnel_tibial"].limit == 0.0 and checks["tunnel_femoral"].limit == 0.0
+    assert res.clinical["required_roof_clearance_mm"] == pytest.approx(prob.roof_clearance * 1e3, abs=1e-12)
+    assert res.clinical["required_back_wall_mm"] == pytest.approx(prob.back_wall * 1e3, abs=1e-12) == 2.0
+    assert res.clinical["roof_clearance_mm"] == pytest.approx(checks["roof"].value * 1e3, abs=1e-9)
+    assert res.clinical["back_wall_mm"] == pytest.approx(checks["back_wall"].value * 1e3, abs=1e-9)
     # the texts say what the numbers mean, in mm (a passing check reads as a clearance, not a breach)
     assert f"the graft clears the roof by {checks['roof'].value * 1e3:.2f} mm at 0 deg" in checks["roof"].text
     assert checks["roof"].value > 0 and "(required" not in checks["roof"].text

@@ -61,6 +61,7 @@ def test_the_roof_is_a_constraint_of_the_plan_and_a_check_of_its_verdict():
     res2 = solve_plan(replace(prob, roof_clearance=need))
     assert res2.clinical["roof_clearance_mm"] >= need * 1e3 - 1e-6 and next(k for k in res2.checks if k.key == "roof").passed
     assert res2.clinical["roof_clearance_mm"] == pytest.approx(need * 1e3, abs=1e-4)  # active
+    assert res2.clinical["required_roof_clearance_mm"] == pytest.approx(need * 1e3, abs=1e-12) and need > 0
     res3 = solve_plan(replace(prob, roof_clearance=need, clinical_constraints=False))
     roof = next(k for k in res3.checks if k.key == "roof")
     assert not roof.passed and roof.text.startswith("roof impingement") and not res3.acceptable

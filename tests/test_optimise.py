@@ -345,3 +345,26 @@ def test_local_optima_worse_than_the_best_screened_pair_are_not_a_solver_success
     assert good and min(good) > res.screening.deviation[k]  # the stub's points are all worse
     assert res.solver.fallback_used and not res.solver.success
     np.testing.assert_allclose(res.femoral_insertion_femur, res.screening.femoral_femur[k], atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["tibial", "femoral"])
+def test_a_robust_point_whose_tunnel_leaves_its_region_is_not_offered(monkeypatch, which):
+    """If the robust search ends where one tunnel (either) no longer fits its region, the nominal plan is kept and the
+    robust plan reports no success (IPOPT's answer replaced here by the nominal point moved 40 mm on that bone)."""
+    import planner.planning.robust as robust
+    from planner.planning.apertures import fits
+
+    prob = load_case().problem
+    model = PlanModel(prob)
+    from dataclasses import replace
+
+    res = solve_plan(replace(prob, robust=False, recommendation="optimum"))
+    uv_t, uv_f = np.asarray(res.tibial_uv), np.asarray(res.femoral_uv)
+    moved = np.concatenate([uv_t + (0.04 if which == "tibial" else 0.0), uv_f + (0.04 if which == "femoral" else 0.0)])
+    region = prob.tibial_region if which == "tibial" else prob.femoral_region
+    assert not fits(region, (moved[:2] if which == "tibial" else moved[2:])[None], prob.aperture(which))[0]
+    monkeypatch.setattr(robust.PlanNLP, "solve", lambda self, x0: (moved / robust.MM, "Solve_Succeeded", True, 3))
+    out = robust.robust_plan(model, uv_t, uv_f, placement_error(model, uv_t, uv_f))
+    assert not out["success"] and not out["improved"]
+    np.testing.assert_array_equal(out["tibial_uv"], uv_t)
+    np.testing.assert_array_equal(out["femoral_uv"], uv_f)

@@ -111,3 +111,68 @@ def test_the_rigid_version_moves_over_0_90_near_the_compliant_passive_motion(kne
     for lig in knee.ligaments:  # each link is (nearly) isometric along the compliant motion
         lengths = [np.linalg.norm(lig.femur - (s.q[2:5] + s.R @ lig.tibia)) for s in states]
         assert max(lengths) - min(lengths) < 3e-3 and abs(lengths[0] - lig.length) < 1e-9
+
+
+def test_the_knee_written_as_a_left_knee_reads_back_with_the_same_strands_and_wraps(knee, tmp_path):
+    """lenhart2015 written as a LEFT knee (its file mirrored in z: points, wrap centres and axes) and read back: the
+    loader's right-knee frame holds the same geometry, so every strand -- the 24 over cylinders and ellipsoids
+    included -- has the same length at 200 random poses (to the file's 9 digits)."""
+    from dataclasses import replace
+
+    from anatomy.writer import knee_toml
+    from planner.model import compliant_kkt as kkt
+
+    path = tmp_path / "left.toml"
+    path.write_text(knee_toml(replace(knee, side="left", mirrored=True), ["lenhart2015 as a left knee"]))
+    text = path.read_text()
+    assert 'side = "left"' in text
+    left = load_quiet(str(path))
+    assert left.mirrored and [f.name for f in left.fibres] == [f.name for f in knee.fibres]
+    rng = np.random.default_rng(5)
+    n = 200
+    theta = rng.uniform(0.0, math.radians(100.0), n)
+    q = np.column_stack([rng.uniform(-0.09, 0.09, (n, 2)), rng.uniform(-0.006, 0.006, (n, 3))])
+    a = kkt.fibre_lengths(kkt.Fixed.of(knee, knee.fibres), theta, q)
+    b = kkt.fibre_lengths(kkt.Fixed.of(left, left.fibres), theta, q)
+    wrapped = [i for i, f in enumerate(knee.fibres) if f.wrap]
+    assert len(wrapped) == 24
+    straight = kkt.fibre_lengths(kkt.Fixed.of(knee, tuple(replace(f, wrap="") for f in knee.fibres)), theta, q)
+    assert np.max(np.abs(a - straight)[:, wrapped]) > 1e-4  # the wraps bend these paths at these poses
+    np.testing.assert_allclose(b, a, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("bad", ["[25, 5.4]", "[25, -5.4, 5.3]", "[25, 5.4, 5.3, 1]", "[25, 0, 5.3]"])
+def test_an_ellipsoid_wrap_needs_three_positive_semi_axes(tmp_path, bad):
+    from anatomy import KneeDataError, load_knee
+
+    text = _bundled_text().replace("semi_axes = [25, 5.4, 5.3]", f"semi_axes = {bad}", 1)
+    (tmp_path / "k.toml").write_text(text)
+    with pytest.raises(KneeDataError, match="semi_axes") as err:
+        load_knee(tmp_path / "k.toml")
+    assert "\n" not in str(err.value)
+
+
+def test_the_compliance_load_point_and_a_fibres_default_reference_strain_read_in_si(tmp_path):
+    """load_point_mm = [5, -100, 2] reads as (0.005, -0.1, 0.002) m; a fibre given neither reference_strain nor
+    slack_length is at zero strain at the reference pose: its slack length is the distance of its listed points."""
+    from anatomy import load_knee
+
+    text = _bundled_text().replace("load_point_mm = [0, 0, 0]", "load_point_mm = [5, -100, 2]", 1)
+    first = text.index("[[fibre]]")
+    head, fibre = text[:first], text[first:]
+    for key in ("reference_strain", "slack_length"):
+        line = next(x for x in fibre.splitlines() if x.startswith(key))
+        fibre = fibre.replace(line + "\n", "", 1)
+    (tmp_path / "k.toml").write_text(head + fibre)
+    k = load_knee(tmp_path / "k.toml")
+    np.testing.assert_allclose(k.compliance.load_point_tibia, [0.005, -0.1, 0.002], atol=1e-15)
+    fb = k.fibres[0]
+    assert fb.name == "MCLd1" and fb.reference_strain == 0.0
+    assert fb.slack_length == pytest.approx(np.linalg.norm(np.subtract([-1.7455, -0.45737, -37.269],
+                                                                       [-0.21515, -31.853, -31.379])) * 1e-3, abs=1e-12)
+
+
+def _bundled_text() -> str:
+    import anatomy
+
+    return (Path(anatomy.__file__).parent / "data" / "lenhart2015.toml").read_text()

@@ -1,6 +1,7 @@
 """OpenSim models in: the Lenhart 2015 knee read from its .osim, against OpenSim 4.6 itself (the peer,
 where its wheel is installed), and small hand-written models for every error path."""
 
+import math
 import re
 import sys
 from pathlib import Path
@@ -242,3 +243,45 @@ def test_knee_import_writes_the_measured_knee(tmp_path):
     assert len(mine.fibres) == 55 and set(mine.wraps) == set(bundled.wraps)
     for a, b in zip(mine.ligaments, bundled.ligaments):
         assert a.name == b.name and np.allclose(a.femur, b.femur, atol=1e-12) and abs(a.length - b.length) < 1e-9
+
+
+def test_a_point_on_a_body_welded_to_the_femur_through_rotated_frames_by_hand(tmp_path):
+    """A body 'cart' welded to the femur: the weld's parent frame on the femur at (10, 0, 0) mm turned (0.3, 0.2, 0)
+    rad, its child frame on the cart at (0, 2, 0) mm turned 0.5 rad about z (OpenSim's body-fixed XYZ: Rx Ry Rz).  The
+    frames coincide, so a cart point x_c is x_femur = t_p + Rx(0.3) Ry(0.2) Rz(0.5)^T (x_c - t_c), by hand; the
+    ligament from the cart is a femur-tibia strand."""
+    weld = ("<WeldJoint name='w1'><socket_parent_frame>femur_offset</socket_parent_frame><socket_child_frame>cart_offset"
+            "</socket_child_frame><frames><PhysicalOffsetFrame name='femur_offset'><socket_parent>/bodyset/femur</socket_parent>"
+            "<translation>0.01 0 0</translation><orientation>0.3 0.2 0</orientation></PhysicalOffsetFrame>"
+            "<PhysicalOffsetFrame name='cart_offset'><socket_parent>/bodyset/cart</socket_parent><translation>0 0.002 0"
+            "</translation><orientation>0 0 0.5</orientation></PhysicalOffsetFrame></frames></WeldJoint>")
+    path = _model(tmp_path, [_lig("ACLam1", a="cart"), _lig("PCLal1"), _lig("MCLs1")],
+                  joint=JOINT.format(name="knee", ax1="0 0 1", c1="-1") + weld, body3="<Body name='cart'/>")
+    imp = read_osim(path)
+    c, s = math.cos(0.3), math.sin(0.3)
+    rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    c, s = math.cos(0.2), math.sin(0.2)
+    ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    c, s = math.cos(0.5), math.sin(0.5)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    want = np.array([0.01, 0, 0]) + rx @ ry @ rz.T @ (np.array([0, 0.01, 0]) - np.array([0, 0.002, 0]))
+    strand = next(x for x in imp.strands if x.name == "ACLam1")
+    np.testing.assert_allclose(strand.femur, want, atol=1e-15)
+    np.testing.assert_allclose(strand.tibia, [0.01, -0.02, 0], atol=1e-15)
+
+
+def test_a_model_in_millimetres_reads_in_metres(tmp_path):
+    """The same small model written in millimetres (length_units, point locations, slack lengths) reads as the one
+    in metres."""
+    path = _model(tmp_path)
+    metres = read_osim(path)
+    text = path.read_text().replace("<length_units>meters</length_units>", "<length_units>millimeters</length_units>")
+    text = text.replace("<location>0 0.01 0</location>", "<location>0 10 0</location>")
+    text = text.replace("<location>0.01 -0.02 0</location>", "<location>10 -20 0</location>")
+    text = text.replace("<slack_length>0.02</slack_length>", "<slack_length>20</slack_length>")
+    (tmp_path / "mm.osim").write_text(text)
+    mm = read_osim(tmp_path / "mm.osim")
+    for a, b in zip(metres.strands, mm.strands):
+        np.testing.assert_allclose(b.femur, a.femur, atol=1e-15)
+        np.testing.assert_allclose(b.tibia, a.tibia, atol=1e-15)
+        assert b.slack_length == pytest.approx(a.slack_length, abs=1e-15) == 0.02

@@ -330,3 +330,49 @@ def test_knee_build_reports_its_fits_rms_in_mm(tmp_path):
     built = build_knee(read_markups(src), None, None, "plane", "patient")
     assert got == pytest.approx({k: v * 1e3 for k, v in built.fits.items()}, rel=1e-9)
     assert max(got.values()) > 0.05
+
+
+@pytest.mark.parametrize("name", ["feikes2003", "sancisi2017"])
+def test_a_knee_scanned_larger_is_the_same_knee_scaled(tmp_path, name):
+    """Every markup point scaled by 1.15 about the scanner's origin (a bigger patient of the same shape; no footprint
+    curves, so the template -- the same knee -- fills them in, as it fills the fibres): the built knee is the unscaled
+    build's similar copy -- every point of the knee file frame, every length, radius, slack length and footprint
+    semi-axis x 1.15, the fibres' reference strains and the rigid drawer's forces (a force load at the tibial origin, the
+    flexion locked) unchanged -- and the unscaled build is the template itself."""
+    s = 1.15
+    knee = load_quiet(name)
+    doc = markups_document(knee, SUPINE, np.zeros(3), "right")
+    doc["markups"] = [m for m in doc["markups"] if m["type"] != "ClosedCurve"]  # the footprints from the template
+    big = json.loads(json.dumps(doc))
+    for m in big["markups"]:
+        for c in m["controlPoints"]:
+            c["position"] = [s * v for v in c["position"]]
+    a = build_knee(read_markups(write(tmp_path, doc, "a.mrk.json")), template=knee).knee
+    b = build_knee(read_markups(write(tmp_path, big, "b.mrk.json")), template=knee).knee
+    # the unscaled build is the template knee itself where the template fills in (its footprints, its fibres' lengths)
+    for w, fp in knee.footprints.items():
+        np.testing.assert_allclose(a.footprints[w].semi_axes, fp.semi_axes, rtol=1e-9)
+    for fa, ft in zip(a.fibres, knee.fibres):
+        assert fa.slack_length == pytest.approx(ft.slack_length, rel=1e-9)
+        assert fa.reference_strain == pytest.approx(ft.reference_strain, abs=1e-9)
+    for la, lb in zip(a.ligaments, b.ligaments):
+        np.testing.assert_allclose([lb.femur, lb.tibia], s * np.array([la.femur, la.tibia]), atol=1e-9)
+        assert lb.length == pytest.approx(s * la.length, rel=1e-9)
+    for ca, cb in zip(a.contacts, b.contacts):
+        for field in ("radius", "offset", "centre_distance"):
+            if hasattr(ca, field):
+                assert getattr(cb, field) == pytest.approx(s * getattr(ca, field), rel=1e-9, abs=1e-12)
+    for w in a.footprints:
+        np.testing.assert_allclose(b.footprints[w].semi_axes, s * np.asarray(a.footprints[w].semi_axes), rtol=1e-9)
+        np.testing.assert_allclose(b.footprints[w].centre, s * np.asarray(a.footprints[w].centre), atol=1e-9)
+        np.testing.assert_allclose(b.footprints[w].normal, a.footprints[w].normal, atol=1e-9)
+        np.testing.assert_allclose(b.footprints[w].axis_long, a.footprints[w].axis_long, atol=1e-9)
+    assert len(a.fibres) == len(b.fibres) == len(knee.fibres) > 0
+    for fa, fb in zip(a.fibres, b.fibres):
+        assert fb.slack_length == pytest.approx(s * fa.slack_length, rel=1e-9)
+        assert fb.reference_strain == pytest.approx(fa.reference_strain, abs=1e-9)
+        np.testing.assert_allclose([fb.femur, fb.tibia], s * np.array([fa.femur, fa.tibia]), atol=1e-9)
+    for k in a.landmarks:
+        np.testing.assert_allclose(b.landmarks[k], s * np.asarray(a.landmarks[k]), atol=1e-9)
+    fa_, fb_ = simulate(a, GRID).forces, simulate(b, GRID).forces
+    assert np.allclose(fb_, fa_, rtol=1e-6, atol=1e-6 * np.abs(fa_).max())

@@ -61,10 +61,25 @@ def test_sphere_plane_and_outline_fits_recover_known_shapes():
 @pytest.mark.parametrize("fit, pts, match", [
     (fit_sphere, np.eye(3), "at least 4"), (fit_plane, np.eye(3)[:2], "at least 3"),
     (fit_plane, np.outer(np.arange(5.0), [1.0, 2.0, 3.0]), "collinear"),
-    (fit_sphere, np.column_stack([np.random.default_rng(1).normal(size=(6, 2)), np.zeros(6)]), "coplanar")])
+    (fit_sphere, np.column_stack([np.random.default_rng(1).normal(size=(6, 2)), np.zeros(6)]), "coplanar"),
+    (fit_sphere, np.column_stack([np.random.default_rng(2).normal(size=(6, 2)), np.zeros(6)]) + [10.0, 10.0, 5.0], "coplanar"),
+    (fit_sphere, np.full((5, 3), 0.02), "coincide"),
+    (fit_plane, np.outer(np.arange(5.0), [1.0, 2.0, 3.0]) + [4.0, -7.0, 2.0], "collinear")])
 def test_fits_refuse_points_that_do_not_determine_the_shape(fit, pts, match):
     with pytest.raises(FitError, match=match):
         fit(pts)
+
+
+def test_the_fewest_points_that_determine_a_sphere_and_a_plane_are_enough():
+    """Four points of a sphere (radius 2 about (1, 2, 3), a regular tetrahedron's corners) give it exactly; three
+    points give their plane."""
+    tet = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3.0)
+    sp = fit_sphere(np.array([1.0, 2.0, 3.0]) + 2.0 * tet)
+    np.testing.assert_allclose(sp.centre, [1, 2, 3], atol=1e-9)
+    assert sp.radius == pytest.approx(2.0, abs=1e-9)
+    pl = fit_plane([[0.0, 0, 1], [1, 0, 1], [0, 1, 1]])
+    np.testing.assert_allclose(np.abs(pl.normal), [0, 0, 1], atol=1e-12)
+    assert pl.rms == pytest.approx(0.0, abs=1e-15)
 
 
 def test_similarity_transform_is_exact_on_a_similar_copy():

@@ -43,6 +43,10 @@ def test_demo_case_loads():
     (lambda t: t + '\n[[candidate]]\ntibial_mm = [12.0, -14.2, 0.0]\nfemoral_mm = [-30.0, 12.7, 5.0]\n',
      "off the tibial region's plane"),
     (lambda t: t.replace("[objective]", "[objective]\nweights = [1.0, 2.0]"), "weights"),
+    (lambda t: t.replace("[objective]", "[objective]\nweights = [" + ", ".join(["-1.0"] + ["1.0"] * 18) + "]"),
+     "'weights' must be non-negative and not all zero"),
+    (lambda t: t.replace("[objective]", "[objective]\nweights = [" + ", ".join(["0.0"] * 19) + "]"),
+     "'weights' must be non-negative and not all zero"),
     (lambda t: t.replace("tibial_region]", "tibial_regio]", 1), "unknown field"),
     (lambda t: t + "\n[[[", "malformed TOML"),
 ])
@@ -101,3 +105,14 @@ def test_the_case_load_point_is_read_in_mm_and_a_footprint_plane_is_u_long_axis_
     plane = footprint_plane(p.knee, "tibial")
     np.testing.assert_allclose(plane.e_u, [1.0, 0.0, 0.0], atol=1e-15)
     np.testing.assert_allclose(plane.e_v, [0.0, 0.0, -1.0], atol=1e-15)
+
+
+def test_weights_below_one_and_the_objectives_defaults(tmp_path):
+    """Weights need only be non-negative with one positive (0.5 and 0 are weights); without them the objective weighs
+    every angle alike, has no isometry or ATT term and allows compression."""
+    p = load_case(write(tmp_path, DEMO)).problem
+    assert p.objective.weights is None and p.objective.att_weight == 0.0 and p.objective.isometry_weight == 0.0
+    assert not p.objective.tension_only and p.objective.kind == "least_squares"
+    w = [0.5] * 18 + [0.0]
+    q = load_case(write(tmp_path, DEMO.replace("[objective]", "[objective]\nweights = [" + ", ".join(map(str, w)) + "]"))).problem
+    assert q.objective.weights == tuple(w)

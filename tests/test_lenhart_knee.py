@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from anatomy.io import bundled_path
 from conftest import load_quiet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,7 +146,7 @@ def test_the_knee_written_as_a_left_knee_reads_back_with_the_same_strands_and_wr
 def test_an_ellipsoid_wrap_needs_three_positive_semi_axes(tmp_path, bad):
     from anatomy import KneeDataError, load_knee
 
-    text = _bundled_text().replace("semi_axes = [25, 5.4, 5.3]", f"semi_axes = {bad}", 1)
+    text = bundled_path("lenhart2015").read_text().replace("semi_axes = [25, 5.4, 5.3]", f"semi_axes = {bad}", 1)
     (tmp_path / "k.toml").write_text(text)
     with pytest.raises(KneeDataError, match="semi_axes") as err:
         load_knee(tmp_path / "k.toml")
@@ -157,7 +158,7 @@ def test_the_compliance_load_point_and_a_fibres_default_reference_strain_read_in
     slack_length is at zero strain at the reference pose: its slack length is the distance of its listed points."""
     from anatomy import load_knee
 
-    text = _bundled_text().replace("load_point_mm = [0, 0, 0]", "load_point_mm = [5, -100, 2]", 1)
+    text = bundled_path("lenhart2015").read_text().replace("load_point_mm = [0, 0, 0]", "load_point_mm = [5, -100, 2]", 1)
     first = text.index("[[fibre]]")
     head, fibre = text[:first], text[first:]
     for key in ("reference_strain", "slack_length"):
@@ -170,9 +171,3 @@ def test_the_compliance_load_point_and_a_fibres_default_reference_strain_read_in
     assert fb.name == "MCLd1" and fb.reference_strain == 0.0
     assert fb.slack_length == pytest.approx(np.linalg.norm(np.subtract([-1.7455, -0.45737, -37.269],
                                                                        [-0.21515, -31.853, -31.379])) * 1e-3, abs=1e-12)
-
-
-def _bundled_text() -> str:
-    import anatomy
-
-    return (Path(anatomy.__file__).parent / "data" / "lenhart2015.toml").read_text()

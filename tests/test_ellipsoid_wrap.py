@@ -166,7 +166,8 @@ def test_a_plane_that_does_not_settle_is_an_error_or_nan_never_a_length():
     the circle (angle ~pi), where the arc's side -- chosen by the lesser angle in the sphere map -- flips and the
     planar length jumps (by 0.08 mm here), so Newton's method on the plane cannot settle.  path_terms raises a
     WrapError, or with unsettled="nan" gives NaN for that row (the batch then backtracks or reports the state as not
-    converged) and the other rows' terms unchanged."""
+    converged) and the other rows' terms unchanged (to rounding: the compiled kernel's vector lanes and its scalar
+    remainder round the sines apart by an ulp)."""
     bad_a = np.array([-0.0036032402770774, -0.00230170244904077, -0.00602420960307051])
     bad_b = np.array([0.01951337687666237, 0.03688785849684061, 0.09629853349549228])
     semi = np.array([0.025, 0.0054, 0.0053])
@@ -177,5 +178,6 @@ def test_a_plane_that_does_not_settle_is_an_error_or_nan_never_a_length():
     got = ew.path_terms(np.array([good_a, bad_a]), np.array([good_b, bad_b]), np.array([semi, semi]), hessian=True,
                         unsettled="nan")
     for r, g in zip(ref, got):
-        assert np.array_equal(g[0], r[0]) and np.all(np.isnan(g[1]))
+        np.testing.assert_allclose(g[0], r[0], rtol=1e-12, atol=1e-12 * np.abs(r[0]).max())
+        assert np.all(np.isnan(g[1]))
     assert ref[0][0] > np.linalg.norm(good_b - good_a) + 1e-6  # the good row does wrap

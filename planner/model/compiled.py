@@ -58,18 +58,18 @@ def compiled(f):
     try:
         target = cache_dir() / f"{f.name()}-{key}.so"  # Path.home() raises RuntimeError without a home
         if not target.exists():
-            _build(cc, code, target)
+            build(cc, code, target)
         return ca.external(f.name(), str(target))
     except (OSError, RuntimeError, subprocess.SubprocessError):
         return f
 
 
-def _build(cc: str, code: str, target: Path) -> None:
+def build(cc: str, code: str, target: Path, flags=FLAGS, libs=("-lm",)) -> None:
     """Compile code into target atomically (a temporary object renamed into place: concurrent processes may race)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         c_file, so_file = Path(tmp) / "f.c", Path(tmp) / "f.so"
         c_file.write_text(code)
-        subprocess.run([cc, *FLAGS, str(c_file), "-o", str(so_file), "-lm"], check=True, capture_output=True,
+        subprocess.run([cc, *flags, str(c_file), "-o", str(so_file), *libs], check=True, capture_output=True,
                        timeout=COMPILE_TIMEOUT_S)
         os.replace(so_file, target)

@@ -47,6 +47,12 @@ MIN_CURVATURE = 1e-7  # m / rad^2: below it a Newton step is a bounded gradient 
 SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
 LENGTHS_SETTLED = 1e-14  # m: the lengths' plane is settled once a step shortens the path by less (the next: ~0)
 TINY = 1e-30
+#: the Newton steps the row kernels unroll (random physiological poses of lenhart2015: after 4 steps on 5 nodes 0.7 %
+#: of the crossing paths are not settled to LENGTHS_SETTLED, after 2 on 5 and 3 on 10 nodes 0.14 % not to 1e-18 m;
+#: those rows take the numpy iteration)
+LENGTH_KERNEL_STEPS = 4
+TERMS_KERNEL_STEPS = (SETTLE_QUADRATURE, SETTLE_QUADRATURE) + ((GL_NODES, GL_WEIGHTS),) * 3
+TERMS_SETTLED = 1e-6 * SETTLED  # m: a kernel row's last step shortened its path by less (the numpy settle's test)
 
 
 def _dot(ops, a, b):
@@ -70,7 +76,12 @@ def _frame(ops, big_a, big_b):
 
 def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)):
     """The length of the shortest path from a to b (rows, the ellipsoid's frame) in the plane at angle psi
-    about the segment (psi = 0: the plane through the centre), for segments that pass through the ellipsoid."""
+    about the segment (psi = 0: the plane through the centre), for segments that pass through the ellipsoid.
+
+    On the plane's circle (centre c, radius r, axes e1 towards a, e2), the tangent points lie at the angles
+    ta = sg ap and tb = th - sg aq, whose sines and cosines follow from cos ap = r / |a - c|, cos aq = r / |b - c|
+    and th's own (no trigonometric call); the arc's Gauss nodes, symmetric about its middle angle tc, take theirs from
+    tc's and from the half-spreads' by the addition theorems: sines and cosines at one angle per node pair."""
     big_a, big_b = a / semi, b / semi
     n0, m0 = frame
     n = ops.scale_rows(ops.ecos(psi), n0) + ops.scale_rows(ops.esin(psi), m0)
@@ -78,27 +89,45 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
     c = ops.scale_rows(dpl, n)
     r = ops.sqrt(ops.fmax(1.0 - dpl * dpl, TINY))  # its circle's radius
     pa, qb = big_a - c, big_b - c
-    rp, rq = _norm(ops, pa), _norm(ops, qb)
+    rp = _norm(ops, pa)
     e1 = ops.scale_rows(1.0 / rp, pa)
     e2 = ops.cross(n, e1)
-    th = ops.atan2(_dot(ops, qb, e2), _dot(ops, qb, e1))
+    qx, qy = _dot(ops, qb, e1), _dot(ops, qb, e2)
+    rq = ops.sqrt(ops.fmax(qx * qx + qy * qy, TINY))  # |b - c|: b lies in the plane
+    th = ops.atan2(qy, qx)
     sg = ops.if_else(th >= 0.0, 1.0, -1.0)
-    ap, aq = ops.acos(ops.fmin(r / rp, 1.0)), ops.acos(ops.fmin(r / rq, 1.0))
+    ca_, cb_ = ops.fmin(r / rp, 1.0), ops.fmin(r / rq, 1.0)  # cos ap, cos aq
+    sa_, sb_ = ops.sqrt((1.0 - ca_) * (1.0 + ca_)), ops.sqrt((1.0 - cb_) * (1.0 + cb_))
+    ap, aq = ops.acos(ca_), ops.acos(cb_)
     phi = ops.fabs(th) - ap - aq  # the arc's angle on the circle
+    cth, sth = qx / rq, qy / rq
     # |d/dt point(t)| / r = |(-sin t e1 + cos t e2) * semi|: a quadratic form in (sin t, cos t)
     u, v = e1 * semi, e2 * semi
     uu, uv, vv = _dot(ops, u, u), _dot(ops, u, v), _dot(ops, v, v)
+    tc = sg * (ap + 0.5 * phi)
+    stc, ctc = ops.esin(tc), ops.ecos(tc)
+
+    def speed(st, ct):
+        return ops.sqrt(ops.fmax(st * (st * uu - 2.0 * ct * uv) + ct * ct * vv, TINY))
+
     arc = 0.0
-    for x, w in zip(*quadrature):
-        t = sg * (ap + 0.5 * phi * (x + 1.0))
-        st, ct = ops.esin(t), ops.ecos(t)
-        arc = arc + w * ops.sqrt(ops.fmax(st * (st * uu - 2.0 * ct * uv) + ct * ct * vv, TINY))
-    ta, tb = sg * ap, th - sg * aq
+    nodes, weights = quadrature
+    for x, w in zip(nodes, weights):
+        if x < -1e-12:
+            continue  # taken with its mirror node (the rules are symmetric)
+        if x < 1e-12:
+            arc = arc + w * speed(stc, ctc)
+            continue
+        hs = 0.5 * phi * x
+        sh, ch = ops.esin(hs), ops.ecos(hs)
+        arc = arc + w * (speed(stc * ch + ctc * sh, ctc * ch - stc * sh) + speed(stc * ch - ctc * sh, ctc * ch + stc * sh))
 
-    def point(t):
-        return (c + ops.scale_rows(r * ops.ecos(t), e1) + ops.scale_rows(r * ops.esin(t), e2)) * semi
+    def point(ct, st):
+        return (c + ops.scale_rows(r * ct, e1) + ops.scale_rows(r * st, e2)) * semi
 
-    return _norm(ops, a - point(ta)) + 0.5 * phi * r * arc + _norm(ops, b - point(tb))
+    tangent_a = point(ca_, sg * sa_)
+    tangent_b = point(cth * cb_ + sg * sth * sb_, sth * cb_ - sg * cth * sb_)
+    return _norm(ops, a - tangent_a) + 0.5 * phi * r * arc + _norm(ops, b - tangent_b)
 
 
 def _deepest(ops, big_a, big_b):
@@ -126,6 +155,11 @@ def newton_step(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)):
 def crosses(ops, a, b, semi):
     """1 where the segment a-b passes through the ellipsoid and both ends lie outside it, else 0."""
     big_a, big_b = a / semi, b / semi
+    if ops is NUMPY:  # the same test without the deepest point's rows: |A + t D|^2 = AA + 2 t AD + t^2 DD
+        dd = big_b - big_a
+        aa, ad, d2 = _dot(ops, big_a, big_a), _dot(ops, big_a, dd), _dot(ops, dd, dd)
+        t = np.clip(-ad / np.maximum(d2, TINY), 0.0, 1.0)
+        return (aa + t * (2.0 * ad + t * d2) < 1.0) & (aa > 1.0) & (_dot(ops, big_b, big_b) > 1.0)
     deep = _deepest(ops, big_a, big_b)
     return (_dot(ops, deep, deep) < 1.0) * (_dot(ops, big_a, big_a) > 1.0) * (_dot(ops, big_b, big_b) > 1.0)
 
@@ -207,19 +241,73 @@ def _settle(a, b, semi, quadrature=(GL_NODES, GL_WEIGHTS), done=1e-6 * SETTLED):
 
 
 def path_lengths(a, b, semi) -> np.ndarray:
-    """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3)."""
+    """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3).
+    Where the row kernel is compiled (:func:`_lengths_kernel`) it takes every crossing path; the rows its unrolled
+    steps have not settled, and every row where it is not compiled, take the numpy iteration."""
     a, b, semi = _rows(a, b, semi)
     out = np.linalg.norm(a - b, axis=1)
-    cut = crosses(NUMPY, a, b, semi).astype(bool)
-    if np.any(cut):
+    rows = np.flatnonzero(crosses(NUMPY, a, b, semi))
+    kernel = _lengths_kernel() if len(rows) else None
+    if kernel is not None:
+        length, _, excess = kernel(a[rows], b[rows], semi[rows])
+        done = excess[:, 0] <= LENGTHS_SETTLED
+        out[rows[done]] = length[done, 0]
+        rows = rows[~done]
+    if len(rows):
         with np.errstate(all="ignore"):
-            psi, _, frame = _settle(a[cut], b[cut], semi[cut], SETTLE_QUADRATURE, LENGTHS_SETTLED)
-            out[cut] = planar_length(NUMPY, a[cut], b[cut], semi[cut], psi, frame)
+            psi, _, frame = _settle(a[rows], b[rows], semi[rows], SETTLE_QUADRATURE, LENGTHS_SETTLED)
+            out[rows] = planar_length(NUMPY, a[rows], b[rows], semi[rows], psi, frame)
     return out
 
 
+def _symbols():
+    import casadi as ca
+
+    from .backend import casadi_ops
+
+    ops = casadi_ops()
+    a, b, semi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3)
+    return ca, ops, a, b, semi, _frame(ops, a.T / semi.T, b.T / semi.T)
+
+
+def _unrolled(ops, a, b, semi, frame, quadratures):
+    """(psi, excess of its last step) after one safeguarded Newton step per quadrature, from the guess (CasADi)."""
+    psi, excess = plane_guess(ops, a.T, b.T, semi.T, frame), None
+    for quadrature in quadratures:
+        step, slope = newton_step(ops, a.T, b.T, semi.T, psi, frame, quadrature)
+        psi, excess = psi + step, 0.5 * ops.fabs(slope * step)
+    return psi, excess
+
+
 @functools.lru_cache(maxsize=None)
-def _derivative_function(hessian: bool):
+def _lengths_kernel():
+    """The row kernel (a, b, semi) -> (length, psi, excess of the last step) of crossing paths: the numpy iteration
+    of :func:`path_lengths` unrolled (LENGTH_KERNEL_STEPS steps on 5 nodes, then the length on 10), compiled to a loop
+    vectorised over the rows (:mod:`planner.model.row_kernels`); None where it cannot be compiled."""
+    from .row_kernels import row_kernel
+
+    ca, ops, a, b, semi, frame = _symbols()
+    psi, excess = _unrolled(ops, a, b, semi, frame, [SETTLE_QUADRATURE] * LENGTH_KERNEL_STEPS)
+    length = planar_length(ops, a.T, b.T, semi.T, psi, frame)
+    return row_kernel(ca.Function("ellipsoid_lengths", [a, b, semi], [length, psi, excess], {"cse": True}))
+
+
+@functools.lru_cache(maxsize=None)
+def _terms_kernel(hessian: bool):
+    """The row kernel (a, b, semi) -> (length, gradient, [Hessian], excess) of crossing paths: the plane settled by
+    TERMS_KERNEL_STEPS unrolled Newton steps (the numpy iteration's, on 5 then 10 nodes) and
+    :func:`_derivative_function`'s expressions at it; None where it cannot be compiled."""
+    from .row_kernels import row_kernel
+
+    ca, ops, a, b, semi, frame = _symbols()
+    psi, excess = _unrolled(ops, a, b, semi, frame, TERMS_KERNEL_STEPS)
+    outs = _derivative_function(hessian, compile_it=False)(a, b, semi, psi)
+    return row_kernel(ca.Function("ellipsoid_terms" + ("_hessian" if hessian else ""), [a, b, semi],
+                                  [*outs, excess], {"cse": True}))
+
+
+@functools.lru_cache(maxsize=None)
+def _derivative_function(hessian: bool, compile_it: bool = True):
     """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]) of a path that crosses the
     ellipsoid, at the settled plane psi, by the implicit function theorem: psi(b) keeps dL/dpsi = 0, so
     dL/db = L_b - L_psi L_psib / L_psipsi and d2L/db2 = L_bb - L_bpsi L_psib^T / L_psipsi (the terms in L_psi, which
@@ -238,37 +326,53 @@ def _derivative_function(hessian: bool):
     curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
     grad = g[:3] - g[3] * h[:3, 3] / curvature
     outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])
-    return compiled(ca.Function("ellipsoid_path" + ("_hessian" if hessian else ""), [a, b, semi, psi], outs))
+    f = ca.Function("ellipsoid_path" + ("_hessian" if hessian else ""), [a, b, semi, psi], outs)
+    return compiled(f) if compile_it else f
 
 
 def path_terms(a, b, semi, hessian=False, unsettled="raise"):
     """Length (M,), gradient in b (M, 3) and, if asked, Hessian in b (M, 3, 3) of the paths (rows, the
     ellipsoid's frame).  Where the plane's Newton iteration did not settle: a WrapError, or with
     ``unsettled="nan"`` NaN in those rows (the batched Newton then backtracks from that trial state, or reports the
-    state as not converged)."""
+    state as not converged).  The compiled row kernel (:func:`_terms_kernel`) takes the crossing paths it settles;
+    the others, and every one where it is not compiled, the numpy iteration and :func:`_derivative_function`."""
     a, b, semi = _rows(a, b, semi)
     d = b - a
     length = np.linalg.norm(d, axis=1)
     grad = d / length[:, None]
     hess = (np.eye(3)[None] - grad[:, :, None] * grad[:, None, :]) / length[:, None, None]
-    cut = crosses(NUMPY, a, b, semi).astype(bool)
-    if np.any(cut):
-        with np.errstate(all="ignore"):
-            psi, excess, _ = _settle(a[cut], b[cut], semi[cut])
-        bad = ~(excess < SETTLED)
-        if np.any(bad) and unsettled == "raise":
-            raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
-                            f"shortens it by {np.max(excess) * 1e3:.1e} mm)")
-        rows = np.flatnonzero(cut)
-        length[rows[bad]], grad[rows[bad]], hess[rows[bad]] = np.nan, np.nan, np.nan
-        rows, psi = rows[~bad], psi[~bad]
-        if len(rows):
-            out = _derivative_function(hessian)(a[rows].T, b[rows].T, semi[rows].T, psi[None, :])  # mapped over rows
-            length[rows] = np.asarray(out[0]).ravel()
-            grad[rows] = np.asarray(out[1]).T
-            if hessian:
-                hess[rows] = np.asarray(out[2]).reshape(3, len(rows), 3).transpose(1, 0, 2)
+    rows = np.flatnonzero(crosses(NUMPY, a, b, semi))
+    kernel = _terms_kernel(hessian) if len(rows) else None
+    if kernel is not None:
+        out = kernel(a[rows], b[rows], semi[rows])
+        done = out[-1][:, 0] <= TERMS_SETTLED
+        ok = rows[done]
+        length[ok], grad[ok] = out[0][done, 0], out[1][done]
+        if hessian:
+            hess[ok] = out[2][done].reshape(-1, 3, 3).transpose(0, 2, 1)  # CasADi's entries column by column
+        rows = rows[~done]
+    if len(rows):
+        _numpy_terms(a, b, semi, rows, (length, grad, hess), hessian, unsettled)
     return (length, grad, hess) if hessian else (length, grad)
+
+
+def _numpy_terms(a, b, semi, rows, out, hessian, unsettled):
+    """path_terms at the given crossing rows by the numpy iteration and the derivatives' CasADi function."""
+    length, grad, hess = out
+    with np.errstate(all="ignore"):
+        psi, excess, _ = _settle(a[rows], b[rows], semi[rows])
+    bad = ~(excess < SETTLED)
+    if np.any(bad) and unsettled == "raise":
+        raise WrapError(f"the path over an ellipsoid did not settle (its plane's last Newton step still "
+                        f"shortens it by {np.max(excess[bad]) * 1e3:.1e} mm)")
+    length[rows[bad]], grad[rows[bad]], hess[rows[bad]] = np.nan, np.nan, np.nan
+    rows, psi = rows[~bad], psi[~bad]
+    if len(rows):
+        res = _derivative_function(hessian)(a[rows].T, b[rows].T, semi[rows].T, psi[None, :])  # mapped over rows
+        length[rows] = np.asarray(res[0]).ravel()
+        grad[rows] = np.asarray(res[1]).T
+        if hessian:
+            hess[rows] = np.asarray(res[2]).reshape(3, len(rows), 3).transpose(1, 0, 2)
 
 
 @functools.lru_cache(maxsize=None)

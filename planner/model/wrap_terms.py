@@ -172,14 +172,22 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
 
 
 def ellipsoid_lengths(el: Ellipsoids, r, p) -> np.ndarray:
-    """The path lengths (M, nw) alone; r (M, 3, 3) the states' rotations."""
+    """The path lengths (M, nw) alone; r (M, 3, 3) the states' rotations.  The femoral insertions in each
+    ellipsoid's frame, y = A (R'(f - p) - c), from one matrix product for R'f (every state and strand) and
+    the axes' rows column by column."""
     from .ellipsoid_wrap import path_lengths
 
     m, nw = len(p), len(el.slack)
-    xt = np.einsum("mji,mwj->mwi", r, el.femur[None] - p[:, None, :])  # the femoral insertions, tibia frame
-    y = np.einsum("wij,mwj->mwi", el.axes, xt - el.centre[None])
-    a = np.broadcast_to(np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)[None], (m, nw, 3))
-    return path_lengths(a.reshape(-1, 3), y.reshape(-1, 3), np.tile(el.semi, (m, 1))).reshape(m, nw)
+    rt = np.swapaxes(r, 1, 2)
+    xt = (rt.reshape(-1, 3) @ el.femur.T).reshape(m, 3, nw) - (rt @ p[:, :, None])  # R'(f - p): (M, 3, nw)
+    xt -= el.centre.T[None]
+    y = np.empty((m, nw, 3))
+    for i in range(3):
+        y[:, :, i] = sum(el.axes[None, :, i, j] * xt[:, j] for j in range(3))
+    a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
+    rows = path_lengths(np.broadcast_to(a[None], (m, nw, 3)).reshape(-1, 3), y.reshape(-1, 3),
+                        np.broadcast_to(el.semi[None], (m, nw, 3)).reshape(-1, 3))
+    return rows.reshape(m, nw)
 
 
 def groups_of(fixed) -> list:

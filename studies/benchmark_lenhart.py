@@ -32,10 +32,7 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     poses = opensim_peer.random_poses(n, seed=0)
     q = np.column_stack([poses[:, 1:3], poses[:, 3:]])
     fixed = kkt.Fixed.of(knee, ck.fibres)
-    kkt.fibre_lengths(fixed, poses[:10, 0], q[:10])
-    t0 = time.perf_counter()
-    kkt.fibre_lengths(fixed, poses[:, 0], q)
-    figures["lenhart_lengths_poses_per_s"] = n / (time.perf_counter() - t0)
+    _lengths(fixed, poses, q, n, figures)
     elements = fibre_elements(ck.fibres, knee.wraps)
     groups = groups_numpy(elements)
     m = 200
@@ -49,17 +46,58 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
         ans = opensim_peer.ask_lenhart(poses[:m_peer], [f.name for f in ck.fibres], repeat=3)
         figures["opensim_lengths_poses_per_s"] = m_peer / ans["seconds"]
         ratio = figures["lenhart_lengths_poses_per_s"] / figures["opensim_lengths_poses_per_s"]
-        peer_note = (f"   OpenSim 4.6 (its own process, setValue + realizePosition + getLength): "
-                     f"{figures['opensim_lengths_poses_per_s']:,.0f} poses/s -> {ratio:.0f}x")
+        ratio_threads = figures["lenhart_lengths_threads_poses_per_s"] / figures["opensim_lengths_poses_per_s"]
+        figures["lenhart_lengths_over_opensim"] = ratio
+        peer_note = (f"   OpenSim 4.6 (its own process, one thread, setValue + realizePosition + getLength): "
+                     f"{figures['opensim_lengths_poses_per_s']:,.0f} poses/s -> {ratio:.0f}x in one thread "
+                     f"({ratio_threads:.0f}x in {figures['lenhart_lengths_threads']}; goal 30x)")
     except RuntimeError as exc:  # PeerMissing (no wheel) or the peer failing
         peer_note = f"   (OpenSim peer not measured: {exc})"
-    say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder, 16 over the tibial ellipsoids): {figures['lenhart_lengths_poses_per_s']:,.0f} poses/s "
-        f"vectorised   baseline, the element model pose by pose: "
-        f"{figures['baseline_lenhart_lengths_per_pose_loop_poses_per_s']:,.0f} poses/s" + peer_note)
+    say(f"lenhart2015, 55 strand lengths (8 over the femoral cylinder, 16 over the tibial ellipsoids) at {n:,} random poses: "
+        f"{figures['lenhart_lengths_poses_per_s']:,.0f} poses/s in one thread, "
+        f"{figures['lenhart_lengths_threads_poses_per_s']:,.0f} in {figures['lenhart_lengths_threads']} "
+        f"({'compiled row kernels' if figures['lenhart_lengths_compiled'] else 'numpy: no kernel compiled'})   "
+        f"baselines: the numpy path {figures['baseline_lenhart_lengths_numpy_poses_per_s']:,.0f} poses/s, the element "
+        f"model pose by pose {figures['baseline_lenhart_lengths_per_pose_loop_poses_per_s']:,.0f} poses/s" + peer_note)
     _drawer(ck, figures, say)
     _batch(knee, figures, say, quick)
     _graft_function(knee, figures, say, quick)
     _local_search(figures, say, quick)
+
+
+def _lengths(fixed, poses, q, n, figures):
+    """The batch's strand lengths at the poses, best of 5: one thread, then the row kernels' threads; the numpy path
+    (no kernel) as a baseline."""
+    from planner.model import compliant_kkt as kkt
+    from planner.model import ellipsoid_wrap as ew
+    from planner.model import length_kernels as lk
+    from planner.model import row_kernels as rk
+
+    def best(runs=5):
+        kkt.fibre_lengths(fixed, poses[:10, 0], q[:10])
+        times = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            kkt.fibre_lengths(fixed, poses[:, 0], q)
+            times.append(time.perf_counter() - t0)
+        return n / min(times)
+
+    threads = rk.THREADS
+    figures["lenhart_lengths_compiled"] = lk._kernels() is not None
+    try:
+        rk.THREADS = 1
+        figures["lenhart_lengths_poses_per_s"] = best()
+        rk.THREADS = max(threads, 2)
+        figures["lenhart_lengths_threads"] = rk.THREADS
+        figures["lenhart_lengths_threads_poses_per_s"] = best()
+        saved = lk._kernels, ew._lengths_kernel
+        lk._kernels, ew._lengths_kernel = (lambda: None), (lambda: None)
+        try:
+            figures["baseline_lenhart_lengths_numpy_poses_per_s"] = best(2)
+        finally:
+            lk._kernels, ew._lengths_kernel = saved
+    finally:
+        rk.THREADS = threads
 
 
 def _local_search(figures, say, quick):

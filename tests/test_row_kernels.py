@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from planner.model import compiled as comp
+from planner.model import ellipsoid_kernels as ek
 from planner.model import ellipsoid_wrap as ew
 from planner.model import row_kernels as rk
 
@@ -125,8 +126,8 @@ def test_the_ellipsoid_kernels_give_the_numpy_iterations_lengths_and_terms(monke
         np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.nanmax(np.abs(want)))
     monkeypatch.setattr(ew, "LENGTH_KERNEL_STEPS", 1)
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
-    ew._lengths_kernel.cache_clear()
-    ew._terms_kernel.cache_clear()
+    ek.lengths_kernel.cache_clear()
+    ek.terms_kernel.cache_clear()
     try:
         length, _, excess = ew._lengths_kernel()(a, b, semi)
         assert np.mean(excess[:, 0] > ew.LENGTHS_SETTLED) > 0.5  # most rows left to numpy
@@ -134,5 +135,43 @@ def test_the_ellipsoid_kernels_give_the_numpy_iterations_lengths_and_terms(monke
         for got, want, tol in zip(ew.path_terms(a, b, semi, hessian=True, unsettled="nan"), plain[1], (1e-15, 1e-11, 1e-8)):
             np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.nanmax(np.abs(want)))
     finally:
-        ew._lengths_kernel.cache_clear()
-        ew._terms_kernel.cache_clear()
+        ek.lengths_kernel.cache_clear()
+        ek.terms_kernel.cache_clear()
+
+
+@needs_compiler
+@pytest.mark.parametrize("name", ["lenhart2015", "sancisi2017"])
+def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
+    """Every strand's length at 3,000 random states, through the grid kernels (straight, femoral cylinders, tibial
+    ellipsoids) and through numpy (the element model's vectorised form): the same to 1e-15 m, in the knee's order."""
+    import warnings
+
+    from anatomy import load_knee
+    from planner.model import compliant_kkt as kkt
+    from planner.model import length_kernels as lk
+    from planner.model.compliant import CompliantKnee
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee(name)
+    ck = CompliantKnee(knee)
+    fixed = kkt.Fixed.of(knee, ck.fibres)
+    rng = np.random.default_rng(7)
+    n = 3000
+    theta = np.radians(rng.uniform(0, 100, n))
+    q = np.column_stack([np.radians(rng.uniform(-5, 5, n)), np.radians(rng.uniform(-15, 15, n)),
+                         rng.uniform(-6e-3, 6e-3, (n, 3))])
+    assert lk._kernels() is not None
+    fast = kkt.fibre_lengths(fixed, theta, q)
+    monkeypatch.setattr(lk, "_kernels", lambda: None)
+    _without_kernels(monkeypatch)
+    plain = kkt.fibre_lengths(fixed, theta, q)
+    assert fast.shape == plain.shape == (n, len(ck.fibres)) and np.all(np.isfinite(plain))
+    np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-15)
+    r = kkt.rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref)
+    chord = np.array([np.linalg.norm(f.femur - q[:, 2:5] - r @ f.tibia, axis=1) for f in ck.fibres]).T
+    wraps = np.array([bool(f.wrap) for f in ck.fibres])
+    np.testing.assert_allclose(fast[:, ~wraps], chord[:, ~wraps], rtol=0, atol=1e-15)
+    assert np.all(fast[:, wraps] >= chord[:, wraps] - 1e-15)
+    if name == "lenhart2015":  # its 24 wrapped strands do wrap at many of these states
+        assert wraps.sum() == 24 and np.mean(fast[:, wraps] > chord[:, wraps] + 1e-6) > 0.2

@@ -278,12 +278,10 @@ def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
 def fibre_lengths(fixed: Fixed, theta, q) -> np.ndarray:
     """Every fibre's length (M, nf), in the knee's fibre order, at M states (theta (M,), q (M, 5)): the batch's
     vectorised form of the element model's lengths (straight lines, paths over femoral cylinders and tibial
-    ellipsoids)."""
-    r = rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref)
-    p = q[:, 2:5]
-    d = fixed.femur.T[None] - p[:, :, None] - r @ fixed.tibia.T  # (M, 3, F): one batched gemm
-    out = np.sqrt(np.einsum("mkf,mkf->mf", d, d))
-    out = np.hstack([out, _wraps.all_lengths(fixed, r, p)])
+    ellipsoids; compiled grid kernels where they build, :mod:`planner.model.length_kernels`)."""
+    from .length_kernels import lengths
+
+    out = lengths(fixed, rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref), q[:, 2:5])
     return out[:, fixed.order] if fixed.order is not None else out
 
 

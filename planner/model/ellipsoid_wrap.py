@@ -241,69 +241,45 @@ def _settle(a, b, semi, quadrature=(GL_NODES, GL_WEIGHTS), done=1e-6 * SETTLED):
 
 
 def path_lengths(a, b, semi) -> np.ndarray:
-    """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3).
-    Where the row kernel is compiled (:func:`_lengths_kernel`) it takes every crossing path; the rows its unrolled
-    steps have not settled, and every row where it is not compiled, take the numpy iteration."""
+    """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3)."""
     a, b, semi = _rows(a, b, semi)
     out = np.linalg.norm(a - b, axis=1)
     rows = np.flatnonzero(crosses(NUMPY, a, b, semi))
-    kernel = _lengths_kernel() if len(rows) else None
-    if kernel is not None:
-        length, _, excess = kernel(a[rows], b[rows], semi[rows])
-        done = excess[:, 0] <= LENGTHS_SETTLED
-        out[rows[done]] = length[done, 0]
-        rows = rows[~done]
     if len(rows):
-        with np.errstate(all="ignore"):
-            psi, _, frame = _settle(a[rows], b[rows], semi[rows], SETTLE_QUADRATURE, LENGTHS_SETTLED)
-            out[rows] = planar_length(NUMPY, a[rows], b[rows], semi[rows], psi, frame)
+        out[rows] = crossing_lengths(a[rows].T, b[rows].T, semi[rows].T)
     return out
 
 
-def _symbols():
-    import casadi as ca
+def crossing_lengths(a, b, semi) -> np.ndarray:
+    """Lengths (n,) of paths that cross their ellipsoids, from columns a, b, semi (3, n each).  Where the row kernel
+    is compiled (:func:`_lengths_kernel`) it takes every path; the paths its unrolled steps have not settled, and
+    every one where it is not compiled, take the numpy iteration."""
+    out = np.empty(a.shape[1])
+    rows = np.arange(len(out))
+    kernel = _lengths_kernel() if len(out) else None
+    if kernel is not None:
+        length, _, excess = kernel.columns([a, b, semi], [])
+        done = excess[0, 0] <= LENGTHS_SETTLED
+        out[done] = length[0, 0, done]
+        rows = rows[~done]
+    if len(rows):
+        ra, rb, rs = (np.ascontiguousarray(v[:, rows].T) for v in (a, b, semi))
+        with np.errstate(all="ignore"):
+            psi, _, frame = _settle(ra, rb, rs, SETTLE_QUADRATURE, LENGTHS_SETTLED)
+            out[rows] = planar_length(NUMPY, ra, rb, rs, psi, frame)
+    return out
 
-    from .backend import casadi_ops
 
-    ops = casadi_ops()
-    a, b, semi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3)
-    return ca, ops, a, b, semi, _frame(ops, a.T / semi.T, b.T / semi.T)
-
-
-def _unrolled(ops, a, b, semi, frame, quadratures):
-    """(psi, excess of its last step) after one safeguarded Newton step per quadrature, from the guess (CasADi)."""
-    psi, excess = plane_guess(ops, a.T, b.T, semi.T, frame), None
-    for quadrature in quadratures:
-        step, slope = newton_step(ops, a.T, b.T, semi.T, psi, frame, quadrature)
-        psi, excess = psi + step, 0.5 * ops.fabs(slope * step)
-    return psi, excess
-
-
-@functools.lru_cache(maxsize=None)
 def _lengths_kernel():
-    """The row kernel (a, b, semi) -> (length, psi, excess of the last step) of crossing paths: the numpy iteration
-    of :func:`path_lengths` unrolled (LENGTH_KERNEL_STEPS steps on 5 nodes, then the length on 10), compiled to a loop
-    vectorised over the rows (:mod:`planner.model.row_kernels`); None where it cannot be compiled."""
-    from .row_kernels import row_kernel
+    from .ellipsoid_kernels import lengths_kernel
 
-    ca, ops, a, b, semi, frame = _symbols()
-    psi, excess = _unrolled(ops, a, b, semi, frame, [SETTLE_QUADRATURE] * LENGTH_KERNEL_STEPS)
-    length = planar_length(ops, a.T, b.T, semi.T, psi, frame)
-    return row_kernel(ca.Function("ellipsoid_lengths", [a, b, semi], [length, psi, excess], {"cse": True}))
+    return lengths_kernel()
 
 
-@functools.lru_cache(maxsize=None)
 def _terms_kernel(hessian: bool):
-    """The row kernel (a, b, semi) -> (length, gradient, [Hessian], excess) of crossing paths: the plane settled by
-    TERMS_KERNEL_STEPS unrolled Newton steps (the numpy iteration's, on 5 then 10 nodes) and
-    :func:`_derivative_function`'s expressions at it; None where it cannot be compiled."""
-    from .row_kernels import row_kernel
+    from .ellipsoid_kernels import terms_kernel
 
-    ca, ops, a, b, semi, frame = _symbols()
-    psi, excess = _unrolled(ops, a, b, semi, frame, TERMS_KERNEL_STEPS)
-    outs = _derivative_function(hessian, compile_it=False)(a, b, semi, psi)
-    return row_kernel(ca.Function("ellipsoid_terms" + ("_hessian" if hessian else ""), [a, b, semi],
-                                  [*outs, excess], {"cse": True}))
+    return terms_kernel(hessian)
 
 
 @functools.lru_cache(maxsize=None)

@@ -50,14 +50,22 @@ _ARG = re.compile(r"arg\[(\d+)\]\s*\?\s*arg\[\1\]\[(\d+)\]\s*:\s*0")
 _RES = re.compile(r"if\s*\(res\[(\d+)\]\s*!=\s*0\)\s*res\[\1\]\[(\d+)\]\s*=")
 
 
-def loop_source(f, name: str, vector: bool) -> str | None:
-    """C for ``void name(long n, const double* in0, ..., double* out0, ...)``: f at n rows, every input and output
-    column-major (entry k of row r at ``[k * n + r]``); None where f's generated code is not straight-line code in
-    local variables with only the helpers known here."""
+def loop_source(f, name: str, vector: bool, per_row: int | None = None) -> str | None:
+    """C for ``void name(long nw, long n, long stride, const double* in0, ..., double* out0, ...)``: f on a grid of
+    nw groups x n rows.  The first ``per_row`` inputs (default all) vary by row (entry k of row r at ``[k * n + r]``),
+    the others by group (entry k of group w at ``[k * nw + w]``, the strands' constants); entry k of output j at row
+    r of group w is at ``[k * stride + w * n + r]``.  None where f's generated code is not straight-line code in local
+    variables with only the helpers known here."""
     body = _BODY.search(comp.source(f))
     if body is None:
         return None
-    body = _RES.sub(r"out\1[\2 * n + r] =", _ARG.sub(r"in\1[\2 * n + r]", body.group(1)))
+    per_row = f.n_in() if per_row is None else per_row
+
+    def arg(m):
+        i, k = int(m.group(1)), m.group(2)
+        return f"in{i}[{k} * n + r]" if i < per_row else f"in{i}[{k} * nw + w]"
+
+    body = _RES.sub(r"out\1[\2 * stride + w * n + r] =", _ARG.sub(arg, body.group(1)))
     if re.search(r"\b(arg|res|iw|w)\[", body) or re.search(r"casadi_f\d", body):
         return None
     used = set(re.findall(r"\bcasadi_[a-z0-9_]+(?=\()", body))
@@ -71,7 +79,8 @@ def loop_source(f, name: str, vector: bool) -> str | None:
                        + [f"double* restrict out{j}" for j in range(f.n_out())])
     pragma = "#pragma omp simd\n" if vector else ""
     return ("#include <math.h>\ntypedef double casadi_real;\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
-            + f"\nvoid {name}(long n, {params}) {{\n{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n}}\n")
+            + f"\nvoid {name}(long nw, long n, long stride, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
+            f"{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n  }}\n}}\n")
 
 
 def _cpu_flags() -> str:
@@ -84,43 +93,72 @@ def _cpu_flags() -> str:
 
 
 class RowKernel:
-    """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays."""
+    """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays.
+    With ``per_row`` inputs, :meth:`grid` evaluates f at every (group, row) pair instead."""
 
-    def __init__(self, f, lib, name: str, vector: bool):
-        self.n_in, self.n_out = f.n_in(), f.n_out()
+    def __init__(self, f, lib, name: str, vector: bool, per_row: int):
+        self.n_in, self.n_out, self.per_row = f.n_in(), f.n_out(), per_row
         self.sizes_in = [f.nnz_in(i) for i in range(self.n_in)]
         self.sizes_out = [f.nnz_out(j) for j in range(self.n_out)]
         self.vector = vector
         self._fn = getattr(lib, name)
         self._fn.restype = None
-        self._fn.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (self.n_in + self.n_out)
+        self._fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * (self.n_in + self.n_out)
         self._lib = lib  # kept alive with the function
 
     def __call__(self, *inputs):
         n = len(inputs[0])
-        inputs = [np.asarray(x, float).reshape(n, k) for x, k in zip(inputs, self.sizes_in)]
-        chunks = min(THREADS, n // ROWS_PER_THREAD) if THREADS > 1 else 1
-        if chunks <= 1:
-            return self._rows(inputs)
-        from concurrent.futures import ThreadPoolExecutor
+        cols = [np.asarray(x, float).reshape(n, k).T for x, k in zip(inputs, self.sizes_in)]
+        return tuple(o[:, 0].T for o in self.columns(cols, []))
 
-        cuts = np.linspace(0, n, chunks + 1).astype(int)
-        with ThreadPoolExecutor(chunks) as pool:  # ctypes lets go of the GIL during the call
-            parts = list(pool.map(lambda i: self._rows([x[cuts[i]:cuts[i + 1]] for x in inputs]), range(chunks)))
-        return tuple(np.concatenate([p[j] for p in parts]) for j in range(self.n_out))
+    def grid(self, rows, groups):
+        """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each) and row (the
+        per-row inputs, (n, nnz) each)."""
+        n, nw = len(rows[0]), len(groups[0])
+        return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows],
+                            [np.asarray(x, float).reshape(nw, -1).T for x in groups])
 
-    def _rows(self, inputs):
-        n = len(inputs[0])
-        cols = [np.ascontiguousarray(x.T) for x in inputs]
-        outs = [np.empty((k, n)) for k in self.sizes_out]
-        if n:
-            self._fn(n, *(c.ctypes.data for c in cols), *(o.ctypes.data for o in outs))
-        return tuple(o.T for o in outs)
+    def columns(self, rows, groups):
+        """Outputs (k_j, nw, n) from column-major inputs: per-row (k, n) and per-group (k, nw) arrays.  The groups,
+        or the rows where there is one group, are shared among threads."""
+        n = rows[0].shape[1]
+        nw = groups[0].shape[1] if groups else 1
+        outs = [np.empty((k, nw, n)) for k in self.sizes_out]
+        if n == 0 or nw == 0:
+            return outs
+        rows = [np.ascontiguousarray(x) for x in rows]
+        groups = [np.ascontiguousarray(x) for x in groups]
+        chunks = max(1, min(THREADS, (n * nw) // ROWS_PER_THREAD, nw if nw > 1 else n))
+        cuts = np.linspace(0, nw if nw > 1 else n, chunks + 1).astype(int)
+
+        def run(i):
+            lo, hi = int(cuts[i]), int(cuts[i + 1])
+            if nw > 1:  # a slice of the groups: their constants and their block of every output
+                gs = [np.ascontiguousarray(g[:, lo:hi]) for g in groups]
+                self._fn(hi - lo, n, nw * n, *(x.ctypes.data for x in rows), *(g.ctypes.data for g in gs),
+                         *(o.ctypes.data + o.itemsize * lo * n for o in outs))
+            else:  # a slice of the rows
+                rs = [np.ascontiguousarray(x[:, lo:hi]) for x in rows]
+                part = [np.empty((k, 1, hi - lo)) for k in self.sizes_out]
+                self._fn(1, hi - lo, hi - lo, *(x.ctypes.data for x in rs), *(g.ctypes.data for g in groups),
+                         *(o.ctypes.data for o in part))
+                for o, q in zip(outs, part):
+                    o[:, :, lo:hi] = q
+
+        if chunks == 1:
+            run(0)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(chunks) as pool:  # ctypes lets go of the GIL during the call
+                list(pool.map(run, range(chunks)))
+        return outs
 
 
-def row_kernel(f) -> RowKernel | None:
-    """f (a CasADi SX Function of dense inputs) compiled to a loop over rows, vectorised where the build allows;
-    None where it cannot be compiled (the caller keeps its numpy path)."""
+def row_kernel(f, per_row: int | None = None) -> RowKernel | None:
+    """f (a CasADi SX Function of dense inputs) compiled to a loop over rows (over groups and rows where only the
+    first ``per_row`` inputs vary by row), vectorised where the build allows; None where it cannot be compiled (the
+    caller keeps its numpy path)."""
     import casadi as ca
 
     cc = comp.compiler()
@@ -128,7 +166,7 @@ def row_kernel(f) -> RowKernel | None:
         return None
     name = re.sub(r"\W", "_", f.name()) + "_rows"
     for vector, flags, libs in ((True, VECTOR_FLAGS, VECTOR_LIBS), (False, SCALAR_FLAGS, SCALAR_LIBS)):
-        code = loop_source(f, name, vector)
+        code = loop_source(f, name, vector, per_row)
         if code is None:
             return None
         key = hashlib.sha256("\n".join([code, cc, " ".join(flags + libs), ca.__version__, platform.machine(),
@@ -137,7 +175,7 @@ def row_kernel(f) -> RowKernel | None:
             target = comp.cache_dir() / f"{name}-{key}.so"
             if not target.exists():
                 comp.build(cc, code, target, flags, libs)
-            return RowKernel(f, ctypes.CDLL(str(target)), name, vector)
+            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row)
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None

@@ -100,6 +100,32 @@ def test_batch_equals_the_exact_path(sancisi):
     assert np.allclose(batch.intact_force, ex.intact_acl_force) and np.allclose(batch.intact_att, ex.intact_att)
 
 
+def test_a_pairs_fixation_offset_is_the_batch_built_at_that_fixation_angle(sancisi):
+    """Pairs at the batch's fixation angle plus their own offsets (0, +-1e-4, +0.05 rad; the linearised search's
+    differences) equal the same pairs in batches built at those angles (their own intact guesses and passive poses):
+    forces and contact forces to 1e-7 N, ATT and the other states (the fixation state and its passive pose included)
+    to 1e-9 m or rad (the Newton tolerance: each from its own guesses)."""
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    t = t + np.array([1e-3, 0.0, 0.0])
+    offsets = np.array([0.0, 1e-4, -1e-4, 0.05])
+    res = batch.solve(np.tile(t, (4, 1)), np.tile(f, (4, 1)), 171e3, 90.0, offsets)
+    assert res.ok.all(), res.reasons()
+    nc = len(knee.contacts)
+    lam = np.zeros(res.states.shape[1], bool)  # the contact forces [N] among the states (else m, rad)
+    lam[5:5 + nc] = True
+    for j in range(2 * len(grid)):
+        lam[11 + nc + j * (5 + nc) + 5:11 + nc + (j + 1) * (5 + nc)] = True
+    for i, off in enumerate(offsets):
+        own = CompliantBatch(knee, grid, math.radians(30.0) + off).solve(t[None], f[None], 171e3, 90.0)
+        np.testing.assert_allclose(res.graft_force[i], own.graft_force[0], rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.att[i], own.att[0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(res.states[i][lam], own.states[0][lam], rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.states[i][~lam], own.states[0][~lam], rtol=0, atol=1e-9)
+        assert res.slack_length[i] == pytest.approx(own.slack_length[0], abs=1e-12)
+    assert abs(res.slack_length[3] - res.slack_length[0]) > 1e-5  # the offset does move the fixation
+
+
 def test_the_march_in_levels_solves_every_angle_once_after_its_parent():
     """The grid is solved outwards from the fixation angle in levels (a level's angles in one Newton): every angle
     once, each after its parent, the two sides of a fixation inside the grid side by side; and a pair solved in a

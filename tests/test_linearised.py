@@ -55,7 +55,7 @@ def linearised_at(nlp, w):
 
 def test_the_curves_and_their_jacobians_are_the_batchs_and_its_differences(small):
     """Force and ATT at w equal the batch's; each column of their Jacobian (insertions, pretension, fixation) equals
-    central differences of the batch (a separate Newton, hand-derived, fixation by its own batch)."""
+    central differences of the batch with 100x its steps (in w's units: mm, 100 N, 10 deg)."""
     prob, model, nlp, x0 = small
     at = linearised_at(nlp, W)
     res = batch(prob, model, W)
@@ -70,6 +70,20 @@ def test_the_curves_and_their_jacobians_are_the_batchs_and_its_differences(small
         fd_att = (up.att[0] - down.att[0]) / (2 * h)
         assert np.allclose(at[3][:, i], fd_force, rtol=1e-4, atol=1e-4 * np.abs(fd_force).max()), i
         assert np.allclose(at[4][:, i], fd_att, rtol=1e-4, atol=1e-4 * np.abs(fd_att).max()), i
+
+
+def test_the_batchs_curves_and_differences_equal_the_graft_functions_exact_ones(small, monkeypatch):
+    """The linearisation from the numpy batch (central differences) against the one from the graft Function (CasADi's
+    rootfinder, exact Jacobians by the implicit function theorem: a second implementation): force, ATT and the held
+    conditions, and their Jacobians in all six directions, to 1e-6 relative."""
+    prob, model, nlp, x0 = small
+    at = linearised_at(nlp, W)
+    monkeypatch.setattr(lin, "CURVES", "function")
+    exact = linearised_at(lin.LinearisedNLP(model), W)
+    for k, name in enumerate(("force", "ATT", "states", "JF", "JA", "held", "J held", "dstates/dw")):
+        a, b = np.asarray(at[k]), np.asarray(exact[k])
+        scale = np.abs(b).max()
+        assert scale > 0 and np.allclose(a, b, rtol=0, atol=1e-6 * scale), (name, np.abs(a - b).max(), scale)
 
 
 def test_the_held_conditions_are_the_states_contact_forces_and_distances_from_the_passive_motion(small):
@@ -189,19 +203,22 @@ def test_a_state_past_the_hold_distance_is_no_answer(small, monkeypatch):
         s = states.copy()
         s[idx] = passive + dist * np.array([0.0, 0.6, 0.8])
         assert nlp._loose(s) is loose
-        real = nlp.values
+        real = lin.batch_curves.curves
 
         def shifted(*args, s=s):
             out = real(*args)
-            return out[0], out[1], out[2], s
-        monkeypatch.setattr(nlp, "values", shifted)
+            return out[0], out[1], out[2], s, out[4]
+        monkeypatch.setattr(lin.batch_curves, "curves", shifted)
         assert (nlp._at(W, at[2], False) is None) is loose
-        monkeypatch.setattr(nlp, "values", real)
+        monkeypatch.setattr(lin.batch_curves, "curves", real)
 
 
 def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisation(small, monkeypatch):
-    """The guess of a trial point's Newton is the iterate's states plus dstates/dw times the step: off the trial's
-    converged states by the step's square, far less than the step moves them."""
+    """The states linearised to a trial point (the iterate's plus dstates/dw times the step; where the curves come
+    from the graft Function its Newton starts there, the batch starts from its own guesses) are off the trial's
+    converged states by the step's square: far less than the step moves them (below 30 % for steps up to 1 mm -- a
+    longer one may cross a contact force's nonlinearity: 1.33 mm moved them 13 N, the guess off by 9 N, once -- and
+    below 5 % for steps up to 0.05 mm)."""
     prob, model, nlp, x0 = small
     real, seen = nlp._at, []
 
@@ -212,17 +229,20 @@ def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisatio
 
     monkeypatch.setattr(nlp, "_at", recording)
     nlp.solve(x0)
-    checked = 0
+    checked = small = 0
     for k in range(1, len(seen)):
         w, guess, jac, out = seen[k]
         prev = next((s for s in reversed(seen[:k]) if s[2] and s[3] is not None), None)
         if jac or out is None or prev is None:
             continue
         moved = np.abs(out[2] - prev[3][2]).max()
-        if moved > 1e-6:
-            assert np.abs(out[2] - guess).max() < 0.2 * moved
+        step = np.abs(w - prev[0]).max()
+        if moved > 1e-6 and step <= 1.0:
+            off = np.abs(out[2] - guess).max() / moved
+            assert off < 0.3 and (step > 0.05 or off < 0.05), (step, off)  # second order: vanishing with the step
             checked += 1
-    assert checked >= 2
+            small += step <= 0.05
+    assert checked >= 2 and small >= 1
 
 
 @pytest.mark.parametrize("variant", ["minimax", "tension_only_att", "fixed_graft", "fixation_only"])

@@ -105,38 +105,87 @@ def _lenhart_like_rows(n, seed=4):
 
 def _without_kernels(monkeypatch):
     monkeypatch.setattr(ew, "_lengths_kernel", lambda: None)
-    monkeypatch.setattr(ew, "_terms_kernel", lambda hessian: None)
 
 
 @needs_compiler
-def test_the_ellipsoid_kernels_give_the_numpy_iterations_lengths_and_terms(monkeypatch):
-    """Lengths to 1e-15 m, gradients to 1e-11, Hessians to 1e-8 relative (the kernel takes its unrolled steps past
-    the numpy iteration's stop), at 4,000 crossing paths; and with a single unrolled step most rows are not settled
-    by the kernel and take the numpy iteration: the same numbers."""
+def test_the_ellipsoid_length_kernel_gives_the_numpy_iterations_lengths(monkeypatch):
+    """Lengths to 1e-15 m at 4,000 crossing paths (the kernel takes its unrolled steps past the numpy iteration's
+    stop); and with a single unrolled step most rows are not settled by the kernel and take the numpy iteration: the
+    same numbers."""
     a, b, semi = _lenhart_like_rows(6000)
     assert len(a) > 2000
-    fast = ew.path_lengths(a, b, semi), ew.path_terms(a, b, semi, hessian=True, unsettled="nan")
-    assert ew._lengths_kernel() is not None and ew._terms_kernel(True) is not None
+    assert ew._lengths_kernel() is not None
+    fast = ew.path_lengths(a, b, semi)
     with monkeypatch.context() as m:
         _without_kernels(m)
-        plain = ew.path_lengths(a, b, semi), ew.path_terms(a, b, semi, hessian=True, unsettled="nan")
-    assert np.all(np.isfinite(plain[0]))
-    np.testing.assert_allclose(fast[0], plain[0], rtol=0, atol=1e-15)
-    for got, want, tol in zip(fast[1], plain[1], (1e-15, 1e-11, 1e-8)):
-        np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.nanmax(np.abs(want)))
+        plain = ew.path_lengths(a, b, semi)
+    assert np.all(np.isfinite(plain)) and np.all(plain > np.linalg.norm(a - b, axis=1) + 1e-9)
+    np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-15)
     monkeypatch.setattr(ew, "LENGTH_KERNEL_STEPS", 1)
-    monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
     ek.lengths_kernel.cache_clear()
-    ek.terms_kernel.cache_clear()
     try:
-        length, _, excess = ew._lengths_kernel()(a, b, semi)
+        _, _, excess = ew._lengths_kernel()(a, b, semi)
         assert np.mean(excess[:, 0] > ew.LENGTHS_SETTLED) > 0.5  # most rows left to numpy
-        np.testing.assert_allclose(ew.path_lengths(a, b, semi), plain[0], rtol=0, atol=1e-15)
-        for got, want, tol in zip(ew.path_terms(a, b, semi, hessian=True, unsettled="nan"), plain[1], (1e-15, 1e-11, 1e-8)):
-            np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.nanmax(np.abs(want)))
+        np.testing.assert_allclose(ew.path_lengths(a, b, semi), plain, rtol=0, atol=1e-15)
     finally:
         ek.lengths_kernel.cache_clear()
-        ek.terms_kernel.cache_clear()
+
+
+def _lenhart_states(n, seed=7):
+    import warnings
+
+    from anatomy import load_knee
+    from planner.model import compliant_kkt as kkt
+    from planner.model.compliant import CompliantKnee
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee = load_knee("lenhart2015")
+    ck = CompliantKnee(knee)
+    rng = np.random.default_rng(seed)
+    theta = np.radians(rng.uniform(0, 100, n))
+    q = np.column_stack([np.radians(rng.uniform(-5, 5, n)), np.radians(rng.uniform(-15, 15, n)),
+                         rng.uniform(-6e-3, 6e-3, (n, 3))])
+    return knee, ck, kkt.Fixed.of(knee, ck.fibres), theta, q
+
+
+@needs_compiler
+def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
+    """The energy's gradient and Hessian of lenhart2015's 16 strands over its tibial ellipsoids at 3,000 random
+    states, by the compiled chain kernel and by the batch's numpy terms (CasADi's derivatives at the settled plane,
+    the chain rule through R by hand): lengths to 1e-15 m, gradient to 1e-11 and Hessian to 1e-9 relative.  States with a
+    path the kernel has not settled are redone by numpy: with one unrolled step, the same numbers."""
+    from planner.model import compliant_kkt as kkt
+    from planner.model import wrap_terms as wt
+
+    _, _, fixed, theta, q = _lenhart_states(3000)
+    el, p = fixed.ellipsoids, q[:, 2:5]
+    rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
+    assert ek.chain_kernel() is not None and rot.angles is not None
+
+    def terms(r):
+        g, h = np.zeros((len(p), 5)), np.zeros((len(p), 5, 5))
+        return wt.ellipsoid_terms(el, r, p, g, h), g, h
+
+    fast, plain = terms(rot), terms(kkt.Rotations(rot.mats))  # without angles: the numpy terms
+    assert np.all(np.isfinite(plain[1])) and np.abs(plain[1]).max() > 1.0
+
+    def same(got):
+        np.testing.assert_allclose(got[0], plain[0], rtol=0, atol=1e-15)
+        for x, y, tol in zip(got[1:], plain[1:], (1e-11, 1e-9)):  # the Hessian moves with the plane's last 1e-7 rad
+            np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.abs(y).max())
+
+    same(fast)
+    monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
+    ek.chain_kernel.cache_clear()
+    try:
+        excess = ek.chain_kernel().grid([np.column_stack([rot.angles, p])], [
+            el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre), np.swapaxes(el.axes, 1, 2).reshape(-1, 9),
+            el.centre, el.semi])[3]
+        assert np.mean(np.any(excess[0] > ew.TERMS_SETTLED, axis=0)) > 0.5  # most states redone by numpy
+        same(terms(rot))
+    finally:
+        ek.chain_kernel.cache_clear()
 
 
 @needs_compiler
@@ -175,3 +224,29 @@ def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
     assert np.all(fast[:, wraps] >= chord[:, wraps] - 1e-15)
     if name == "lenhart2015":  # its 24 wrapped strands do wrap at many of these states
         assert wraps.sum() == 24 and np.mean(fast[:, wraps] > chord[:, wraps] + 1e-6) > 0.2
+
+
+@needs_compiler
+def test_the_cylinder_chain_kernel_gives_the_batchs_numpy_cylinder_terms():
+    """lenhart2015's 8 posterior-capsule strands over the femoral cylinder at 3,000 random states: the compiled
+    kernel (CasADi's derivatives of the element model's closed form) against the batch's derivatives written out by
+    hand: lengths to 1e-15 m, gradient and Hessian to 1e-12 relative; many of the strands wrap there."""
+    from planner.model import compliant_kkt as kkt
+    from planner.model import wrap_terms as wt
+
+    _, _, fixed, theta, q = _lenhart_states(3000, seed=8)
+    wr, p = fixed.wrapped, q[:, 2:5]
+    rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
+    assert ek.cylinder_chain_kernel() is not None
+
+    def terms(r):
+        g, h = np.zeros((len(p), 5)), np.zeros((len(p), 5, 5))
+        return wt.wrapped_terms(wr, r, p, g, h), g, h
+
+    fast, plain = terms(rot), terms(kkt.Rotations(rot.mats))
+    np.testing.assert_allclose(fast[0], plain[0], rtol=0, atol=1e-15)
+    for x, y in zip(fast[1:], plain[1:]):
+        assert np.abs(y).max() > 1.0
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max())
+    x = p[:, None, :] + np.einsum("mij,wj->mwi", rot.r, wr.tibia)
+    assert np.mean(fast[0] > np.linalg.norm(x - wr.femur[None], axis=2) + 1e-6) > 0.2

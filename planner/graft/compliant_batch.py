@@ -37,6 +37,16 @@ LAMBDA_TOL = -1e-9
 CHUNK_PAIRS = 1000
 
 
+@dataclass(frozen=True)
+class _Fixations:
+    """The pairs' fixation angles [rad] and their passive poses' compression directions, positions, coordinates."""
+
+    theta: np.ndarray  # (N,)
+    comp_dir: np.ndarray  # (N, 3)
+    passive_p: np.ndarray  # (N, 3)
+    coordinates: np.ndarray  # (N, 5)
+
+
 def _extras(out):
     keys = ("hessian", "gap_jacobian", "fibre_forces", "R", "load_point", "extra_length")
     return {k: out[k] for k in keys if k in out}
@@ -92,11 +102,12 @@ class CompliantBatch:
         self.intact_att = on_grid.att[:, 0]
 
     # -- the three stages ------------------------------------------------------------------
-    def _fixation(self, t, f, stiffness, pretension):
-        """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states."""
+    def _fixation(self, t, f, stiffness, pretension, fix):
+        """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
+        own fixation angles ``fix``, each with its passive pose's compression direction)."""
         n_pairs, nc = len(t), self.nc
-        theta = np.full(n_pairs, self.fixation)
-        c = np.broadcast_to(self.comp_dir[-1], (n_pairs, 3))
+        theta = fix.theta
+        c = fix.comp_dir
         taut = pretension > 0
 
         def evaluate(z, idx):
@@ -191,12 +202,26 @@ class CompliantBatch:
         att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
         return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
 
-    def _chunk(self, t, f, stiffness, pretension):
+    def _fixations(self, offsets):
+        """The pairs' fixation angles (the batch's plus ``offsets`` [rad], small: the guesses stay the batch's) with
+        their passive poses' compression directions, positions and coordinates."""
+        theta = self.fixation + offsets
+        if not np.any(offsets):
+            n = len(offsets)
+            return _Fixations(theta, np.broadcast_to(self.comp_dir[-1], (n, 3)), np.broadcast_to(self.passive_p[-1], (n, 3)),
+                              np.broadcast_to(self.fix_coordinates, (n, 5)))
+        values, inverse = np.unique(theta, return_inverse=True)
+        poses = self.motion.poses(values)
+        return _Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], np.array([p.p for p in poses])[inverse],
+                          np.array([p.coordinates for p in poses])[inverse])
+
+    def _chunk(self, t, f, stiffness, pretension, offsets):
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
         force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
-        zf, conv, out_f = self._fixation(t, f, stiffness, pretension)
+        fix = self._fixations(offsets)
+        zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix)
         l0 = zf[:, nz]
-        code = self._codes(zf, conv, out_f, self.passive_p[-1])
+        code = self._codes(zf, conv, out_f, fix.passive_p)
         code = np.where((code == 0) & ~(l0 > 0), 5, code)
         z_rest, z_load = np.full((n + 1, n_pairs, nz), np.nan), np.full((n + 1, n_pairs, nz), np.nan)
         z_rest[-1] = zf[:, :nz]  # index -1: the fixation state
@@ -212,18 +237,21 @@ class CompliantBatch:
                 code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
         ok = code == 0
         force[~ok], att[~ok] = np.nan, np.nan
-        xp = np.broadcast_to(self.fix_coordinates, (n_pairs, 5))
+        xp = fix.coordinates
         per_angle = np.concatenate([z_rest[:n], z_load[:n]], axis=2).transpose(1, 0, 2).reshape(n_pairs, -1)
         states = np.hstack([zf, xp, per_angle])
         return force, att, l0, out_f["extra_length"], ok, code, states
 
-    def solve(self, t, f, stiffness, pretension) -> CompliantBatchResult:
+    def solve(self, t, f, stiffness, pretension, fixation_offsets=0.0) -> CompliantBatchResult:
         """Graft force and ATT of the pairs t (N, 3, tibia frame), f (N, 3, femur frame) [m] for a graft
-        of ``stiffness`` [N/m] fixed with ``pretension`` [N] (scalars or one per pair)."""
+        of ``stiffness`` [N/m] fixed with ``pretension`` [N] (scalars or one per pair), at the batch's fixation angle
+        plus ``fixation_offsets`` [rad] (one per pair or a scalar; small: a derivative's steps, the guesses are the
+        batch's)."""
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
         stiffness = np.broadcast_to(np.asarray(stiffness, float), (len(t),))
         pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
+        offsets = np.broadcast_to(np.asarray(fixation_offsets, float), (len(t),))
         parts = [self._chunk(t[i:i + CHUNK_PAIRS], f[i:i + CHUNK_PAIRS], stiffness[i:i + CHUNK_PAIRS],
-                             pretension[i:i + CHUNK_PAIRS]) for i in range(0, len(t), CHUNK_PAIRS)]
+                             pretension[i:i + CHUNK_PAIRS], offsets[i:i + CHUNK_PAIRS]) for i in range(0, len(t), CHUNK_PAIRS)]
         force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
         return CompliantBatchResult(force, att, l0, lfix, ok, code, states)

@@ -52,8 +52,9 @@ class Rotations:
     """R = Rz(-(theta - theta_ref)) Rx(beta) Ry(gamma) and its first and second derivatives in
     (beta, gamma), stacked: ``mats`` (M, 6, 3, 3) = (R, R_b, R_g, R_bb, R_bg, R_gg)."""
 
-    def __init__(self, mats):
+    def __init__(self, mats, angles=None):
         self.mats = mats
+        self.angles = angles  # (M, 3): -(theta - theta_ref), beta, gamma, where known
         self.r, self.b, self.g, self.bb, self.bg, self.gg = (mats[:, k] for k in range(6))
 
     @classmethod
@@ -65,7 +66,7 @@ class Rotations:
         mats[:, :, 0] = c * a[:, :, 0] - s * a[:, :, 1]  # Rz on the left mixes rows 0 and 1
         mats[:, :, 1] = s * a[:, :, 0] + c * a[:, :, 1]
         mats[:, :, 2] = a[:, :, 2]
-        return cls(mats)
+        return cls(mats, np.column_stack([np.broadcast_to(ang, len(q)), q[:, 0], q[:, 1]]))
 
     def apply(self, v):
         """(R v, R_b v, R_g v, R_bb v, R_bg v, R_gg v) for v (3,) or (M, 3)."""

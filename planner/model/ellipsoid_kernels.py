@@ -1,7 +1,7 @@
 """The compiled row kernels of the paths over ellipsoids (:mod:`planner.model.row_kernels`): the numpy iteration of
 :mod:`planner.model.ellipsoid_wrap` unrolled into one CasADi expression per path (the plane's safeguarded Newton steps
-from the guess, then the length, or the derivatives at the settled plane), compiled to a loop vectorised over the
-rows.  Each also gives the excess of its last step, so that the caller sends the rows it has not settled to the numpy
+from the guess, then the length; or the derivatives at the settled plane, chained through the batch's state),
+compiled to a loop vectorised over the rows.  Each also gives the excess of its last step, so that the caller sends the rows it has not settled to the numpy
 iteration."""
 
 from __future__ import annotations
@@ -43,15 +43,71 @@ def lengths_kernel():
     return row_kernel(ca.Function("ellipsoid_lengths", [a, b, semi], [length, psi, excess], {"cse": True}))
 
 
+def state_rotation(ca, s):
+    """R = Rz(s0) Rx(s1) Ry(s2) of a batch state s = (-(theta - theta_ref), beta, gamma, p) (CasADi)."""
+    ang, beta, gamma = s[0], s[1], s[2]
+    rz = ca.vertcat(ca.horzcat(ca.cos(ang), -ca.sin(ang), 0), ca.horzcat(ca.sin(ang), ca.cos(ang), 0), ca.horzcat(0, 0, 1))
+    rx = ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, ca.cos(beta), -ca.sin(beta)), ca.horzcat(0, ca.sin(beta), ca.cos(beta)))
+    ry = ca.vertcat(ca.horzcat(ca.cos(gamma), 0, ca.sin(gamma)), ca.horzcat(0, 1, 0), ca.horzcat(-ca.sin(gamma), 0, ca.cos(gamma)))
+    return ca.mtimes([rz, rx, ry])
+
+
 @functools.lru_cache(maxsize=None)
-def terms_kernel(hessian: bool):
-    """The row kernel (a, b, semi) -> (length, gradient, [Hessian], excess) of crossing paths: the plane settled by
-    TERMS_KERNEL_STEPS unrolled Newton steps (the numpy iteration's, on 5 then 10 nodes) and
-    :func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions at it; None where it cannot be compiled."""
+def cylinder_chain_kernel():
+    """The grid kernel of the batch's paths over femoral cylinders, strand by state: per state s (as
+    :func:`chain_kernel`'s), per strand the insertions f (femur frame) and t (tibia frame), the cylinder's axes A
+    (rows; z along its axis), centre c and radius.  y = A (p + R t - c), z = A (f - c) and the element model's
+    :func:`planner.model.elements.cylinder_path`; its derivatives in q = (beta, gamma, p) by CasADi's automatic
+    differentiation (the closed form, both branches).  Outputs: L, dL/dq (5), d2L/dq2 (25)."""
+    import casadi as ca
+
+    from .backend import casadi_ops
+    from .elements import cylinder_path
     from .row_kernels import row_kernel
 
-    ca, ops, a, b, semi, frame = _symbols()
-    psi, excess = _unrolled(ops, a, b, semi, frame, ew.TERMS_KERNEL_STEPS)
-    outs = ew._derivative_function(hessian, compile_it=False)(a, b, semi, psi)
-    return row_kernel(ca.Function("ellipsoid_terms" + ("_hessian" if hessian else ""), [a, b, semi],
-                                  [*outs, excess], {"cse": True}))
+    s, f, t, axes, centre, radius = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("t", 3), ca.SX.sym("A", 3, 3),
+                                     ca.SX.sym("c", 3), ca.SX.sym("radius"))
+    q = s[1:]
+    y = ca.mtimes(axes, s[3:] + ca.mtimes(state_rotation(ca, s), t) - centre)
+    z = ca.mtimes(axes, f - centre)
+    length = cylinder_path(casadi_ops(), y.T, z.T, radius)[0]
+    hess, grad = ca.hessian(length, q)
+    return row_kernel(ca.Function("cylinder_chain", [s, f, t, axes, centre, radius], [length, grad, hess],
+                                  {"cse": True}), per_row=1)
+
+
+@functools.lru_cache(maxsize=None)
+def chain_kernel():
+    """The grid kernel of the batch's paths over tibial ellipsoids, strand by state: per state s = (-(theta -
+    theta_ref), beta, gamma, p), per strand the femoral insertion f (femur frame), the tibial end a in the
+    ellipsoid's frame, its axes A (rows), centre c and semi-axes.  The femoral end in the ellipsoid's frame is
+    y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and Hessian H_y in y come from
+    :func:`planner.model.ellipsoid_wrap._derivative_function` at the plane settled by the unrolled steps (the straight
+    line's where the segment clears the ellipsoid), and the chain rule gives dL/dq = J' g_y and
+    d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, dL/dq (5), d2L/dq2 (25), the excess of the
+    plane's last step (0 where the path is straight)."""
+    from .row_kernels import row_kernel
+
+    ca, ops, _, _, _, _ = _symbols()
+    s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
+                                   ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
+    q, r = s[1:], state_rotation(ca, s)
+    y = ca.mtimes(axes, ca.mtimes(r.T, f - s[3:]) - centre)
+    weights = ca.SX.sym("g", 3)
+    jac = ca.jacobian(y, q)
+    curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
+    b = ca.SX.sym("b", 3)  # the path at a given end: wrapped (settled plane) or straight
+    psi, excess = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T), ew.TERMS_KERNEL_STEPS)
+    wrapped = ew._derivative_function(True, compile_it=False)(a, b, semi, psi)
+    d = b - a
+    straight_l = ca.norm_2(d)
+    u = d / straight_l
+    cut = ew.crosses(ops, a.T, b.T, semi.T)
+    path = ca.Function("path", [a, b, semi], [ca.if_else(cut, wrapped[0], straight_l), ca.if_else(cut, wrapped[1], u),
+                                              ca.if_else(cut, wrapped[2], (ca.SX.eye(3) - ca.mtimes(u, u.T)) / straight_l),
+                                              ca.if_else(cut, excess, 0.0)])
+    length, gy, hy, exc = path(a, y, semi)
+    gq = ca.mtimes(jac.T, gy)
+    hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
+    return row_kernel(ca.Function("ellipsoid_chain", [s, f, a, axes, centre, semi], [length, gq, hq, exc],
+                                  {"cse": True}), per_row=1)

@@ -47,9 +47,9 @@ MIN_CURVATURE = 1e-7  # m / rad^2: below it a Newton step is a bounded gradient 
 SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
 LENGTHS_SETTLED = 1e-14  # m: the lengths' plane is settled once a step shortens the path by less (the next: ~0)
 TINY = 1e-30
-#: the Newton steps the row kernels unroll (random physiological poses of lenhart2015: after 4 steps on 5 nodes 0.7 %
-#: of the crossing paths are not settled to LENGTHS_SETTLED, after 2 on 5 and 3 on 10 nodes 0.14 % not to 1e-18 m;
-#: those rows take the numpy iteration)
+#: the Newton steps the compiled kernels unroll (random physiological poses of lenhart2015: after 4 steps on 5 nodes
+#: 0.7 % of the crossing paths are not settled to LENGTHS_SETTLED, after 2 on 5 and 3 on 10 nodes 0.14 % not to
+#: TERMS_SETTLED; those take the numpy iteration)
 LENGTH_KERNEL_STEPS = 4
 TERMS_KERNEL_STEPS = (SETTLE_QUADRATURE, SETTLE_QUADRATURE) + ((GL_NODES, GL_WEIGHTS),) * 3
 TERMS_SETTLED = 1e-6 * SETTLED  # m: a kernel row's last step shortened its path by less (the numpy settle's test)
@@ -276,12 +276,6 @@ def _lengths_kernel():
     return lengths_kernel()
 
 
-def _terms_kernel(hessian: bool):
-    from .ellipsoid_kernels import terms_kernel
-
-    return terms_kernel(hessian)
-
-
 @functools.lru_cache(maxsize=None)
 def _derivative_function(hessian: bool, compile_it: bool = True):
     """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]) of a path that crosses the
@@ -310,23 +304,14 @@ def path_terms(a, b, semi, hessian=False, unsettled="raise"):
     """Length (M,), gradient in b (M, 3) and, if asked, Hessian in b (M, 3, 3) of the paths (rows, the
     ellipsoid's frame).  Where the plane's Newton iteration did not settle: a WrapError, or with
     ``unsettled="nan"`` NaN in those rows (the batched Newton then backtracks from that trial state, or reports the
-    state as not converged).  The compiled row kernel (:func:`_terms_kernel`) takes the crossing paths it settles;
-    the others, and every one where it is not compiled, the numpy iteration and :func:`_derivative_function`."""
+    state as not converged).  (The batch takes its terms from the compiled chain kernel where it builds,
+    :func:`planner.model.ellipsoid_kernels.chain_kernel`.)"""
     a, b, semi = _rows(a, b, semi)
     d = b - a
     length = np.linalg.norm(d, axis=1)
     grad = d / length[:, None]
     hess = (np.eye(3)[None] - grad[:, :, None] * grad[:, None, :]) / length[:, None, None]
     rows = np.flatnonzero(crosses(NUMPY, a, b, semi))
-    kernel = _terms_kernel(hessian) if len(rows) else None
-    if kernel is not None:
-        out = kernel(a[rows], b[rows], semi[rows])
-        done = out[-1][:, 0] <= TERMS_SETTLED
-        ok = rows[done]
-        length[ok], grad[ok] = out[0][done, 0], out[1][done]
-        if hessian:
-            hess[ok] = out[2][done].reshape(-1, 3, 3).transpose(0, 2, 1)  # CasADi's entries column by column
-        rows = rows[~done]
     if len(rows):
         _numpy_terms(a, b, semi, rows, (length, grad, hess), hessian, unsettled)
     return (length, grad, hess) if hessian else (length, grad)

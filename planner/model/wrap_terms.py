@@ -6,6 +6,7 @@ model (:func:`planner.model.elements.cylinder_path`) and against differences."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -99,8 +100,26 @@ def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
-    """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw).
-    Every strand and state at once: x = p + R t, y = A (x - c) in the cylinder's frame A."""
+    """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw): by
+    the compiled chain kernel (:func:`planner.model.ellipsoid_kernels.cylinder_chain_kernel`) where it builds and
+    the states' angles are known, else by numpy (:func:`_wrapped_terms_numpy`)."""
+    from .ellipsoid_kernels import cylinder_chain_kernel
+
+    kernel = cylinder_chain_kernel() if rot.angles is not None else None
+    if kernel is None:
+        return _wrapped_terms_numpy(wr, rot, p, grad, hess)
+    m, nw = len(p), len(wr.slack)
+    axes = np.swapaxes(wr.axes, 1, 2).reshape(nw, 9)  # CasADi's entries column by column
+    length, gq, hq = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])],
+                                                                 [wr.femur, wr.tibia, axes, wr.centre, wr.radius[:, None]]))
+    lengths = length[..., 0].T
+    _add_fibres(grad, hess, lengths, np.swapaxes(gq, 0, 1), np.swapaxes(hq, 0, 1).reshape(m, nw, 5, 5), wr.slack, wr.k)
+    return lengths
+
+
+def _wrapped_terms_numpy(wr: Wrapped, rot, p, grad, hess):
+    """The numpy form of :func:`wrapped_terms`: every strand and state at once, x = p + R t, y = A (x - c) in the
+    cylinder's frame A."""
     m, nw = len(p), len(wr.slack)
     rt = np.einsum("mkij,wj->mkwi", rot.mats, wr.tibia)  # R t and its derivatives in (beta, gamma): (M, 6, nw, 3)
     y = np.einsum("wij,mwj->mwi", wr.axes, p[:, None, :] + rt[:, 0] - wr.centre[None])
@@ -137,8 +156,33 @@ class Ellipsoids(_OverObjects):
 
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
-    """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw).
-    The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
+    """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
+    the compiled chain kernel (:func:`planner.model.ellipsoid_kernels.chain_kernel`) where it builds and the states'
+    angles are known, the states with a path it has not settled by numpy (:func:`_ellipsoid_terms_numpy`)."""
+    from .ellipsoid_kernels import chain_kernel
+    from .ellipsoid_wrap import TERMS_SETTLED
+
+    kernel = chain_kernel() if rot.angles is not None else None
+    if kernel is None:
+        return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
+    m, nw = len(p), len(el.slack)
+    a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
+    axes = np.swapaxes(el.axes, 1, 2).reshape(nw, 9)  # CasADi's entries column by column
+    length, gq, hq, excess = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])],
+                                                                          [el.femur, a, axes, el.centre, el.semi]))
+    lengths, gq, hq = length[..., 0].T, np.swapaxes(gq, 0, 1), np.swapaxes(hq, 0, 1).reshape(m, nw, 5, 5)
+    late = np.flatnonzero(np.any(~(excess[..., 0] <= TERMS_SETTLED), axis=0))  # states with a path not settled
+    if len(late):
+        sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
+        g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
+        lengths[late], gq[late], hq[late] = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)
+    _add_fibres(grad, hess, lengths, gq, hq, el.slack, el.k)
+    return lengths
+
+
+def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess, chain=False):
+    """The numpy form of :func:`ellipsoid_terms` (with ``chain``: the lengths and their own derivatives in q,
+    nothing added).  The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
     :func:`planner.model.ellipsoid_wrap.path_terms`; y's own derivatives in q = (beta, gamma, p) by hand:
     y_i = (R a_i) . w - a_i . c with w = f - p (a_i the ellipsoid's axis rows, tibia frame), every strand and
     state at once (arrays (M, nw, ...))."""
@@ -167,6 +211,8 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     hq[:, :, 2:5, 0] -= gb
     hq[:, :, 1, 2:5] -= gg
     hq[:, :, 2:5, 1] -= gg
+    if chain:  # the lengths' own derivatives in q, for the caller to add
+        return lengths, gq, hq
     _add_fibres(grad, hess, lengths, gq, hq, el.slack, el.k)
     return lengths
 

@@ -85,19 +85,21 @@ class CompliantEvaluator:
                 raise PlanError(f"mode compliant: {exc}") from None
         return self._batches[key]
 
-    def evaluate(self, t, f, pretension=None, fixation=None):
-        """The batch's result for the pairs t, f.  Every pair the batch has answered is remembered (the last
+    def evaluate(self, t, f, pretension=None, fixation=None, offsets=0.0):
+        """The batch's result for the pairs t, f (at the fixation angle plus each pair's ``offsets`` [rad], small:
+        a derivative's steps).  Every pair the batch has answered is remembered (the last
         MEMO_ROWS of them): a call whose pairs were all answered before (a start point taken from the screening,
         an optimum checked again) is assembled from those answers (copies) instead of batched again."""
         g = self.problem.graft
         fixation = float(self.problem.fixation if fixation is None else fixation)
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
         pretension = np.broadcast_to(np.asarray(g.pretension if pretension is None else pretension, float), (len(t),))
-        keys = [_row_key(t[i], f[i], pretension[i], fixation) for i in range(len(t))]
+        offsets = np.broadcast_to(np.asarray(offsets, float), (len(t),))
+        keys = [_row_key(t[i], f[i], pretension[i], fixation + offsets[i]) for i in range(len(t))]
         if all(k in self._rows for k in keys):
             rows = [self._rows[k] for k in keys]
             return CompliantBatchResult(*(np.array([r[j] for r in rows]) for j in range(len(rows[0]))))
-        res = self.batch(fixation).solve(t, f, g.stiffness, pretension)
+        res = self.batch(fixation).solve(t, f, g.stiffness, pretension, offsets)
         cols = _columns(res)
         for i, k in enumerate(keys):
             self._rows[k] = tuple(np.copy(x[i]) for x in cols)

@@ -4,7 +4,8 @@ IPOPT through the compliant graft's rootfinder (:class:`~planner.planning.nlp.Pl
 of unknowns per trial point and per gradient, for one to two hundred L-BFGS iterations along the nearly flat valleys
 of J (measured on ``lenhart2015``: 16-18 min for a plan over 0-50 deg).  Here the expensive part, the graft's force
 and ATT curves (the outputs of :func:`planner.graft.compliant_functions.build`), is linearised at the iterate w --
-values and exact Jacobians (the implicit function theorem through the rootfinder) in one call -- and IPOPT solves the
+values and Jacobians in one call, from the numpy batch by central differences (:mod:`batch_curves`; or, with
+CURVES = "function", exactly by the implicit function theorem through the graft Function's rootfinder) -- and IPOPT solves the
 same problem as :class:`PlanNLP` with those curves replaced by their linearisation: J, the region and tunnel
 constraints, the clinical limits and the graft's bounds exactly as there (they are cheap geometry), within a box
 trust region around w.  The step is taken when the true J (the graft Function at the new point) falls by at least
@@ -25,7 +26,13 @@ import casadi as ca
 import numpy as np
 
 from ..model.drawer import GRAFT_HOLD_DISTANCE
+from . import batch_curves
 from .nlp import MM, PlanNLP
+
+#: where the linearisation's curves and Jacobians come from: "batch" (the numpy batch, central differences:
+#: :mod:`planner.planning.batch_curves`) or "function" (the graft Function, exact by the implicit function theorem
+#: through its rootfinder; ~13 s to build on lenhart2015 and ~0.3 s per call there)
+CURVES = "batch"
 
 #: the linearised problems' IPOPT options: exact Hessians (their expressions are cheap), tight tolerances
 SUBPROBLEM_OPTIONS = {"ipopt.hessian_approximation": "exact", "ipopt.max_iter": 300, "ipopt.tol": 1e-12,
@@ -53,7 +60,7 @@ class LinearisedNLP(PlanNLP):
     iterate; compliant mode only."""
 
     METHOD = ("trust-region Gauss-Newton, each step ipopt (casadi.nlpsol) on the graft's force and ATT curves "
-              "linearised with exact derivatives")
+              "linearised (the numpy batch's curves, central differences)")
 
     def __init__(self, model, piece_t=None, piece_f=None, offsets=None, options=None, decide=True, margin=0.0):
         if model.problem.mode != "compliant":
@@ -65,7 +72,9 @@ class LinearisedNLP(PlanNLP):
         (parameters: w0, F0, JF, A0, JA, C0, JC; w the insertions' x and the decided graft variables)."""
         prob = self.model.problem
         planes = [np.column_stack([r.plane.e_u, r.plane.e_v]) for r in (prob.tibial_region, prob.femoral_region)]
-        self.values, self.jacobians, n = self.model.compliant.graft_functions(planes)
+        self.planes, n = planes, len(self.model.flexion)
+        if CURVES == "function":
+            self.values, self.jacobians, n = self.model.compliant.graft_functions(planes)
         w = ca.vertcat(x, *ys)
         m = w.numel()
         self.m, self.k = m, k
@@ -141,7 +150,10 @@ class LinearisedNLP(PlanNLP):
         forces, atts, new, jfs, jas, dss, held = [], [], [], [], [], [], []
         for j in range(self.k):
             args, chain = self._inputs(w, j)
-            out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
+            if CURVES == "function":
+                out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
+            else:
+                out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian)
             s_j = np.array(out[3]).ravel()
             if float(out[2]) < 0.5 or self._loose(s_j):
                 return None

@@ -102,13 +102,15 @@ def _lengths(fixed, poses, q, n, figures):
 
 def _local_search(figures, say, quick):
     """One local search of the bundled lenhart2015 case (0-50 deg by 5, the graft's pretension and fixation decided)
-    from its best screened pair: the trust-region Gauss-Newton on the linearised graft, next to IPOPT through the
-    graft's rootfinder from the same start (the baseline; not in quick runs: ~3 min).  Each search's own NLP is built
-    first (the graft Function and its Jacobian once, ~13 s, not timed)."""
+    from its best screened pair: the trust-region Gauss-Newton on the graft linearised from the batch, next to the same
+    search linearised from the graft Function and to IPOPT through the graft's rootfinder from the same start (the
+    baselines; not in quick runs: ~8 min).  Each search's own NLP is built first (not timed: the graft Function and its
+    Jacobian, ~13 s, where they are used)."""
     from dataclasses import replace
     from pathlib import Path
 
     from planner.app.case import load_case
+    from planner.planning import linearised as lin
     from planner.planning import multistart as ms
     from planner.planning.linearised import LinearisedNLP
     from planner.planning.model import PlanModel
@@ -120,25 +122,34 @@ def _local_search(figures, say, quick):
     model = PlanModel(prob)
     start = ms.starts(model, ms.screen(model), np.random.default_rng(prob.seed))[0]
     x0 = np.concatenate([start[1], start[2]]) / 1e-3
-    runs = (("linearised", LinearisedNLP),) if quick else (("linearised", LinearisedNLP), ("baseline_ipopt_rootfinder", PlanNLP))
+    runs = [("linearised", LinearisedNLP, "batch")]
+    if not quick:
+        runs += [("linearised_function", LinearisedNLP, "function"), ("baseline_ipopt_rootfinder", PlanNLP, "batch")]
     found = {}
-    for name, cls in runs:
-        nlp = cls(model)
-        t0 = time.perf_counter()
-        x, status, ok, nit = nlp.solve(x0)
-        figures[f"lenhart_local_search_{name}_s"] = time.perf_counter() - t0
+    for name, cls, curves in runs:
+        lin.CURVES = curves
+        try:
+            nlp = cls(model)
+            t0 = time.perf_counter()
+            x, status, ok, nit = nlp.solve(x0)
+            figures[f"lenhart_local_search_{name}_s"] = time.perf_counter() - t0
+        finally:
+            lin.CURVES = "batch"
         g = nlp.last_graft
         t = prob.tibial_region.plane.to_bone(x[:2] * 1e-3)
         f = prob.femoral_region.plane.to_bone(x[2:] * 1e-3)
         found[name] = (float(model.deviation(t[None], f[None], g.get("pretension"), g.get("fixation"))[0]), ok, nit)
     j, ok, nit = found["linearised"]
     base = "" if quick else (
-        f"   baseline, IPOPT through the graft's rootfinder from the same start: "
+        f"   baselines from the same start: the linearisation from the graft Function (exact Jacobians through its "
+        f"rootfinder, its build not timed) {figures['lenhart_local_search_linearised_function_s']:.1f} s "
+        f"({found['linearised_function'][2]} steps, J {found['linearised_function'][0]:.6g}); "
+        f"IPOPT through the graft's rootfinder: "
         f"{figures['lenhart_local_search_baseline_ipopt_rootfinder_s']:.0f} s ({found['baseline_ipopt_rootfinder'][2]} "
         f"iterations, J {found['baseline_ipopt_rootfinder'][0]:.6g})")
     say(f"one local search of the lenhart2015 case (11 angles, 6 variables) from its best screened pair: "
         f"{figures['lenhart_local_search_linearised_s']:.1f} s ({nit} steps, J {j:.6g}, "
-        f"{'converged' if ok else 'FAILED'}; trust-region Gauss-Newton on the linearised graft)" + base)
+        f"{'converged' if ok else 'FAILED'}; trust-region Gauss-Newton on the graft linearised from the batch)" + base)
 
 
 def _graft_function(knee, figures, say, quick):

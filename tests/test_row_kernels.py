@@ -2,6 +2,8 @@
 row (the vector lanes, the scalar remainder, the rows shared among threads), the scalar build where the vector one
 fails, None wherever nothing can be compiled; and the ellipsoid paths' kernels against the numpy iteration."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,9 @@ from planner.model import row_kernels as rk
 
 ca = pytest.importorskip("casadi")
 needs_compiler = pytest.mark.skipif(comp.compiler() is None, reason="no C compiler on the path")
+#: the knee's kernels, built once per process (ACLPLAN_NO_COMPILE=1 runs the numpy paths they are checked against)
+needs_kernels = pytest.mark.skipif(comp.compiler() is None or bool(os.environ.get(comp.NO_COMPILE_ENV)),
+                                   reason="no C compiler on the path, or ACLPLAN_NO_COMPILE set")
 
 
 def _function(name="rows_f"):
@@ -107,7 +112,7 @@ def _without_kernels(monkeypatch):
     monkeypatch.setattr(ew, "_lengths_kernel", lambda: None)
 
 
-@needs_compiler
+@needs_kernels
 def test_the_ellipsoid_length_kernel_gives_the_numpy_iterations_lengths(monkeypatch):
     """Lengths to 1e-15 m at 4,000 crossing paths (the kernel takes its unrolled steps past the numpy iteration's
     stop); and with a single unrolled step most rows are not settled by the kernel and take the numpy iteration: the
@@ -149,7 +154,7 @@ def _lenhart_states(n, seed=7):
     return knee, ck, kkt.Fixed.of(knee, ck.fibres), theta, q
 
 
-@needs_compiler
+@needs_kernels
 def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     """The energy's gradient and Hessian of lenhart2015's 16 strands over its tibial ellipsoids at 3,000 random
     states, by the compiled chain kernel and by the batch's numpy terms (CasADi's derivatives at the settled plane,
@@ -161,7 +166,7 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     _, _, fixed, theta, q = _lenhart_states(3000)
     el, p = fixed.ellipsoids, q[:, 2:5]
     rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
-    assert ek.chain_kernel() is not None and rot.angles is not None
+    assert ek.chain_kernels() is not None and rot.angles is not None
 
     def terms(r):
         g, h = np.zeros((len(p), 5)), np.zeros((len(p), 5, 5))
@@ -177,18 +182,22 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
 
     same(fast)
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
-    ek.chain_kernel.cache_clear()
+    ek.chain_kernels.cache_clear()
     try:
-        excess = ek.chain_kernel().grid([np.column_stack([rot.angles, p])], [
-            el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre), np.swapaxes(el.axes, 1, 2).reshape(-1, 9),
-            el.centre, el.semi])[3]
-        assert np.mean(np.any(excess[0] > ew.TERMS_SETTLED, axis=0)) > 0.5  # most states redone by numpy
+        straight, wrapped = ek.chain_kernels()
+        states = np.column_stack([rot.angles, p])
+        consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
+                  np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi]
+        w, m = np.nonzero(straight.grid([states], consts)[3][0])
+        assert len(w) > 0.2 * el.semi.shape[0] * len(p)  # many strands cross their ellipsoids
+        excess = wrapped(states[m], *(c[w] for c in consts))[3][:, 0]
+        assert np.mean(np.isin(np.arange(len(p)), m[excess > ew.TERMS_SETTLED])) > 0.5  # most states redone by numpy
         same(terms(rot))
     finally:
-        ek.chain_kernel.cache_clear()
+        ek.chain_kernels.cache_clear()
 
 
-@needs_compiler
+@needs_kernels
 @pytest.mark.parametrize("name", ["lenhart2015", "sancisi2017"])
 def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
     """Every strand's length at 3,000 random states, through the grid kernels (straight, femoral cylinders, tibial
@@ -226,7 +235,7 @@ def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
         assert wraps.sum() == 24 and np.mean(fast[:, wraps] > chord[:, wraps] + 1e-6) > 0.2
 
 
-@needs_compiler
+@needs_kernels
 def test_the_cylinder_chain_kernel_gives_the_batchs_numpy_cylinder_terms():
     """lenhart2015's 8 posterior-capsule strands over the femoral cylinder at 3,000 random states: the compiled
     kernel (CasADi's derivatives of the element model's closed form) against the batch's derivatives written out by

@@ -76,19 +76,8 @@ def cylinder_chain_kernel():
                                   {"cse": True}), per_row=1)
 
 
-@functools.lru_cache(maxsize=None)
-def chain_kernel():
-    """The grid kernel of the batch's paths over tibial ellipsoids, strand by state: per state s = (-(theta -
-    theta_ref), beta, gamma, p), per strand the femoral insertion f (femur frame), the tibial end a in the
-    ellipsoid's frame, its axes A (rows), centre c and semi-axes.  The femoral end in the ellipsoid's frame is
-    y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and Hessian H_y in y come from
-    :func:`planner.model.ellipsoid_wrap._derivative_function` at the plane settled by the unrolled steps (the straight
-    line's where the segment clears the ellipsoid), and the chain rule gives dL/dq = J' g_y and
-    d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, dL/dq (5), d2L/dq2 (25), the excess of the
-    plane's last step (0 where the path is straight)."""
-    from .row_kernels import row_kernel
-
-    ca, ops, _, _, _, _ = _symbols()
+def _chain(ca, ops, wrapped: bool):
+    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test)."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
                                    ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
     q, r = s[1:], state_rotation(ca, s)
@@ -96,18 +85,38 @@ def chain_kernel():
     weights = ca.SX.sym("g", 3)
     jac = ca.jacobian(y, q)
     curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
-    b = ca.SX.sym("b", 3)  # the path at a given end: wrapped (settled plane) or straight
-    psi, excess = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T), ew.TERMS_KERNEL_STEPS)
-    wrapped = ew._derivative_function(True, compile_it=False)(a, b, semi, psi)
-    d = b - a
-    straight_l = ca.norm_2(d)
-    u = d / straight_l
-    cut = ew.crosses(ops, a.T, b.T, semi.T)
-    path = ca.Function("path", [a, b, semi], [ca.if_else(cut, wrapped[0], straight_l), ca.if_else(cut, wrapped[1], u),
-                                              ca.if_else(cut, wrapped[2], (ca.SX.eye(3) - ca.mtimes(u, u.T)) / straight_l),
-                                              ca.if_else(cut, excess, 0.0)])
-    length, gy, hy, exc = path(a, y, semi)
+    b = ca.SX.sym("b", 3)  # the path's femoral end
+    if wrapped:  # at the plane settled by the unrolled steps
+        psi, last = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T), ew.TERMS_KERNEL_STEPS)
+        path = ca.Function("path", [a, b, semi], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi), last])
+    else:  # the straight line, and whether the segment crosses the ellipsoid
+        d = b - a
+        length = ca.norm_2(d)
+        u = d / length
+        path = ca.Function("path", [a, b, semi], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
+                                                  ew.crosses(ops, a.T, b.T, semi.T)])
+    length, gy, hy, last = path(a, y, semi)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
-    return row_kernel(ca.Function("ellipsoid_chain", [s, f, a, axes, centre, semi], [length, gq, hq, exc],
-                                  {"cse": True}), per_row=1)
+    return ca.Function("ellipsoid_chain" + ("" if wrapped else "_straight"), [s, f, a, axes, centre, semi],
+                       [length, gq, hq, last], {"cse": True})
+
+
+@functools.lru_cache(maxsize=None)
+def chain_kernels():
+    """The batch's paths over tibial ellipsoids: (straight, wrapped) kernels, or None where they cannot be compiled.
+    Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
+    tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes.  The femoral end in
+    the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and
+    Hessian H_y in y, and the chain rule dL/dq = J' g_y, d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).
+    Outputs: L, dL/dq (5), d2L/dq2 (25) and
+
+    - straight (a grid kernel: strand by state): the straight line's, and whether the segment crosses the ellipsoid;
+    - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
+      (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
+      plane's last step."""
+    from .row_kernels import row_kernel
+
+    ca, ops, _, _, _, _ = _symbols()
+    kernels = row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True))
+    return kernels if all(k is not None for k in kernels) else None

@@ -157,21 +157,28 @@ class Ellipsoids(_OverObjects):
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
-    the compiled chain kernel (:func:`planner.model.ellipsoid_kernels.chain_kernel`) where it builds and the states'
-    angles are known, the states with a path it has not settled by numpy (:func:`_ellipsoid_terms_numpy`)."""
-    from .ellipsoid_kernels import chain_kernel
+    the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines and the
+    crossing test for every strand and state, the wrapped paths where they cross) where they build and the states'
+    angles are known; the states with a path they have not settled by numpy (:func:`_ellipsoid_terms_numpy`)."""
+    from .ellipsoid_kernels import chain_kernels
     from .ellipsoid_wrap import TERMS_SETTLED
 
-    kernel = chain_kernel() if rot.angles is not None else None
-    if kernel is None:
+    kernels = chain_kernels() if rot.angles is not None else None
+    if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     m, nw = len(p), len(el.slack)
-    a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
-    axes = np.swapaxes(el.axes, 1, 2).reshape(nw, 9)  # CasADi's entries column by column
-    length, gq, hq, excess = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])],
-                                                                          [el.femur, a, axes, el.centre, el.semi]))
-    lengths, gq, hq = length[..., 0].T, np.swapaxes(gq, 0, 1), np.swapaxes(hq, 0, 1).reshape(m, nw, 5, 5)
-    late = np.flatnonzero(np.any(~(excess[..., 0] <= TERMS_SETTLED), axis=0))  # states with a path not settled
+    states = np.column_stack([rot.angles, p])
+    consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
+              np.swapaxes(el.axes, 1, 2).reshape(nw, 9), el.centre, el.semi]  # the axes' entries column by column
+    length, gq, hq, cut = kernels[0].grid([states], consts)  # (k, nw, M) each
+    w, s_idx = np.nonzero(cut[0])
+    late = np.zeros(0, int)
+    if len(w):
+        out = kernels[1](states[s_idx], *(c[w] for c in consts))
+        length[0, w, s_idx], gq[:, w, s_idx], hq[:, w, s_idx] = out[0][:, 0], out[1].T, out[2].T
+        late = np.unique(s_idx[~(out[3][:, 0] <= TERMS_SETTLED)])  # states with a path not settled
+    lengths, gq, hq = length[0].T, np.moveaxis(gq, 0, -1).swapaxes(0, 1), np.moveaxis(hq, 0, -1).swapaxes(0, 1)
+    hq = hq.reshape(m, nw, 5, 5)
     if len(late):
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))

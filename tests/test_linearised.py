@@ -20,8 +20,10 @@ BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" 
 W = np.array([-9.5, 1.0, 1.0, 3.5, 0.7, 2.2])  # (u_t, v_t, u_f, v_f) mm, pretension 70 N, fixation 22 deg
 
 
-@pytest.fixture(scope="module")
-def small():
+@pytest.fixture(scope="module", params=["function", "batch"])
+def small(request):
+    """The demo's small problem and its linearised search, its curves from the graft Function (exact Jacobians, what
+    "auto" takes on this knee) and from the numpy batch (central differences, what it takes on lenhart2015's)."""
     prob = load_case(BUNDLED).problem  # the graft's pretension and fixation decided by the optimiser
     prob = replace(prob, flexion=tuple(np.radians([0.0, 30.0, 60.0, 90.0])), screening_points=5, max_starts=2,
                    robust=False, placement_samples=3, recommendation="optimum")
@@ -29,7 +31,13 @@ def small():
     from planner.planning import multistart as ms
 
     best = ms.starts(model, ms.screen(model), np.random.default_rng(0))[0]  # the best screened pair: its tunnels fit
-    return prob, model, lin.LinearisedNLP(model), np.concatenate([best[1], best[2]]) / MM
+    saved, lin.CURVES = lin.CURVES, request.param
+    try:
+        nlp = lin.LinearisedNLP(model)
+    finally:
+        lin.CURVES = saved
+    assert nlp.curves == request.param
+    return prob, model, nlp, np.concatenate([best[1], best[2]]) / MM
 
 
 def batch(prob, model, w):
@@ -77,7 +85,8 @@ def test_the_batchs_curves_and_differences_equal_the_graft_functions_exact_ones(
     rootfinder, exact Jacobians by the implicit function theorem: a second implementation): force, ATT and the held
     conditions, and their Jacobians in all six directions, to 1e-6 relative."""
     prob, model, nlp, x0 = small
-    at = linearised_at(nlp, W)
+    monkeypatch.setattr(lin, "CURVES", "batch")
+    at = linearised_at(lin.LinearisedNLP(model), W)
     monkeypatch.setattr(lin, "CURVES", "function")
     exact = linearised_at(lin.LinearisedNLP(model), W)
     for k, name in enumerate(("force", "ATT", "states", "JF", "JA", "held", "J held", "dstates/dw")):
@@ -203,14 +212,15 @@ def test_a_state_past_the_hold_distance_is_no_answer(small, monkeypatch):
         s = states.copy()
         s[idx] = passive + dist * np.array([0.0, 0.6, 0.8])
         assert nlp._loose(s) is loose
-        real = lin.batch_curves.curves
+        owner, name = (lin.batch_curves, "curves") if nlp.curves == "batch" else (nlp, "values")
+        real = getattr(owner, name)
 
         def shifted(*args, s=s):
             out = real(*args)
-            return out[0], out[1], out[2], s, out[4]
-        monkeypatch.setattr(lin.batch_curves, "curves", shifted)
+            return (out[0], out[1], out[2], s) + tuple(out[4:])
+        monkeypatch.setattr(owner, name, shifted)
         assert (nlp._at(W, at[2], False) is None) is loose
-        monkeypatch.setattr(lin.batch_curves, "curves", real)
+        monkeypatch.setattr(owner, name, real)
 
 
 def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisation(small, monkeypatch):

@@ -4,8 +4,9 @@ IPOPT through the compliant graft's rootfinder (:class:`~planner.planning.nlp.Pl
 of unknowns per trial point and per gradient, for one to two hundred L-BFGS iterations along the nearly flat valleys
 of J (measured on ``lenhart2015``: 16-18 min for a plan over 0-50 deg).  Here the expensive part, the graft's force
 and ATT curves (the outputs of :func:`planner.graft.compliant_functions.build`), is linearised at the iterate w --
-values and Jacobians in one call, from the numpy batch by central differences (:mod:`batch_curves`; or, with
-CURVES = "function", exactly by the implicit function theorem through the graft Function's rootfinder) -- and IPOPT solves the
+values and Jacobians in one call, exactly by the implicit function theorem through the graft Function's rootfinder,
+or from the numpy batch by central differences (:mod:`batch_curves`; on knees with strands over ellipsoids, where the
+Function is slow: CURVES) -- and IPOPT solves the
 same problem as :class:`PlanNLP` with those curves replaced by their linearisation: J, the region and tunnel
 constraints, the clinical limits and the graft's bounds exactly as there (they are cheap geometry), within a box
 trust region around w.  The step is taken when the true J (the graft Function at the new point) falls by at least
@@ -30,9 +31,21 @@ from . import batch_curves
 from .nlp import MM, PlanNLP
 
 #: where the linearisation's curves and Jacobians come from: "batch" (the numpy batch, central differences:
-#: :mod:`planner.planning.batch_curves`) or "function" (the graft Function, exact by the implicit function theorem
-#: through its rootfinder; ~13 s to build on lenhart2015 and ~0.3 s per call there)
-CURVES = "batch"
+#: :mod:`planner.planning.batch_curves`), "function" (the graft Function, exact by the implicit function theorem
+#: through its rootfinder) or "auto": the batch where the knee has strands over ellipsoids (there the Function costs
+#: ~13 s to build and ~0.3 s a call: a lenhart2015 plan 1 min 25 s against ~35 s by the batch), the Function
+#: elsewhere (a small batch's Newton pays its march angle by angle: the demo_compliant plan 5.7 s against 12.7 s)
+CURVES = "auto"
+
+
+def curves_source(knee) -> str:
+    """"batch" or "function": CURVES, "auto" decided by the knee's wrap objects."""
+    if CURVES != "auto":
+        return CURVES
+    from ..model.compliant import fibre_elements
+
+    kinds = {e.kind for e in fibre_elements(knee.fibres, knee.wraps)}
+    return "batch" if "ellipsoid_tibia" in kinds else "function"
 
 #: the linearised problems' IPOPT options: exact Hessians (their expressions are cheap), tight tolerances
 SUBPROBLEM_OPTIONS = {"ipopt.hessian_approximation": "exact", "ipopt.max_iter": 300, "ipopt.tol": 1e-12,
@@ -60,7 +73,13 @@ class LinearisedNLP(PlanNLP):
     iterate; compliant mode only."""
 
     METHOD = ("trust-region Gauss-Newton, each step ipopt (casadi.nlpsol) on the graft's force and ATT curves "
-              "linearised (the numpy batch's curves, central differences)")
+              "linearised with exact derivatives")
+    METHOD_BATCH = ("trust-region Gauss-Newton, each step ipopt (casadi.nlpsol) on the graft's force and ATT curves "
+                    "linearised from the numpy batch (central differences)")
+
+    @classmethod
+    def method_for(cls, prob) -> str:
+        return cls.METHOD_BATCH if curves_source(prob.knee) == "batch" else cls.METHOD
 
     def __init__(self, model, piece_t=None, piece_f=None, offsets=None, options=None, decide=True, margin=0.0):
         if model.problem.mode != "compliant":
@@ -73,7 +92,8 @@ class LinearisedNLP(PlanNLP):
         prob = self.model.problem
         planes = [np.column_stack([r.plane.e_u, r.plane.e_v]) for r in (prob.tibial_region, prob.femoral_region)]
         self.planes, n = planes, len(self.model.flexion)
-        if CURVES == "function":
+        self.curves = curves_source(prob.knee)
+        if self.curves == "function":
             self.values, self.jacobians, n = self.model.compliant.graft_functions(planes)
         w = ca.vertcat(x, *ys)
         m = w.numel()
@@ -150,7 +170,7 @@ class LinearisedNLP(PlanNLP):
         forces, atts, new, jfs, jas, dss, held = [], [], [], [], [], [], []
         for j in range(self.k):
             args, chain = self._inputs(w, j)
-            if CURVES == "function":
+            if self.curves == "function":
                 out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
             else:
                 out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian)

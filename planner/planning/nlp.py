@@ -82,6 +82,11 @@ class PlanNLP:
 
     METHOD = "ipopt (casadi.nlpsol, exact derivatives)"  # what a plan's JSON calls these local searches
 
+    @classmethod
+    def method_for(cls, prob) -> str:
+        """What a plan's JSON calls the local searches of ``prob``."""
+        return cls.METHOD
+
     def __init__(self, model: PlanModel, piece_t=None, piece_f=None, offsets=None, options=None, decide=True,
                  margin=0.0):
         prob = model.problem

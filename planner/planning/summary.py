@@ -197,7 +197,7 @@ def _evidence(prob, optima, best, fallback, best_scr, status) -> SolverEvidence:
     return SolverEvidence(bool(best is not None and not fallback), status, message, sum(o.nit for o in optima),
                           tuple(optima), best_scr, fallback, best.deviation if best else None, prob.seed,
                           (len(prob.tibial_region.pieces()), len(prob.femoral_region.pieces())),
-                          local_search_class(prob).METHOD)
+                          local_search_class(prob).method_for(prob))
 
 
 def _optimum(model, knee, optimum, zone) -> dict:

@@ -248,3 +248,40 @@ def test_a_pair_that_fails_away_from_its_fixation_is_a_failure_not_a_number():
     np.testing.assert_allclose(res.graft_force[0], exact[0].graft_force, atol=1e-4)
     assert np.all(np.isnan(res.graft_force[1])) and np.all(np.isnan(res.att[1]))
     assert res.reasons() == {"the knee is not held at rest": 1}
+
+
+def test_guessed_states_give_the_marchs_answers_and_failures(sancisi, monkeypatch):
+    """Pairs solved at every angle at once from guessed states (a neighbour pair's, 0.5 mm away; the linearised
+    search passes such) equal the march from the intact knee: forces and contact forces to 1e-7 N, ATT and the other
+    states to 1e-9 m or rad.  Guesses the Newton cannot start from (states 0.5 rad, m or N off) are solved again by
+    the march: the same answers; a pair that fails (sancisi2017's, not held at 75-90 deg) fails with the same reason
+    from its neighbour's guesses."""
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    t, f = np.array([t, t + [1e-3, 0.0, -1e-3]]), np.array([f, f + [0.0, 1e-3, 0.0]])
+    march = batch.solve(t, f, 171e3, 90.0)
+    near = batch.solve(t + 5e-4, f, 171e3, 90.0).states
+    real, calls = CompliantBatch.solve, []
+
+    def counted(self, *args, **kw):
+        calls.append(kw.get("guesses") is not None)
+        return real(self, *args, **kw)
+
+    monkeypatch.setattr(CompliantBatch, "solve", counted)
+    for guesses, again in ((near, False), (near + np.where(np.arange(near.shape[1]) % 7 < 2, 0.5, 0.02), True)):
+        calls.clear()
+        res = batch.solve(t, f, 171e3, 90.0, guesses=guesses)
+        assert calls == ([True, False] if again else [True])  # solved again by the march only where the guesses fail
+        assert res.ok.all()
+        np.testing.assert_allclose(res.graft_force, march.graft_force, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.att, march.att, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res.states, march.states, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.slack_length, march.slack_length, rtol=0, atol=1e-12)
+    knee = load_quiet("sancisi2017")
+    grid, fix = np.radians(np.arange(0.0, 91.0, 15.0)), math.radians(30.0)
+    t0, f0 = native_insertions(knee)
+    t, f = np.array([t0, [11.7e-3, -21.9e-3, -9.1e-3]]), np.array([f0, [5.6e-3, 4.7e-3, 6.2e-3]])
+    b = CompliantBatch(knee, grid, fix)
+    res = b.solve(t, f, 171e3, 40.0, guesses=np.tile(b.solve(t[:1], f[:1], 171e3, 40.0).states, (2, 1)))
+    assert list(res.ok) == [True, False] and REASONS[res.reason[1]] == "the knee is not held at rest"
+    assert np.all(np.isnan(res.graft_force[1]))

@@ -102,9 +102,9 @@ class CompliantBatch:
         self.intact_att = on_grid.att[:, 0]
 
     # -- the three stages ------------------------------------------------------------------
-    def _fixation(self, t, f, stiffness, pretension, fix):
+    def _fixation(self, t, f, stiffness, pretension, fix, z0=None):
         """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
-        own fixation angles ``fix``, each with its passive pose's compression direction)."""
+        own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given."""
         n_pairs, nc = len(t), self.nc
         theta = fix.theta
         c = fix.comp_dir
@@ -128,6 +128,8 @@ class CompliantBatch:
             last = np.where(tt, fg - pretension[idx], l0 - out["extra_length"])
             return np.hstack([out["r"], last[:, None]]), jac, _extras(out)
 
+        if z0 is not None:
+            return kkt.newton(fun, np.array(z0, float), np.append(kkt.residual_scale(5 + nc, nc), 1.0))
         guess = np.broadcast_to(self.rest_guess[-1], (n_pairs, 5 + nc))
         r = kkt.Rotations.of(theta[:1], guess[:1, :5], self.knee.reference_flexion).r[0]
         lengths = np.linalg.norm(f - guess[:, 2:5] - t @ r.T, axis=1)
@@ -215,16 +217,19 @@ class CompliantBatch:
         return _Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], np.array([p.p for p in poses])[inverse],
                           np.array([p.coordinates for p in poses])[inverse])
 
-    def _chunk(self, t, f, stiffness, pretension, offsets):
+    def _chunk(self, t, f, stiffness, pretension, offsets, guesses=None):
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
         force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
         fix = self._fixations(offsets)
-        zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix)
+        zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix, None if guesses is None else guesses[:, :nz + 1])
         l0 = zf[:, nz]
         code = self._codes(zf, conv, out_f, fix.passive_p)
         code = np.where((code == 0) & ~(l0 > 0), 5, code)
         z_rest, z_load = np.full((n + 1, n_pairs, nz), np.nan), np.full((n + 1, n_pairs, nz), np.nan)
         z_rest[-1] = zf[:, :nz]  # index -1: the fixation state
+        if guesses is not None:
+            self._from_guesses(guesses, t, f, l0, stiffness * l0, code, z_rest, z_load, force, att)
+            return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)
         for level in self._levels():
             alive = np.flatnonzero(code == 0)
             if not len(alive):
@@ -235,23 +240,56 @@ class CompliantBatch:
                 js, np.repeat([p for _, p in level], len(alive)), rows, t, f, l0, stiffness * l0, z_rest, z_load)
             for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
                 code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
+        return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)
+
+    def _from_guesses(self, guesses, t, f, l0, kg, code, z_rest, z_load, force, att):
+        """Every grid angle's unloaded, then loaded states in one Newton each, from ``guesses`` (the states' layout):
+        no march; the pairs' codes updated in place (a pair whose Newton fails from its guesses is marked, for the
+        caller to solve again by the march)."""
+        n, nz = len(self.flexion), 5 + self.nc
+        alive = np.flatnonzero(code == 0)
+        if not len(alive):
+            return
+        g = guesses[:, 11 + self.nc:].reshape(len(guesses), n, 2, nz)
+        js, rows = np.tile(np.arange(n), len(alive)), np.repeat(alive, n)
+        args = (js, t[rows], f[rows], l0[rows], kg[rows])
+        z0, c0, o0 = self._states(g[rows, js, 0], *args, 0.0, np.zeros((len(js), 3)))
+        d = o0["R"][:, :, 0]
+        z1, c1, o1 = self._states(g[rows, js, 1], *args, self.load, d)
+        c = self._codes(z0, c0, o0, self.passive_p[js])
+        c = np.where(c > 0, c, self._codes(z1, c1, o1))
+        z_rest[js, rows], z_load[js, rows] = z0[:, :nz], z1[:, :nz]
+        force[rows, js] = o1["fibre_forces"][:, 0]
+        att[rows, js] = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
+        code[alive] = np.max(c.reshape(len(alive), n), axis=1)
+
+    def _assembled(self, zf, fix, z_rest, z_load, force, att, l0, out_f, code):
+        n, n_pairs = len(self.flexion), len(zf)
         ok = code == 0
         force[~ok], att[~ok] = np.nan, np.nan
-        xp = fix.coordinates
         per_angle = np.concatenate([z_rest[:n], z_load[:n]], axis=2).transpose(1, 0, 2).reshape(n_pairs, -1)
-        states = np.hstack([zf, xp, per_angle])
+        states = np.hstack([zf, fix.coordinates, per_angle])
         return force, att, l0, out_f["extra_length"], ok, code, states
 
-    def solve(self, t, f, stiffness, pretension, fixation_offsets=0.0) -> CompliantBatchResult:
+    def solve(self, t, f, stiffness, pretension, fixation_offsets=0.0, guesses=None) -> CompliantBatchResult:
         """Graft force and ATT of the pairs t (N, 3, tibia frame), f (N, 3, femur frame) [m] for a graft
         of ``stiffness`` [N/m] fixed with ``pretension`` [N] (scalars or one per pair), at the batch's fixation angle
         plus ``fixation_offsets`` [rad] (one per pair or a scalar; small: a derivative's steps, the guesses are the
-        batch's)."""
+        batch's).  With ``guesses`` (N, states: a nearby solution's states, moved along their linearisation, say) every
+        angle is solved at once from them; a pair that fails so is solved again by the march, from the intact knee."""
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
         stiffness = np.broadcast_to(np.asarray(stiffness, float), (len(t),))
         pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
         offsets = np.broadcast_to(np.asarray(fixation_offsets, float), (len(t),))
+        cut = range(0, len(t), CHUNK_PAIRS)
         parts = [self._chunk(t[i:i + CHUNK_PAIRS], f[i:i + CHUNK_PAIRS], stiffness[i:i + CHUNK_PAIRS],
-                             pretension[i:i + CHUNK_PAIRS], offsets[i:i + CHUNK_PAIRS]) for i in range(0, len(t), CHUNK_PAIRS)]
+                             pretension[i:i + CHUNK_PAIRS], offsets[i:i + CHUNK_PAIRS],
+                             None if guesses is None else guesses[i:i + CHUNK_PAIRS]) for i in cut]
         force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
+        if guesses is not None and not np.all(ok):  # those pairs again by the march, from the intact knee
+            bad = np.flatnonzero(~ok)
+            redo = self.solve(t[bad], f[bad], stiffness[bad], pretension[bad], offsets[bad])
+            for mine, theirs in zip((force, att, l0, lfix, ok, code, states), (redo.graft_force, redo.att, redo.slack_length,
+                                                                               redo.fixation_length, redo.ok, redo.reason, redo.states)):
+                mine[bad] = theirs
         return CompliantBatchResult(force, att, l0, lfix, ok, code, states)

@@ -18,13 +18,14 @@ import numpy as np
 H = np.array([1e-5, 1e-5, 1e-5, 1e-5, 1e-2, 1e-4])
 
 
-def curves(evaluator, planes, args, directions, jacobian: bool):
+def curves(evaluator, planes, args, directions, jacobian: bool, guess=None):
     """(force (n,), ATT (n,), ok, states (S,), d(force; ATT; states)/d(directions) ((2n + S) x 6) or None) of one
     pair: ``args`` = (t, f, pretension, fixation, stiffness) as the graft Function takes them, ``planes`` the regions'
-    (e_u, e_v) columns (3 x 2 each), ``directions`` which of the six are moved (the others' columns are zero)."""
+    (e_u, e_v) columns (3 x 2 each), ``directions`` which of the six are moved (the others' columns are zero),
+    ``guess`` the pair's states near there (the batch then solves every angle at once from them)."""
     t, f, pret, fix = (np.asarray(args[0], float), np.asarray(args[1], float), float(args[2]), float(args[3]))
     if not jacobian:
-        res = evaluator.evaluate(t[None], f[None], pret, fix)
+        res = evaluator.evaluate(t[None], f[None], pret, fix, guesses=None if guess is None else np.asarray(guess)[None])
         return res.graft_force[0], res.att[0], bool(res.ok[0]), res.states[0], None
     moves = [k for k in range(6) if directions[k]]
     ts, fs, ps, offs = [t], [f], [pret], [0.0]
@@ -34,7 +35,8 @@ def curves(evaluator, planes, args, directions, jacobian: bool):
             df = sign * H[k] * planes[1][:, k - 2] if 2 <= k < 4 else np.zeros(3)
             ts.append(t + dt), fs.append(f + df), ps.append(pret + (sign * H[k] if k == 4 else 0.0))
             offs.append(sign * H[k] if k == 5 else 0.0)
-    res = evaluator.evaluate(np.array(ts), np.array(fs), np.array(ps), fix, np.array(offs))  # one batch call
+    guesses = None if guess is None else np.tile(np.asarray(guess, float), (len(ts), 1))
+    res = evaluator.evaluate(np.array(ts), np.array(fs), np.array(ps), fix, np.array(offs), guesses)  # one batch call
     rows = [np.concatenate([res.graft_force[i], res.att[i], res.states[i]]) for i in range(len(ts))]
     ok = bool(np.all(res.ok))
     jac = np.zeros((len(rows[0]), 6))

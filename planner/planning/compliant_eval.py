@@ -85,9 +85,9 @@ class CompliantEvaluator:
                 raise PlanError(f"mode compliant: {exc}") from None
         return self._batches[key]
 
-    def evaluate(self, t, f, pretension=None, fixation=None, offsets=0.0):
+    def evaluate(self, t, f, pretension=None, fixation=None, offsets=0.0, guesses=None):
         """The batch's result for the pairs t, f (at the fixation angle plus each pair's ``offsets`` [rad], small:
-        a derivative's steps).  Every pair the batch has answered is remembered (the last
+        a derivative's steps; with ``guesses``, the pairs' states from a nearby solution: every angle at once).  Every pair the batch has answered is remembered (the last
         MEMO_ROWS of them): a call whose pairs were all answered before (a start point taken from the screening,
         an optimum checked again) is assembled from those answers (copies) instead of batched again."""
         g = self.problem.graft
@@ -99,7 +99,7 @@ class CompliantEvaluator:
         if all(k in self._rows for k in keys):
             rows = [self._rows[k] for k in keys]
             return CompliantBatchResult(*(np.array([r[j] for r in rows]) for j in range(len(rows[0]))))
-        res = self.batch(fixation).solve(t, f, g.stiffness, pretension, offsets)
+        res = self.batch(fixation).solve(t, f, g.stiffness, pretension, offsets, guesses)
         cols = _columns(res)
         for i, k in enumerate(keys):
             self._rows[k] = tuple(np.copy(x[i]) for x in cols)

@@ -173,7 +173,8 @@ class LinearisedNLP(PlanNLP):
             if self.curves == "function":
                 out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
             else:
-                out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian)
+                out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian,
+                                          states[j])
             s_j = np.array(out[3]).ravel()
             if float(out[2]) < 0.5 or self._loose(s_j):
                 return None

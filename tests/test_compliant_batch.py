@@ -285,3 +285,51 @@ def test_guessed_states_give_the_marchs_answers_and_failures(sancisi, monkeypatc
     res = b.solve(t, f, 171e3, 40.0, guesses=np.tile(b.solve(t[:1], f[:1], 171e3, 40.0).states, (2, 1)))
     assert list(res.ok) == [True, False] and REASONS[res.reason[1]] == "the knee is not held at rest"
     assert np.all(np.isnan(res.graft_force[1]))
+
+
+def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by_their_own():
+    """The optimiser moves the fixation angle: pairs with guessed states 5 deg off the case's fixation are solved by
+    the batch already built (offsets, no new batch and its intact drawer), equal to the fixation's own batch without
+    guesses (forces 1e-7 N, ATT 1e-9 m); pairs whose guesses fail there are answered by the fixation's own batch."""
+    from planner.planning.model import PlanModel
+
+    prob = load_case_problem()
+    ev = PlanModel(prob).compliant
+    base = prob.fixation
+    fix = base + math.radians(5.0)
+    t, f = native_insertions(prob.knee)
+    t, f = np.array([t, t + [1e-3, 0.0, 0.0]]), np.array([f, f + [0.0, 1e-3, 0.0]])
+    built = set(ev._batches)
+    own = CompliantBatch(ev.knee, ev.flexion, fix, prob.load.force, ev.motion).solve(t, f, prob.graft.stiffness, 60.0)
+    guesses = own.states + 1e-4
+    res = ev.evaluate(t, f, 60.0, fix, guesses=guesses)
+    assert res.ok.all() and set(ev._batches) == built  # no batch of its own
+    np.testing.assert_allclose(res.graft_force, own.graft_force, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(res.att, own.att, rtol=0, atol=1e-9)
+    bad = np.where(np.arange(guesses.shape[1]) % 5 == 0, 3.0, 0.0)  # guesses no Newton starts from, far off
+    res = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad)  # the nearest batch marches them instead
+    again = CompliantBatch(ev.knee, ev.flexion, fix, prob.load.force, ev.motion).solve(t + 1e-6, f, prob.graft.stiffness, 60.0)
+    assert res.ok.all()
+    np.testing.assert_allclose(res.graft_force, again.graft_force, rtol=0, atol=1e-7)
+    near = ev._batches[round(base, 12)]
+    real = near.solve
+
+    def failing(*args, **kw):  # the nearest batch cannot answer the second pair at all
+        out = real(*args, **kw)
+        out.ok[1:], out.graft_force[1:] = False, np.nan
+        return out
+
+    near.solve = failing
+    res = ev.evaluate(t + 2e-6, f, 60.0, fix, guesses=guesses)
+    assert round(fix, 12) in ev._batches and res.ok.all()  # the second pair by the fixation's own batch
+    own2 = ev.batch(fix).solve(t + 2e-6, f, prob.graft.stiffness, 60.0)
+    np.testing.assert_allclose(res.graft_force, own2.graft_force, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(res.states[1], own2.states[1], rtol=1e-12, atol=1e-12)  # its own batch's answer
+
+
+def load_case_problem():
+    from pathlib import Path
+
+    from planner.app.case import load_case
+
+    return load_case(Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml").problem

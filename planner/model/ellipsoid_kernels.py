@@ -43,6 +43,11 @@ def lengths_kernel():
     return row_kernel(ca.Function("ellipsoid_lengths", [a, b, semi], [length, psi, excess], {"cse": True}))
 
 
+#: the wrapped paths' kernel costs ~1 us a row: threads pay from a thousand rows each (a batch level's few hundred
+#: states x 8 crossing strands)
+WRAPPED_ROWS_PER_THREAD = 1000
+
+
 def state_rotation(ca, s):
     """R = Rz(s0) Rx(s1) Ry(s2) of a batch state s = (-(theta - theta_ref), beta, gamma, p) (CasADi)."""
     ang, beta, gamma = s[0], s[1], s[2]
@@ -119,4 +124,7 @@ def chain_kernels():
 
     ca, ops, _, _, _, _ = _symbols()
     kernels = row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True))
-    return kernels if all(k is not None for k in kernels) else None
+    if not all(k is not None for k in kernels):
+        return None
+    kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD
+    return kernels

@@ -83,6 +83,19 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None) -> str |
             f"{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n  }}\n}}\n")
 
 
+_POOL = None
+
+
+def _pool():
+    """The threads the kernels share rows among (made once)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(max(THREADS, 1), thread_name_prefix="aclplan-kernel")
+    return _POOL
+
+
 def _cpu_flags() -> str:
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -101,6 +114,7 @@ class RowKernel:
         self.sizes_in = [f.nnz_in(i) for i in range(self.n_in)]
         self.sizes_out = [f.nnz_out(j) for j in range(self.n_out)]
         self.vector = vector
+        self.rows_per_thread = ROWS_PER_THREAD  # a costly kernel shares fewer rows already
         self._fn = getattr(lib, name)
         self._fn.restype = None
         self._fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * (self.n_in + self.n_out)
@@ -128,7 +142,7 @@ class RowKernel:
             return outs
         rows = [np.ascontiguousarray(x) for x in rows]
         groups = [np.ascontiguousarray(x) for x in groups]
-        chunks = max(1, min(THREADS, (n * nw) // ROWS_PER_THREAD, nw if nw > 1 else n))
+        chunks = max(1, min(THREADS, (n * nw) // self.rows_per_thread, nw if nw > 1 else n))
         cuts = np.linspace(0, nw if nw > 1 else n, chunks + 1).astype(int)
 
         def run(i):
@@ -148,10 +162,7 @@ class RowKernel:
         if chunks == 1:
             run(0)
         else:
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(chunks) as pool:  # ctypes lets go of the GIL during the call
-                list(pool.map(run, range(chunks)))
+            list(_pool().map(run, range(chunks)))  # ctypes lets go of the GIL during the call
         return outs
 
 

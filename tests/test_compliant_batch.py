@@ -333,3 +333,17 @@ def load_case_problem():
     from planner.app.case import load_case
 
     return load_case(Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml").problem
+
+
+def test_a_graft_fixed_without_pretension_is_just_taut_at_fixation(sancisi):
+    """Pretension 0: the slack length is the graft's length in the fixation state ("L0 = L"), not a tension's; the
+    batch's forces and slack length equal the exact path's with pretension 0."""
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    res = batch.solve(t[None], f[None], 171e3, 0.0)
+    assert res.ok.all(), res.reasons()
+    assert res.slack_length[0] == pytest.approx(res.fixation_length[0], abs=1e-12)
+    ex = compliant_graft(knee, t, f, grid, pretension=0.0)
+    assert ex.ok.all()
+    assert res.slack_length[0] == pytest.approx(ex.slack_length, abs=1e-10)
+    np.testing.assert_allclose(res.graft_force[0], ex.graft_force, atol=1e-5)

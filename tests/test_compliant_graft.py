@@ -73,3 +73,27 @@ def test_casadi_function_equals_the_exact_path_and_its_derivatives_the_differenc
         fd = (call(zp) - call(zm)) / (2 * h)
         scale = np.maximum(np.abs(fd), np.array([1.0] * n + [1e-3] * n))
         np.testing.assert_allclose(jac[:, k] / scale, fd / scale, atol=2e-4)
+
+
+def test_a_graft_without_pretension_is_just_taut_in_the_function_the_batch_and_the_exact_path(knee):
+    """Pretension 0: the graft's slack length is its length in the fixation state (any longer one would carry no
+    force either) -- in the CasADi Function (its last equation the strain instead of the force), the batch and the
+    exact path alike: forces to 1e-6 N, slack lengths to 1e-10 m."""
+    from planner.graft.compliant_batch import CompliantBatch
+    from planner.graft.compliant_functions import build
+    from planner.graft.compliant_graft import DEFAULT_STIFFNESS
+
+    t, f = native_insertions(knee)
+    grid = np.radians([0.0, 30.0, 60.0, 90.0])
+    fix = math.radians(30.0)
+    exact = compliant_graft(knee, t, f, grid, pretension=0.0)
+    res = CompliantBatch(knee, grid, fix).solve(t[None], f[None], DEFAULT_STIFFNESS, 0.0)
+    assert exact.ok.all() and res.ok.all()
+    assert res.slack_length[0] == pytest.approx(res.fixation_length[0], abs=1e-12)
+    assert exact.slack_length == pytest.approx(res.slack_length[0], abs=1e-10)
+    np.testing.assert_allclose(res.graft_force[0], exact.graft_force, atol=1e-6)
+    fn, n = build(knee, grid)
+    out = fn(tibial_insertion_tibia=t, femoral_insertion_femur=f, pretension=0.0, fixation=fix, stiffness=DEFAULT_STIFFNESS,
+             guess=res.states[0] * (1 + 1e-4))
+    assert float(out["ok"]) > 0.5
+    np.testing.assert_allclose(np.array(out["graft_force"]).ravel(), exact.graft_force, atol=1e-6)

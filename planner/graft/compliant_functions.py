@@ -102,8 +102,10 @@ def _system(ca, knee, ck, p_of, x, flexion, load, tens, fix, stiff):
     rigid = functions_for(knee, 1, "native").closure  # the passive pose at the (symbolic) fixation angle
     c_fix = el.rotation(casadi_ops(), fix, xp[0], xp[1], knee.reference_flexion)[:, 1]
     r, g, eps, _, _ = _state(ca, ck, p_of(fix, 0.0, np.zeros(3), c_fix, l0), qf, lf, _planes(x, n0, npl, 0))
-    eqs, forces, atts, lams = [rigid(xp, fix, geometry_vector(knee)), r, g,
-                               law.force(eps[-1], stiff * l0, ca.if_else) - tens], [], [], [lf]
+    # the fixation's last equation: the graft's force is the pretension, or with none the graft is just taut there
+    # (strain zero: any longer slack length would carry no force either)
+    last = ca.if_else(tens > 0, law.force(eps[-1], stiff * l0, ca.if_else) - tens, eps[-1])
+    eqs, forces, atts, lams = [rigid(xp, fix, geometry_vector(knee)), r, g, last], [], [], [lf]
     motion = KneeMotion(knee)
     for j, theta in enumerate(flexion):
         c = motion.pose(theta).R @ np.array([0.0, 1.0, 0.0])

@@ -53,11 +53,15 @@ def _graft_knee(knee, t, f, stiffness, slack):
     return replace(knee, fibres=tuple(x for x in knee.fibres if x.ligament != "ACL") + (graft,))
 
 
-def _fixation_force(knee, t, f, stiffness, slack, fixation, motion):
+def _fixation_force(knee, t, f, stiffness, slack, fixation, motion, length=False):
+    """The graft's force [N] in the unloaded fixation state with the given slack length (with ``length``: its
+    length there [m])."""
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion,
                  hold_distance=GRAFT_HOLD_DISTANCE)
     if not sim.ok[0, 0]:
         raise CompliantGraftError(f"{_pair_text(t, f)}: unloaded knee at fixation failed ({sim.status[0][0]})")
+    if length:
+        return float(sim.slack_lengths[-1] * (1.0 + sim.fibre_strains[0, 0, -1]))
     return float(sim.rest_fibre_forces[0, -1])
 
 
@@ -82,7 +86,8 @@ def slack_from_tension(length, tension, stiffness) -> float:
 
 
 def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -> float:
-    """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state.
+    """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state (a pretension of zero:
+    the graft just taut there, its length in the state of the knee it does not pull on).
 
     The first guess is the slack length for the graft's length in the passive pose; the bracket of
     the root (scipy's brentq) grows from there in steps that double, so that it never reaches far
@@ -92,7 +97,9 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -
     motion = motion or KneeMotion(knee)
     pose = motion.pose(fixation)
     length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
-    guess = slack_from_tension(length, pretension, stiffness) if pretension > 0 else length
+    if not pretension > 0:  # just taut: its length in the fixation state it does not pull on (a slack graft's)
+        return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True)
+    guess = slack_from_tension(length, pretension, stiffness)
     g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion) - pretension  # noqa: E731
     g0 = g(guess)
     if g0 == 0.0:

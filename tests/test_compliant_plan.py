@@ -71,6 +71,22 @@ def test_fixation_bounds_past_the_knees_range_and_a_knee_without_fibres():
         PlanModel(replace(prob, knee=replace(prob.knee, fibres=())))
 
 
+def test_a_problem_built_without_a_case_file_has_its_graft_checked_too():
+    """The planner's own checks (not only the case loader's): a graft of zero or negative stiffness, a negative
+    pretension, empty bounds are one-line errors naming the field; bounds of one value (b0 = b1) are a range."""
+    prob = load_case(DEMO_PATH).problem
+    g = prob.graft
+    for graft, match in ((replace(g, stiffness=0.0), "stiffness must be positive"),
+                         (replace(g, stiffness=-1.0), "stiffness must be positive"),
+                         (replace(g, pretension=-1.0), "pretension must not be negative"),
+                         (replace(g, pretension_bounds=(60.0, 50.0)), "pretension_bounds_N: the bounds .* are empty")):
+        with pytest.raises(PlanError, match=match) as info:
+            PlanModel(replace(prob, graft=graft))
+        assert "\n" not in str(info.value)
+    one = replace(g, pretension_bounds=(g.pretension, g.pretension), fixation_bounds=(prob.fixation, prob.fixation))
+    assert PlanModel(replace(prob, graft=one)).problem.graft.pretension_bounds == (g.pretension, g.pretension)
+
+
 def test_cli_bad_graft_field_is_one_line_exit_2_and_no_output(tmp_path):
     case = write(tmp_path, DEMO.replace("stiffness_N_per_mm = 171.0", "stiffness_N_per_mm = 0.0"))
     out = tmp_path / "out"

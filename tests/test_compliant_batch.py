@@ -347,3 +347,7 @@ def test_a_graft_fixed_without_pretension_is_just_taut_at_fixation(sancisi):
     assert ex.ok.all()
     assert res.slack_length[0] == pytest.approx(ex.slack_length, abs=1e-10)
     np.testing.assert_allclose(res.graft_force[0], ex.graft_force, atol=1e-5)
+    small = batch.solve(t[None], f[None], 171e3, 0.5)  # a tension, however small, is a tension (3 um shorter)
+    ex = compliant_graft(knee, t, f, grid, pretension=0.5)
+    assert small.slack_length[0] == pytest.approx(ex.slack_length, abs=1e-10)
+    assert small.slack_length[0] < res.slack_length[0] - 1e-6

@@ -351,3 +351,18 @@ def test_a_graft_fixed_without_pretension_is_just_taut_at_fixation(sancisi):
     ex = compliant_graft(knee, t, f, grid, pretension=0.5)
     assert small.slack_length[0] == pytest.approx(ex.slack_length, abs=1e-10)
     assert small.slack_length[0] < res.slack_length[0] - 1e-6
+
+
+def test_the_evaluators_exact_path_names_the_first_angle_where_the_pair_fails():
+    """sancisi2017's pair that the exact path finds failing at 75 and 90 deg (40 N at 30 deg, 0-90 by 15): the
+    planner's exact evaluation gives no result and names 75 deg, the first of them."""
+    from planner.planning.model import PlanModel
+
+    prob = load_case_problem()
+    prob = replace(prob, flexion=tuple(np.radians(np.arange(0.0, 91.0, 15.0))), fixation=math.radians(30.0))
+    ev = PlanModel(prob).compliant
+    res, why = ev.exact(np.array([11.7e-3, -21.9e-3, -9.1e-3]), np.array([5.6e-3, 4.7e-3, 6.2e-3]), 40.0)
+    assert res is None and why.startswith("the reconstructed compliant knee fails at 75 deg (")
+    t, f = native_insertions(prob.knee)
+    res, why = ev.exact(t, f, 40.0)
+    assert why == "" and res.ok.all()

@@ -63,6 +63,7 @@ def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     _batch(knee, figures, say, quick)
     _graft_function(knee, figures, say, quick)
     _local_search(figures, say, quick)
+    _whole_plan(figures, say, quick)
 
 
 def _lengths(fixed, poses, q, n, figures):
@@ -98,6 +99,36 @@ def _lengths(fixed, poses, q, n, figures):
             lk._kernels, ew._lengths_kernel = saved
     finally:
         rk.THREADS = threads
+
+
+def _whole_plan(figures, say, quick):
+    """The bundled lenhart2015 case planned whole, in process (its curves from the batch), next to the same plan with
+    the local searches linearised from the graft Function (the baseline, not in quick runs: ~1.5 min)."""
+    from pathlib import Path
+
+    from planner.app.case import load_case
+    from planner.planning import linearised as lin
+    from planner.planning import multistart as ms
+
+    case = Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "lenhart2015_compliant.toml"
+    if quick:
+        return
+    found = {}
+    for name, curves in (("plan_lenhart_compliant", "batch"), ("baseline_plan_lenhart_compliant_function", "function")):
+        lin.CURVES = curves
+        try:
+            prob = load_case(case).problem
+            t0 = time.perf_counter()
+            plan = ms.solve_plan(prob)
+            figures[f"{name}_s"] = time.perf_counter() - t0
+        finally:
+            lin.CURVES = "auto"
+        found[name] = plan.deviation
+    say(f"whole compliant plan of lenhart2015_compliant.toml (0-50 deg by 5), in process: "
+        f"{figures['plan_lenhart_compliant_s']:.1f} s (J {found['plan_lenhart_compliant']:.6g}; the local searches "
+        f"linearised from the batch)   baseline, linearised from the graft Function: "
+        f"{figures['baseline_plan_lenhart_compliant_function_s']:.1f} s (J "
+        f"{found['baseline_plan_lenhart_compliant_function']:.6g})   goal < 20 s")
 
 
 def _local_search(figures, say, quick):

@@ -104,6 +104,8 @@ def _lengths(fixed, poses, q, n, figures):
 def _whole_plan(figures, say, quick):
     """The bundled lenhart2015 case planned whole, in process (its curves from the batch), next to the same plan with
     the local searches linearised from the graft Function (the baseline, not in quick runs: ~1.5 min)."""
+    if quick:
+        return
     from pathlib import Path
 
     from planner.app.case import load_case
@@ -111,8 +113,6 @@ def _whole_plan(figures, say, quick):
     from planner.planning import multistart as ms
 
     case = Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "lenhart2015_compliant.toml"
-    if quick:
-        return
     found = {}
     for name, curves in (("plan_lenhart_compliant", "batch"), ("baseline_plan_lenhart_compliant_function", "function")):
         lin.CURVES = curves

@@ -155,11 +155,6 @@ def newton_step(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)):
 def crosses(ops, a, b, semi):
     """1 where the segment a-b passes through the ellipsoid and both ends lie outside it, else 0."""
     big_a, big_b = a / semi, b / semi
-    if ops is NUMPY:  # the same test without the deepest point's rows: |A + t D|^2 = AA + 2 t AD + t^2 DD
-        dd = big_b - big_a
-        aa, ad, d2 = _dot(ops, big_a, big_a), _dot(ops, big_a, dd), _dot(ops, dd, dd)
-        t = np.clip(-ad / np.maximum(d2, TINY), 0.0, 1.0)
-        return (aa + t * (2.0 * ad + t * d2) < 1.0) & (aa > 1.0) & (_dot(ops, big_b, big_b) > 1.0)
     deep = _deepest(ops, big_a, big_b)
     return (_dot(ops, deep, deep) < 1.0) * (_dot(ops, big_a, big_a) > 1.0) * (_dot(ops, big_b, big_b) > 1.0)
 
@@ -244,7 +239,7 @@ def path_lengths(a, b, semi) -> np.ndarray:
     """Lengths (M,) of the paths from a to b (M, 3 each, the ellipsoid's frame) over ellipsoids semi (M, 3)."""
     a, b, semi = _rows(a, b, semi)
     out = np.linalg.norm(a - b, axis=1)
-    rows = np.flatnonzero(crosses(NUMPY, a, b, semi))
+    rows = np.flatnonzero(crosses(NUMPY, a, b, semi).astype(bool))
     if len(rows):
         out[rows] = crossing_lengths(a[rows].T, b[rows].T, semi[rows].T)
     return out

@@ -18,7 +18,7 @@ exact path (IPOPT with unilateral contacts) to 1e-6 N.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -289,7 +289,6 @@ class CompliantBatch:
         if guesses is not None and not np.all(ok):  # those pairs again by the march, from the intact knee
             bad = np.flatnonzero(~ok)
             redo = self.solve(t[bad], f[bad], stiffness[bad], pretension[bad], offsets[bad])
-            for mine, theirs in zip((force, att, l0, lfix, ok, code, states), (redo.graft_force, redo.att, redo.slack_length,
-                                                                               redo.fixation_length, redo.ok, redo.reason, redo.states)):
-                mine[bad] = theirs
+            for mine, field in zip((force, att, l0, lfix, ok, code, states), fields(CompliantBatchResult)):
+                mine[bad] = getattr(redo, field.name)
         return CompliantBatchResult(force, att, l0, lfix, ok, code, states)

@@ -52,7 +52,9 @@ def _kernels():
 
 def _cols(v):
     """(n, 3, 3) matrices -> (9, n) columns in CasADi's order (column-major entries)."""
-    return np.swapaxes(v, 1, 2).reshape(len(v), 9).T
+    from .row_kernels import entries
+
+    return entries(v).T
 
 
 def lengths(fixed, r, p) -> np.ndarray:

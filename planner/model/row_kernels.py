@@ -96,6 +96,11 @@ def _pool():
     return _POOL
 
 
+def entries(mats) -> np.ndarray:
+    """(n, 3, 3) matrices as (n, 9) rows of CasADi's dense entries (column by column), a kernel's matrix inputs."""
+    return np.swapaxes(np.asarray(mats, float), 1, 2).reshape(len(mats), 9)
+
+
 def _cpu_flags() -> str:
     try:
         text = Path("/proc/cpuinfo").read_text()

@@ -13,6 +13,7 @@ import numpy as np
 from . import fibres as law
 from .backend import NUMPY
 from .elements import cylinder_path
+from .row_kernels import entries
 
 
 def rotation_terms(hess, bb, bg, gg):
@@ -109,7 +110,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     if kernel is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
     m, nw = len(p), len(wr.slack)
-    axes = np.swapaxes(wr.axes, 1, 2).reshape(nw, 9)  # CasADi's entries column by column
+    axes = entries(wr.axes)
     length, gq, hq = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])],
                                                                  [wr.femur, wr.tibia, axes, wr.centre, wr.radius[:, None]]))
     lengths = length[..., 0].T
@@ -169,7 +170,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     m, nw = len(p), len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
-              np.swapaxes(el.axes, 1, 2).reshape(nw, 9), el.centre, el.semi]  # the axes' entries column by column
+              entries(el.axes), el.centre, el.semi]
     length, gq, hq, cut = kernels[0].grid([states], consts)  # (k, nw, M) each
     w, s_idx = np.nonzero(cut[0])
     late = np.zeros(0, int)

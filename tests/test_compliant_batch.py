@@ -307,7 +307,19 @@ def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by
     np.testing.assert_allclose(res.graft_force, own.graft_force, rtol=0, atol=1e-7)
     np.testing.assert_allclose(res.att, own.att, rtol=0, atol=1e-9)
     bad = np.where(np.arange(guesses.shape[1]) % 5 == 0, 3.0, 0.0)  # guesses no Newton starts from, far off
-    res = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad)  # the nearest batch marches them instead
+    real_chunk, marched = CompliantBatch._chunk, []
+
+    def chunk(self, t, f, *args):
+        if args[-1] is None:  # no guesses: a march
+            marched.append((round(self.fixation, 12), len(t)))
+        return real_chunk(self, t, f, *args)
+
+    CompliantBatch._chunk = chunk
+    try:  # the fixation's own batch marches them, once (not the nearest batch as well)
+        res = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad)
+    finally:
+        CompliantBatch._chunk = real_chunk
+    assert marched == [(round(fix, 12), 2)], marched
     again = CompliantBatch(ev.knee, ev.flexion, fix, prob.load.force, ev.motion).solve(t + 1e-6, f, prob.graft.stiffness, 60.0)
     assert res.ok.all()
     np.testing.assert_allclose(res.graft_force, again.graft_force, rtol=0, atol=1e-7)
@@ -320,11 +332,15 @@ def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by
         return out
 
     near.solve = failing
+    fix = base - math.radians(5.0)  # nearest to the case's batch (the one at +5 deg is built now)
+    guesses = CompliantBatch(ev.knee, ev.flexion, fix, prob.load.force, ev.motion).solve(
+        t + 2e-6, f, prob.graft.stiffness, 60.0).states + 1e-4
     res = ev.evaluate(t + 2e-6, f, 60.0, fix, guesses=guesses)
     assert round(fix, 12) in ev._batches and res.ok.all()  # the second pair by the fixation's own batch
     own2 = ev.batch(fix).solve(t + 2e-6, f, prob.graft.stiffness, 60.0)
     np.testing.assert_allclose(res.graft_force, own2.graft_force, rtol=0, atol=1e-7)
-    np.testing.assert_allclose(res.states[1], own2.states[1], rtol=1e-12, atol=1e-12)  # its own batch's answer
+    alone = ev.batch(fix).solve(t[1:] + 2e-6, f[1:], prob.graft.stiffness, 60.0)  # the pair the own batch was given
+    np.testing.assert_allclose(res.states[1], alone.states[0], rtol=1e-12, atol=1e-12)  # its own batch's answer
 
 
 def load_case_problem():

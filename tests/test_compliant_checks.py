@@ -139,7 +139,7 @@ def test_the_fixation_systems_jacobian_equals_central_differences():
 
     kkt.newton = spy
     try:
-        batch._fixation(t, f, np.full(2, 171e3), np.full(2, 90.0), batch._fixations(np.array([0.0, 1e-3])))
+        batch._fixation(t, f, np.full(2, 171e3), np.full(2, 90.0), batch.fixations(np.array([0.0, 1e-3])))
     finally:
         kkt.newton = real
     fun, z = captured["fun"], captured["z0"].copy()

@@ -92,7 +92,7 @@ def test_the_batchs_curves_and_differences_equal_the_graft_functions_exact_ones(
     for k, name in enumerate(("force", "ATT", "states", "JF", "JA", "held", "J held", "dstates/dw")):
         a, b = np.asarray(at[k]), np.asarray(exact[k])
         scale = np.abs(b).max()
-        assert scale > 0 and np.allclose(a, b, rtol=0, atol=1e-6 * scale), (name, np.abs(a - b).max(), scale)
+        assert scale > 0 and np.allclose(a, b, rtol=0, atol=1e-8 * scale), (name, np.abs(a - b).max(), scale)
 
 
 def test_the_held_conditions_are_the_states_contact_forces_and_distances_from_the_passive_motion(small):
@@ -224,11 +224,10 @@ def test_a_state_past_the_hold_distance_is_no_answer(small, monkeypatch):
 
 
 def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisation(small, monkeypatch):
-    """The states linearised to a trial point (the iterate's plus dstates/dw times the step; where the curves come
-    from the graft Function its Newton starts there, the batch starts from its own guesses) are off the trial's
-    converged states by the step's square: far less than the step moves them (below 30 % for steps up to 1 mm -- a
-    longer one may cross a contact force's nonlinearity: 1.33 mm moved them 13 N, the guess off by 9 N, once -- and
-    below 5 % for steps up to 0.05 mm)."""
+    """Every trial point's Newton starts from the last accepted iterate's states moved along their linearisation
+    (states + dstates/dw times the step); and that guess is off the trial's converged states by the step's square:
+    along a fixed direction from W, under 5 % of what the step moves them at 0.01-0.04 (mm, 100 N, 10 deg), and a
+    quarter as far off at half the step (within 0.15-0.35)."""
     prob, model, nlp, x0 = small
     real, seen = nlp._at, []
 
@@ -239,20 +238,28 @@ def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisatio
 
     monkeypatch.setattr(nlp, "_at", recording)
     nlp.solve(x0)
-    checked = small = 0
+    checked = 0
     for k in range(1, len(seen)):
         w, guess, jac, out = seen[k]
         prev = next((s for s in reversed(seen[:k]) if s[2] and s[3] is not None), None)
-        if jac or out is None or prev is None:
+        if jac or prev is None:
             continue
-        moved = np.abs(out[2] - prev[3][2]).max()
-        step = np.abs(w - prev[0]).max()
-        if moved > 1e-6 and step <= 1.0:
-            off = np.abs(out[2] - guess).max() / moved
-            assert off < 0.3 and (step > 0.05 or off < 0.05), (step, off)  # second order: vanishing with the step
-            checked += 1
-            small += step <= 0.05
-    assert checked >= 2 and small >= 1
+        np.testing.assert_allclose(guess, prev[3][2] + prev[3][7] @ (w - prev[0]), rtol=1e-12, atol=1e-12)
+        checked += 1
+    assert checked >= 2
+    monkeypatch.setattr(nlp, "_at", real)
+    at = linearised_at(nlp, W)
+    e = np.random.default_rng(3).normal(size=W.size)
+    e /= np.linalg.norm(e)
+    off = {}
+    for step in (0.04, 0.02, 0.01):
+        guess = at[2] + at[7] @ (step * e)
+        trial = real(W + step * e, guess, False)
+        assert trial is not None
+        off[step] = np.abs(trial[2] - guess).max()
+        assert off[step] < 0.05 * np.abs(trial[2] - at[2]).max(), step
+    for step in (0.04, 0.02):
+        assert 0.15 < off[step / 2] / off[step] < 0.35, (step, off)
 
 
 @pytest.mark.parametrize("variant", ["minimax", "tension_only_att", "fixed_graft", "fixation_only"])

@@ -102,21 +102,17 @@ class CompliantBatch:
         self.intact_att = on_grid.att[:, 0]
 
     # -- the three stages ------------------------------------------------------------------
-    def _fixation(self, t, f, stiffness, pretension, fix, z0=None):
-        """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
-        own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given."""
-        n_pairs, nc = len(t), self.nc
-        theta = fix.theta
-        c = fix.comp_dir
-        taut = pretension > 0
-
-        def evaluate(z, idx):
-            l0 = z[:, 5 + nc]
-            extra = kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0)
-            return kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx], extra)
+    def fixation_system(self, t, f, stiffness, pretension, fix):
+        """fun(z, idx) -> (r, J, extras) of the fixation states of the pairs (rows of t, f, stiffness, pretension;
+        ``fix`` their fixation angles, :meth:`fixations`): z = (q, lambda, L0), the kkt equations and "graft force =
+        pretension" (L0 = the graft's length where the pretension is zero)."""
+        nc, theta, c, taut = self.nc, fix.theta, fix.comp_dir, pretension > 0
 
         def fun(z, idx):
-            out, l0, tt = evaluate(z, idx), z[:, 5 + nc], taut[idx]
+            l0 = z[:, 5 + nc]
+            out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx],
+                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0))
+            tt = taut[idx]
             eps, k = out["extra_length"] / l0 - 1.0, stiffness[idx] * l0
             fg, dfde = law.force(eps, k), law.stiffness(eps, k)
             df_dl0 = (fg - dfde * (1.0 + eps)) / l0
@@ -127,28 +123,35 @@ class CompliantBatch:
             jac[:, 5 + nc, 5 + nc] = np.where(tt, df_dl0, 1.0)
             last = np.where(tt, fg - pretension[idx], l0 - out["extra_length"])
             return np.hstack([out["r"], last[:, None]]), jac, _extras(out)
+        return fun
 
+    def _fixation(self, t, f, stiffness, pretension, fix, z0=None):
+        """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
+        own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given."""
+        fun, scale = self.fixation_system(t, f, stiffness, pretension, fix), np.append(kkt.residual_scale(5 + self.nc, self.nc), 1.0)
         if z0 is not None:
-            return kkt.newton(fun, np.array(z0, float), np.append(kkt.residual_scale(5 + nc, nc), 1.0))
-        guess = np.broadcast_to(self.rest_guess[-1], (n_pairs, 5 + nc))
-        r = kkt.Rotations.of(theta[:1], guess[:1, :5], self.knee.reference_flexion).r[0]
+            return kkt.newton(fun, np.array(z0, float), scale)
+        guess = np.broadcast_to(self.rest_guess[-1], (len(t), 5 + self.nc))
+        r = kkt.Rotations.of(fix.theta[:1], guess[:1, :5], self.knee.reference_flexion).r[0]
         lengths = np.linalg.norm(f - guess[:, 2:5] - t @ r.T, axis=1)
         l0 = np.array([slack_from_tension(L, T, s) if T > 0 else L for L, T, s in zip(lengths, pretension, stiffness)])
-        return kkt.newton(fun, np.hstack([guess, l0[:, None]]), np.append(kkt.residual_scale(5 + nc, nc), 1.0))
+        return kkt.newton(fun, np.hstack([guess, l0[:, None]]), scale)
 
-    def _states(self, z0, ang, t, f, l0, kg, load, direction):
-        """(z, converged, final kkt evaluation) of the states at the grid angles ``ang``."""
+    def state_system(self, ang, t, f, l0, kg, load, direction):
+        """fun(z, idx) -> (r, J, extras) of the states z = (q, lambda) at the grid angles ``ang`` (one per row) with a
+        graft (rows of t, f, its slack length l0 and k = stiffness x l0) under the dead ``load`` along ``direction``."""
         theta, c = self.flexion[ang], self.comp_dir[ang]
         loads = np.full(len(ang), load)
 
-        def evaluate(z, idx):
-            return kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
-                           kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]))
-
         def fun(z, idx):
-            out = evaluate(z, idx)
+            out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
+                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]))
             return out["r"], out["J"], _extras(out)
-        return kkt.newton(fun, z0, kkt.residual_scale(5 + self.nc, self.nc))
+        return fun
+
+    def _states(self, z0, ang, t, f, l0, kg, load, direction):
+        """(z, converged, final kkt evaluation) of the states at the grid angles ``ang``."""
+        return kkt.newton(self.state_system(ang, t, f, l0, kg, load, direction), z0, kkt.residual_scale(5 + self.nc, self.nc))
 
     def _codes(self, z, conv, out, passive_p=None) -> np.ndarray:
         """Reason codes of the states (0 = ok); with passive_p also the drawer's 'held at rest' test."""
@@ -204,7 +207,7 @@ class CompliantBatch:
         att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
         return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
 
-    def _fixations(self, offsets):
+    def fixations(self, offsets):
         """The pairs' fixation angles (the batch's plus ``offsets`` [rad], small: the guesses stay the batch's) with
         their passive poses' compression directions, positions and coordinates."""
         theta = self.fixation + offsets
@@ -220,7 +223,7 @@ class CompliantBatch:
     def _chunk(self, t, f, stiffness, pretension, offsets, guesses=None):
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
         force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
-        fix = self._fixations(offsets)
+        fix = self.fixations(offsets)
         zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix, None if guesses is None else guesses[:, :nz + 1])
         l0 = zf[:, nz]
         code = self._codes(zf, conv, out_f, fix.passive_p)
@@ -271,12 +274,13 @@ class CompliantBatch:
         states = np.hstack([zf, fix.coordinates, per_angle])
         return force, att, l0, out_f["extra_length"], ok, code, states
 
-    def solve(self, t, f, stiffness, pretension, fixation_offsets=0.0, guesses=None) -> CompliantBatchResult:
+    def solve(self, t, f, stiffness, pretension, fixation_offsets=0.0, guesses=None, again=True) -> CompliantBatchResult:
         """Graft force and ATT of the pairs t (N, 3, tibia frame), f (N, 3, femur frame) [m] for a graft
         of ``stiffness`` [N/m] fixed with ``pretension`` [N] (scalars or one per pair), at the batch's fixation angle
         plus ``fixation_offsets`` [rad] (one per pair or a scalar; small: a derivative's steps, the guesses are the
         batch's).  With ``guesses`` (N, states: a nearby solution's states, moved along their linearisation, say) every
-        angle is solved at once from them; a pair that fails so is solved again by the march, from the intact knee."""
+        angle is solved at once from them; a pair that fails so is solved again by the march, from the intact knee (with
+        ``again`` False it is left failed, for a caller that solves it again itself)."""
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
         stiffness = np.broadcast_to(np.asarray(stiffness, float), (len(t),))
         pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
@@ -286,7 +290,7 @@ class CompliantBatch:
                              pretension[i:i + CHUNK_PAIRS], offsets[i:i + CHUNK_PAIRS],
                              None if guesses is None else guesses[i:i + CHUNK_PAIRS]) for i in cut]
         force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
-        if guesses is not None and not np.all(ok):  # those pairs again by the march, from the intact knee
+        if guesses is not None and again and not np.all(ok):  # those pairs again by the march, from the intact knee
             bad = np.flatnonzero(~ok)
             redo = self.solve(t[bad], f[bad], stiffness[bad], pretension[bad], offsets[bad])
             for mine, field in zip((force, att, l0, lfix, ok, code, states), fields(CompliantBatchResult)):

@@ -115,13 +115,22 @@ class CompliantEvaluator:
         if guesses is None or not self._batches:
             return self.batch(fixation).solve(t, f, stiffness, pretension, offsets)
         near = min(self._batches, key=lambda k: abs(k - fixation))
-        res = self._batches[near].solve(t, f, stiffness, pretension, offsets + (fixation - near), guesses)
-        if not res.ok.all():  # those pairs as without guesses, by the fixation's own batch
+        res = self._batches[near].solve(t, f, stiffness, pretension, offsets + (fixation - near), guesses, again=False)
+        if not res.ok.all():  # those pairs as without guesses, by the fixation's own batch (once: not also by that one)
             bad = np.flatnonzero(~res.ok)
             redo = _columns(self.batch(fixation).solve(t[bad], f[bad], stiffness, pretension[bad], offsets[bad]))
             for mine, theirs in zip(_columns(res), redo):
                 mine[bad] = theirs
         return res
+
+    def tangents(self, t, f, pretension, fixation, states, moves, steps):
+        """d(force; ATT; states)/d(moves) of one pair solved at ``fixation`` [rad] with these ``states``, by the implicit
+        function theorem (:func:`planner.graft.batch_tangents.tangents`) in the batch built nearest that angle."""
+        from ..graft.batch_tangents import tangents
+
+        near = min(self._batches, key=lambda k: abs(k - fixation))
+        return tangents(self._batches[near], np.asarray(t, float), np.asarray(f, float), self.problem.graft.stiffness,
+                        float(pretension), float(fixation) - near, states, moves, steps)
 
     def exact(self, t, f, pretension=None, fixation=None):
         """(CompliantGraftResult, "") or (None, why it failed) for one pair."""

@@ -315,11 +315,13 @@ def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by
         return real_chunk(self, t, f, *args)
 
     CompliantBatch._chunk = chunk
-    try:  # the fixation's own batch marches them, once (not the nearest batch as well)
-        res = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad)
+    try:
+        trial = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad, march_failures=False)  # a trial point's
+        assert marched == [] and not trial.ok.any() and np.all(np.isnan(trial.graft_force))  # left failed, not marched
+        res = ev.evaluate(t + 1e-6, f, 60.0, fix, guesses=guesses + bad)  # (its failure was not remembered)
     finally:
         CompliantBatch._chunk = real_chunk
-    assert marched == [(round(fix, 12), 2)], marched
+    assert marched == [(round(fix, 12), 2)], marched  # the fixation's own batch marches them, once
     again = CompliantBatch(ev.knee, ev.flexion, fix, prob.load.force, ev.motion).solve(t + 1e-6, f, prob.graft.stiffness, 60.0)
     assert res.ok.all()
     np.testing.assert_allclose(res.graft_force, again.graft_force, rtol=0, atol=1e-7)

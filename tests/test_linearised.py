@@ -215,8 +215,8 @@ def test_a_state_past_the_hold_distance_is_no_answer(small, monkeypatch):
         owner, name = (lin.batch_curves, "curves") if nlp.curves == "batch" else (nlp, "values")
         real = getattr(owner, name)
 
-        def shifted(*args, s=s):
-            out = real(*args)
+        def shifted(*args, s=s, **kw):
+            out = real(*args, **kw)
             return (out[0], out[1], out[2], s) + tuple(out[4:])
         monkeypatch.setattr(owner, name, shifted)
         assert (nlp._at(W, at[2], False) is None) is loose
@@ -260,6 +260,26 @@ def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisatio
         assert off[step] < 0.05 * np.abs(trial[2] - at[2]).max(), step
     for step in (0.04, 0.02):
         assert 0.15 < off[step / 2] / off[step] < 0.35, (step, off)
+
+
+def test_a_trial_point_is_not_marched_where_its_guesses_fail(small, monkeypatch):
+    """From the batch, a trial point's curves (no Jacobian) leave a pair that fails from its guesses failed (the step
+    is rejected) instead of marching it from the intact knee; the iterate's curves (with their Jacobian) march it."""
+    prob, model, nlp, x0 = small
+    if nlp.curves != "batch":
+        pytest.skip("the graft Function's curves: no batch")
+    real, flags = model.compliant.evaluate, []
+
+    def spy(*args, **kw):
+        flags.append(kw.get("march_failures", True))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(model.compliant, "evaluate", spy)
+    g = nlp._guesses(W[:4], nlp._decided(W[4:]))
+    for jacobian in (False, True):
+        flags.clear()
+        assert nlp._at(W + 1e-3, g.reshape(1, -1), jacobian) is not None
+        assert flags == [jacobian], (jacobian, flags)
 
 
 @pytest.mark.parametrize("variant", ["minimax", "tension_only_att", "fixed_graft", "fixation_only"])

@@ -181,14 +181,36 @@ def test_plan_markups_round_trip_to_the_scan_frame(tmp_path, feikes, system, uni
     assert back.frame == ScanFrame(system, units) and np.allclose(back.fiducials()["p"], picked, atol=1e-12)
 
 
+def _same_document(a, b, where):
+    """Two JSON documents equal: the same structure and strings, numbers to 1e-12 relative."""
+    assert type(a) is type(b) or {type(a), type(b)} <= {int, float}, where
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for k in a:
+            _same_document(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same_document(x, y, f"{where}[{i}]")
+    elif isinstance(a, float):
+        assert math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12), (where, a, b)
+    else:
+        assert a == b, where
+
+
 @pytest.mark.slow
 def test_example_patient_end_to_end(tmp_path):
-    """The shipped example is what its script makes; build -> plan -> plan.mrk.json in the scan frame."""
+    """The shipped example is what its script makes (its numbers to 1e-12 relative: the pose's last bits differ between
+    processors); build -> plan -> plan.mrk.json in the scan frame."""
     from studies.example_patient.make import HERE, make
 
     files = make(tmp_path)
     for f in files:
-        assert f.read_text() == (HERE / "data" / f.name).read_text()
+        made, shipped = f.read_text(), (HERE / "data" / f.name).read_text()
+        if f.suffix == ".json":
+            _same_document(json.loads(made), json.loads(shipped), f.name)
+        else:
+            assert made == shipped, f.name
     r = run_cli("knee", "build", str(tmp_path / "patient.mrk.json"), "--out", str(tmp_path / "patient.toml"))
     assert r.returncode == 0, r.stderr
     assert "left knee" in r.stdout and "scan flexion 5.0" in r.stdout

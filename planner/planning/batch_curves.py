@@ -21,13 +21,15 @@ import numpy as np
 H = np.array([1e-7, 1e-7, 1e-7, 1e-7, 1e-2, 1e-5])
 
 
-def curves(evaluator, planes, args, directions, jacobian: bool, guess=None):
+def curves(evaluator, planes, args, directions, jacobian: bool, guess=None, march_failures=True):
     """(force (n,), ATT (n,), ok, states (S,), d(force; ATT; states)/d(directions) ((2n + S) x 6) or None) of one
     pair: ``args`` = (t, f, pretension, fixation, stiffness) as the graft Function takes them, ``planes`` the regions'
     (e_u, e_v) columns (3 x 2 each), ``directions`` which of the six are moved (the others' columns are zero),
-    ``guess`` the pair's states near there (the batch then solves every angle at once from them)."""
+    ``guess`` the pair's states near there (the batch then solves every angle at once from them; with
+    ``march_failures`` False a failure from them is not marched again: a trial point's)."""
     t, f, pret, fix = (np.asarray(args[0], float), np.asarray(args[1], float), float(args[2]), float(args[3]))
-    res = evaluator.evaluate(t[None], f[None], pret, fix, guesses=None if guess is None else np.asarray(guess)[None])
+    res = evaluator.evaluate(t[None], f[None], pret, fix, guesses=None if guess is None else np.asarray(guess)[None],
+                             march_failures=march_failures)
     if not jacobian:
         return res.graft_force[0], res.att[0], bool(res.ok[0]), res.states[0], None
     ok, moved = bool(res.ok[0]), [k for k in range(6) if directions[k]]

@@ -85,14 +85,16 @@ class CompliantEvaluator:
                 raise PlanError(f"mode compliant: {exc}") from None
         return self._batches[key]
 
-    def evaluate(self, t, f, pretension=None, fixation=None, offsets=0.0, guesses=None):
+    def evaluate(self, t, f, pretension=None, fixation=None, offsets=0.0, guesses=None, march_failures=True):
         """The batch's result for the pairs t, f (at the fixation angle plus each pair's ``offsets`` [rad], small:
         a derivative's steps).  With ``guesses`` (the pairs' states from a nearby solution) every angle is solved at
         once from them, by the batch already built nearest that fixation angle (a fixation the optimiser moves needs no
         batch of its own, whose intact drawer there gives guesses only); a pair that fails so is answered by the
         fixation's own batch without guesses.  Every pair the batch has answered is remembered (the last MEMO_ROWS of
         them): a call whose pairs were all answered before (a start point taken from the screening, an optimum checked
-        again) is assembled from those answers (copies) instead of batched again."""
+        again) is assembled from those answers (copies) instead of batched again.  With ``march_failures`` False a pair
+        that fails from its guesses is left failed, not marched, and not remembered (a trial point's answer: its
+        failure only rejects the step)."""
         g = self.problem.graft
         fixation = float(self.problem.fixation if fixation is None else fixation)
         t, f = np.atleast_2d(np.asarray(t, float)), np.atleast_2d(np.asarray(f, float))
@@ -102,21 +104,23 @@ class CompliantEvaluator:
         if all(k in self._rows for k in keys):
             rows = [self._rows[k] for k in keys]
             return CompliantBatchResult(*(np.array([r[j] for r in rows]) for j in range(len(rows[0]))))
-        res = self._solve(t, f, pretension, fixation, offsets, guesses)
+        march = march_failures or guesses is None
+        res = self._solve(t, f, pretension, fixation, offsets, guesses, march)
         cols = _columns(res)
         for i, k in enumerate(keys):
-            self._rows[k] = tuple(np.copy(x[i]) for x in cols)
+            if march or res.ok[i]:
+                self._rows[k] = tuple(np.copy(x[i]) for x in cols)
         while len(self._rows) > MEMO_ROWS:
             self._rows.pop(next(iter(self._rows)))
         return res
 
-    def _solve(self, t, f, pretension, fixation, offsets, guesses):
+    def _solve(self, t, f, pretension, fixation, offsets, guesses, march=True):
         stiffness = self.problem.graft.stiffness
         if guesses is None or not self._batches:
             return self.batch(fixation).solve(t, f, stiffness, pretension, offsets)
         near = min(self._batches, key=lambda k: abs(k - fixation))
         res = self._batches[near].solve(t, f, stiffness, pretension, offsets + (fixation - near), guesses, again=False)
-        if not res.ok.all():  # those pairs as without guesses, by the fixation's own batch (once: not also by that one)
+        if march and not res.ok.all():  # those pairs as without guesses, by the fixation's own batch (once)
             bad = np.flatnonzero(~res.ok)
             redo = _columns(self.batch(fixation).solve(t[bad], f[bad], stiffness, pretension[bad], offsets[bad]))
             for mine, theirs in zip(_columns(res), redo):

@@ -173,8 +173,9 @@ class LinearisedNLP(PlanNLP):
             if self.curves == "function":
                 out = self.jacobians(*args, states[j], np.zeros(6)) if jacobian else self.values(*args, states[j])
             else:
+                # a trial point (no Jacobian) that fails from its guesses only rejects its step: not marched again
                 out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian,
-                                          states[j])
+                                          states[j], march_failures=jacobian)
             s_j = np.array(out[3]).ravel()
             if float(out[2]) < 0.5 or self._loose(s_j):
                 return None

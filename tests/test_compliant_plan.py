@@ -232,7 +232,53 @@ def test_the_graft_bounds_print_in_degrees_without_float_noise():
     m = {"stiffness": 171e3, "pretension": 50.0, "fixation": math.radians(10.0), "decided": True,
          "pretension_bounds": (20.0, 90.0), "fixation_bounds": (0.0, math.radians(30.0))}
     assert math.degrees(math.radians(30.0)) != 30.0
-    res = SimpleNamespace(graft_mechanics=m, graft=SimpleNamespace(att=None, slack_length=None), intact_att=np.zeros(2),
+    res = SimpleNamespace(graft_mechanics=m, graft=SimpleNamespace(att=None, slack_length=None, rest_force=None), intact_att=np.zeros(2),
                           screening_failures={})
     doc = _compliant(res)
     assert doc["fixation_bounds_deg"] == [0.0, 30.0] and doc["pretension_bounds_N"] == [20.0, 90.0]
+
+
+def test_the_same_graft_fixed_at_another_angle_with_its_unloaded_force_there():
+    """After the fixation only the slack length acts: the exact path's graft fixed at another grid angle with its
+    unloaded force there as the pretension has the same slack length (1e-6 mm) and the same forces and ATT at every
+    angle (1e-4 N, 1e-6 mm) -- the equivalent fixations the plan lists; an angle where it is slack at rest is none."""
+    from planner.graft.compliant_graft import compliant_graft
+    from planner.graft.exact import native_insertions
+
+    prob = load_case(DEMO_PATH).problem
+    knee, grid = prob.knee, np.radians([0.0, 20.0, 45.0])
+    t, f = native_insertions(knee)
+    base = compliant_graft(knee, t, f, grid, prob.graft.stiffness, 60.0, math.radians(30.0))
+    assert base.ok.all() and np.all(base.rest_force > 1.0)
+    for j in (0, 2):
+        other = compliant_graft(knee, t, f, grid, prob.graft.stiffness, float(base.rest_force[j]), grid[j])
+        assert other.slack_length == pytest.approx(base.slack_length, abs=1e-9)
+        np.testing.assert_allclose(other.graft_force, base.graft_force, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(other.att, base.att, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(other.rest_force, base.rest_force, rtol=0, atol=1e-4)
+
+
+def test_the_plans_equivalent_fixations_keep_the_bounds_and_leave_out_slack_angles():
+    """The document lists the grid angles within the fixation bounds where the graft is taut at rest, each with its
+    unloaded force as the pretension and whether that lies within the pretension bounds; the text names them."""
+    from types import SimpleNamespace
+
+    from planner.app.plan_doc import _equivalent_fixations
+    from planner.app.plan_text import compliant_lines
+
+    result = SimpleNamespace(flexion=np.radians([0.0, 10.0, 20.0, 40.0]),
+                             graft=SimpleNamespace(rest_force=np.array([120.0, 80.0, 0.0, 50.0])),
+                             graft_mechanics={"fixation_bounds": (0.0, math.radians(30.0)), "pretension_bounds": (20.0, 100.0)})
+    eq = _equivalent_fixations(result)
+    assert [(e["fixation_deg"], e["pretension_N"], e["within_pretension_bounds"]) for e in eq] == [
+        (0.0, 120.0, False), (10.0, 80.0, True)]  # 20 deg: slack at rest; 40 deg: past the bounds
+    result.graft_mechanics = {"fixation_bounds": None, "pretension_bounds": None}
+    assert [e["fixation_deg"] for e in _equivalent_fixations(result)] == [0.0, 10.0, 40.0]
+    result.graft.rest_force = None
+    assert _equivalent_fixations(result) is None
+    doc = {"compliant": {"graft_stiffness_N_per_mm": 171.0, "pretension_N": 80.0, "fixation_deg": 10.0,
+                         "decided_by_optimiser": True, "graft_slack_length_mm": 27.5, "graft_att_mm": None,
+                         "equivalent_fixations": eq}}
+    line = compliant_lines(doc)[1]
+    assert "slack length 27.50 mm" in line and "120.0 N at 0 deg (outside the pretension bounds)" in line
+    assert "80.0 N at 10 deg" in line and "20 deg" not in line

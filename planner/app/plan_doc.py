@@ -55,6 +55,24 @@ def curve_doc(result, c) -> dict:
     return d
 
 
+def _equivalent_fixations(result):
+    """The same graft fixed at the other grid angles (within the fixation bounds, where given): only the slack length
+    acts after the fixation, so the graft fixed at angle theta with its unloaded force there as the pretension is the
+    same graft (the same forces and ATT at every angle).  Angles where it is slack at rest are left out: no pretension
+    gives that slack length there.  None where the plan's graft has no unloaded forces."""
+    g, m = result.graft, result.graft_mechanics
+    if g.rest_force is None:
+        return None
+    lo, hi = m["fixation_bounds"] or (-math.inf, math.inf)
+    p_lo, p_hi = m["pretension_bounds"] or (0.0, math.inf)
+    out = []
+    for theta, force in zip(result.flexion, g.rest_force):
+        if lo - 1e-12 <= theta <= hi + 1e-12 and np.isfinite(force) and force > 0:
+            out.append({"fixation_deg": _num(math.degrees(theta)), "pretension_N": float(force),
+                        "within_pretension_bounds": bool(p_lo <= force <= p_hi)})
+    return out
+
+
 def _compliant(result) -> dict:
     """Compliant mode: the graft's mechanics and the laxity it restores, intact vs graft."""
     m, g = result.graft_mechanics, result.graft
@@ -68,6 +86,7 @@ def _compliant(result) -> dict:
             "intact_att_mm": (result.intact_att * 1e3).tolist(),
             "graft_att_mm": None if g.att is None else (g.att * 1e3).tolist(),
             "graft_slack_length_mm": None if g.slack_length is None else g.slack_length * 1e3,
+            "equivalent_fixations": _equivalent_fixations(result),
             "screening_failures": dict(result.screening_failures),
             "reference": "the intact compliant knee under the same drawer (ACL: the resultant of its bundles)"}
 

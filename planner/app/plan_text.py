@@ -142,6 +142,11 @@ def compliant_lines(doc) -> list[str]:
         return []
     out = [f"graft {c['graft_stiffness_N_per_mm']:g} N/mm fixed with {c['pretension_N']:.1f} N at {c['fixation_deg']:.1f} deg"
            + (" (chosen by the optimiser)" if c["decided_by_optimiser"] else "")]
+    eq = c.get("equivalent_fixations")
+    if eq and c.get("graft_slack_length_mm") is not None:
+        out.append(f"  the same graft (slack length {c['graft_slack_length_mm']:.2f} mm) fixed at another angle: "
+                   + ", ".join(f"{e['pretension_N']:.1f} N at {e['fixation_deg']:g} deg"
+                               + ("" if e["within_pretension_bounds"] else " (outside the pretension bounds)") for e in eq))
     if c["graft_att_mm"] is not None:
         i, g = c["intact_att_mm"], c["graft_att_mm"]
         out.append(f"laxity (ATT under the drawer): intact {min(i):.2f}-{max(i):.2f} mm, reconstructed {min(g):.2f}-{max(g):.2f} mm: "

@@ -46,6 +46,9 @@ class CompliantGraftResult:
     slack_length: float  # [m]
     pretension: float  # [N], achieved at fixation
     fixation: float  # [rad]
+    #: (n,) [N] the graft's force in the unloaded state at each angle: the pretension that, fixed at that angle, gives
+    #: the same slack length -- the same graft at every angle (0 where the graft is slack there: no pretension does)
+    rest_force: np.ndarray = None
 
 
 def _graft_knee(knee, t, f, stiffness, slack):
@@ -140,7 +143,8 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
         intact = sim_i.ligament_forces["ACL"][:, 0], sim_i.att[:, 0]
     return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact[0], intact[1],
                                 sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
-                                _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation)
+                                _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation,
+                                np.where(sim.ok[:, 0], sim.rest_fibre_forces[:, sim.fibre_names.index("graft")], np.nan))
 
 
 def exact_states(knee, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,

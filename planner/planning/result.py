@@ -54,6 +54,7 @@ class GraftCurve(_Frozen):
     moment: np.ndarray = None  # (n,) Mz [N m]
     att: np.ndarray = None  # (n,) anterior tibial translation under the drawer [m] (compliant mode)
     slack_length: float | None = None  # [m] (compliant mode)
+    rest_force: np.ndarray = None  # (n,) the graft's force in the unloaded state [N] (compliant mode)
 
 
 @dataclass(frozen=True)

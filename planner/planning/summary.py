@@ -25,7 +25,7 @@ def _compliant_curve(model: PlanModel, name: str, t, f, tf, ff) -> GraftCurve:
     n = len(res.graft_force)
     dev = finite_or_none(model.objective(res.graft_force[None], np.zeros((1, n)), np.ones(1), res.att[None])[0])
     return GraftCurve(name, tf, ff, dev is not None, "ok" if dev is not None else f"{name}: infeasible for the objective",
-                      dev, res.graft_force, att=res.att, slack_length=res.slack_length)
+                      dev, res.graft_force, att=res.att, slack_length=res.slack_length, rest_force=res.rest_force)
 
 
 def graft_curve(model: PlanModel, name: str, t, f) -> GraftCurve:

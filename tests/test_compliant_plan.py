@@ -282,3 +282,7 @@ def test_the_plans_equivalent_fixations_keep_the_bounds_and_leave_out_slack_angl
     line = compliant_lines(doc)[1]
     assert "slack length 27.50 mm" in line and "120.0 N at 0 deg (outside the pretension bounds)" in line
     assert "80.0 N at 10 deg" in line and "20 deg" not in line
+    from planner.app.report_page import _compliant as report_compliant
+
+    doc["compliant"]["intact_att_mm"] = [1.0, 2.0]
+    assert "The same graft (slack length 27.50 mm) fixed at another angle: 120.0 N at 0 deg" in report_compliant(doc)

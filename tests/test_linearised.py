@@ -265,9 +265,9 @@ def test_each_trial_newton_starts_from_the_states_moved_along_their_linearisatio
 def test_a_trial_point_is_not_marched_where_its_guesses_fail(small, monkeypatch):
     """From the batch, a trial point's curves (no Jacobian) leave a pair that fails from its guesses failed (the step
     is rejected) instead of marching it from the intact knee; the iterate's curves (with their Jacobian) march it."""
-    prob, model, nlp, x0 = small
-    if nlp.curves != "batch":
-        pytest.skip("the graft Function's curves: no batch")
+    prob, model, _, x0 = small
+    monkeypatch.setattr(lin, "CURVES", "batch")
+    nlp = lin.LinearisedNLP(model)
     real, flags = model.compliant.evaluate, []
 
     def spy(*args, **kw):

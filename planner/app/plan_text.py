@@ -136,17 +136,25 @@ def _value(c) -> str:
         f"shortens {c['value']:.2f} mm, at most {c['limit']:g} mm"
 
 
+def equivalent_fixations_text(c) -> str | None:
+    """The plan's equivalent fixations (the document's ``compliant`` part) in words; None where there are none."""
+    eq = c.get("equivalent_fixations")
+    if not eq or c.get("graft_slack_length_mm") is None:
+        return None
+    return (f"the same graft (slack length {c['graft_slack_length_mm']:.2f} mm) fixed at another angle: "
+            + ", ".join(f"{e['pretension_N']:.1f} N at {e['fixation_deg']:g} deg"
+                        + ("" if e["within_pretension_bounds"] else " (outside the pretension bounds)") for e in eq))
+
+
 def compliant_lines(doc) -> list[str]:
     c = doc.get("compliant")
     if not c:
         return []
     out = [f"graft {c['graft_stiffness_N_per_mm']:g} N/mm fixed with {c['pretension_N']:.1f} N at {c['fixation_deg']:.1f} deg"
            + (" (chosen by the optimiser)" if c["decided_by_optimiser"] else "")]
-    eq = c.get("equivalent_fixations")
-    if eq and c.get("graft_slack_length_mm") is not None:
-        out.append(f"  the same graft (slack length {c['graft_slack_length_mm']:.2f} mm) fixed at another angle: "
-                   + ", ".join(f"{e['pretension_N']:.1f} N at {e['fixation_deg']:g} deg"
-                               + ("" if e["within_pretension_bounds"] else " (outside the pretension bounds)") for e in eq))
+    same = equivalent_fixations_text(c)
+    if same:
+        out.append("  " + same)
     if c["graft_att_mm"] is not None:
         i, g = c["intact_att_mm"], c["graft_att_mm"]
         out.append(f"laxity (ATT under the drawer): intact {min(i):.2f}-{max(i):.2f} mm, reconstructed {min(g):.2f}-{max(g):.2f} mm: "

@@ -17,7 +17,7 @@ import json
 
 import numpy as np
 
-from .plan_text import search_label
+from .plan_text import equivalent_fixations_text, search_label
 from .report_js import SCRIPT
 
 STYLE = """
@@ -110,10 +110,12 @@ def _compliant(doc) -> str:
     g, i = c["graft_att_mm"], c["intact_att_mm"]
     fix = f"fixed with <b>{c['pretension_N']:.1f} N</b> at <b>{c['fixation_deg']:.1f} deg</b>" + (
         " (chosen by the optimiser)" if c["decided_by_optimiser"] else "")
+    same = equivalent_fixations_text(c)
+    same = f"  {_e(same[0].upper() + same[1:])}." if same else ""
     if g is None:
-        return f"<p>Graft {c['graft_stiffness_N_per_mm']:g} N/mm, {fix}; its laxity could not be computed.</p>"
+        return f"<p>Graft {c['graft_stiffness_N_per_mm']:g} N/mm, {fix}; its laxity could not be computed.{same}</p>"
     d = np.array(g) - np.array(i)
-    return (f"<p>Graft {c['graft_stiffness_N_per_mm']:g} N/mm, {fix}.  Anterior tibial translation under the drawer: "
+    return (f"<p>Graft {c['graft_stiffness_N_per_mm']:g} N/mm, {fix}.{same}  Anterior tibial translation under the drawer: "
             f"intact {min(i):.2f}-{max(i):.2f} mm, reconstructed {min(g):.2f}-{max(g):.2f} mm; laxity restored within "
             f"<b>{np.max(np.abs(d)):.2f} mm</b> (RMS {np.sqrt(np.mean(d ** 2)):.2f} mm; the graft "
             f"{'over-constrains' if np.mean(d) < 0 else 'leaves'} the knee {abs(np.mean(d)):.2f} mm "

@@ -118,7 +118,7 @@ class CompliantEvaluator:
         stiffness = self.problem.graft.stiffness
         if guesses is None or not self._batches:
             return self.batch(fixation).solve(t, f, stiffness, pretension, offsets)
-        near = min(self._batches, key=lambda k: abs(k - fixation))
+        near = self._nearest(fixation)
         res = self._batches[near].solve(t, f, stiffness, pretension, offsets + (fixation - near), guesses, again=False)
         if march and not res.ok.all():  # those pairs as without guesses, by the fixation's own batch (once)
             bad = np.flatnonzero(~res.ok)
@@ -127,12 +127,16 @@ class CompliantEvaluator:
                 mine[bad] = theirs
         return res
 
+    def _nearest(self, fixation) -> float:
+        """The key of the batch already built nearest the fixation angle [rad]."""
+        return min(self._batches, key=lambda k: abs(k - fixation))
+
     def tangents(self, t, f, pretension, fixation, states, moves, steps):
         """d(force; ATT; states)/d(moves) of one pair solved at ``fixation`` [rad] with these ``states``, by the implicit
         function theorem (:func:`planner.graft.batch_tangents.tangents`) in the batch built nearest that angle."""
         from ..graft.batch_tangents import tangents
 
-        near = min(self._batches, key=lambda k: abs(k - fixation))
+        near = self._nearest(fixation)
         return tangents(self._batches[near], np.asarray(t, float), np.asarray(f, float), self.problem.graft.stiffness,
                         float(pretension), float(fixation) - near, states, moves, steps)
 

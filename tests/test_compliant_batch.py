@@ -179,7 +179,9 @@ def test_reason_codes_by_hand():
     """The batch's reason codes on hand-made states (two closed contacts): ok; not converged; a contact force
     below zero; a stable Hessian but one whose reduced stiffness (on the contacts' tangent space) is negative;
     with the passive pose, a state 10 mm + 1 um from it, one 1 um short of that, and one whose fibres all carry
-    under the 1 N of the drawer's test."""
+    under the 1 N of the drawer's test; then three more whose fibres all carry under 1 N: held by both contacts
+    (reduced stiffness 0.5 J, and 0.3 J: above the graft test's floor 1 N x (50 mm)^2 / 10 mm = 0.25 J, not
+    the intact knee's 6 mm one), not held at 0.2 J, nor with a contact carrying 0.5 N."""
     from planner.model.drawer import GRAFT_HOLD_DISTANCE, HOLD_FORCE
 
     b = CompliantBatch.__new__(CompliantBatch)
@@ -202,6 +204,12 @@ def test_reason_codes_by_hand():
     out = {"hessian": hess, "gap_jacobian": jac, "fibre_forces": forces}
     np.testing.assert_array_equal(b._codes(z, conv, out), [0, 1, 2, 3, 0, 0, 0])
     np.testing.assert_array_equal(b._codes(z, conv, out, passive), [0, 1, 2, 3, 4, 0, 4])
+    # the tangent space (beta, gamma, pz): pz's scaled stiffness 200 x 0.05^2 = 0.5 J, 120 -> 0.3 J, 80 -> 0.2 J
+    z4, h4 = np.tile(z[:1], (4, 1)), np.tile(np.diag([1.0, 1.0, 1.0, 1.0, 200.0]), (4, 1, 1))
+    h4[1, 4, 4], h4[2, 4, 4] = 120.0, 80.0
+    z4[3, 6] = 0.5
+    out4 = {"hessian": h4, "gap_jacobian": jac[:4], "fibre_forces": np.full((4, 4), 0.9 * HOLD_FORCE)}
+    np.testing.assert_array_equal(b._codes(z4, np.ones(4, bool), out4, passive[:4]), [0, 0, 4, 4])
     assert REASONS[3].startswith("an equilibrium is unstable") and "not held at rest" in REASONS[4]
 
 

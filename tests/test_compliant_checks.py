@@ -208,24 +208,56 @@ def test_the_compliant_json_gives_every_states_pose_and_strand_so_anyone_can_rec
         assert d["rotation_deg"][i][0] == pytest.approx(math.degrees(gamma[1] - gamma[0]), abs=1e-6)
 
 
-def test_held_at_rest_means_within_6_mm_of_the_passive_motion_with_a_fibre_carrying_1_N():
+def test_held_at_rest_means_within_6_mm_of_the_passive_motion_held_by_a_fibre_or_by_both_contacts():
     """The drawer's rest test on hand-made unloaded states (the README's rule: within 6 mm of the rigid passive
-    motion, some fibre carrying at least 1 N): 5.9 mm and 1.1 N pass, 6.1 mm or 0.9 N do not, each named."""
+    motion, and some fibre carrying at least 1 N or, with every fibre slacker, every contact carrying at least
+    1 N with a reduced stiffness of at least 1 N x (50 mm)^2 / 6 mm = 0.41667 J): each failure named."""
     from types import SimpleNamespace
 
-    from planner.model.drawer import _rest
+    from planner.model.drawer import _rest, contact_hold_stiffness
 
+    assert contact_hold_stiffness() == pytest.approx(1.0 * 0.05 ** 2 / 6e-3, rel=1e-15)
+    assert contact_hold_stiffness(10e-3) == pytest.approx(0.25, rel=1e-15)
     pose = SimpleNamespace(R=np.eye(3), p=np.array([0.001, -0.002, 0.0]), coordinates=np.array([0.0, 0.0, 0.001, -0.002, 0.0]))
 
-    def state(dx, force):
+    def state(dx, force, contacts=(0.5, 0.5), eig=5.0):
         q = pose.coordinates + [0.0, 0.0, dx, 0.0, 0.0]
-        return SimpleNamespace(q=q, converged=True, stable=True, fibre_forces=np.array([0.2, force]), status="", residual=0.0)
+        return SimpleNamespace(q=q, converged=True, stable=True, fibre_forces=np.array([0.2, force]), status="",
+                               residual=0.0, contact_forces=np.array(contacts), min_eigenvalue=eig)
 
-    why = [_rest(None, 0.0, pose, 10.0, np.zeros(3), s0=state(dx, f))[3] for dx, f in
-           ((5.9e-3, 1.1), (6.1e-3, 1.1), (5.9e-3, 0.9))]
-    assert why[0] == "ok"
+    why = [_rest(None, 0.0, pose, 10.0, np.zeros(3), s0=state(*a))[3] for a in
+           ((5.9e-3, 1.1), (6.1e-3, 1.1), (5.9e-3, 0.9), (5.9e-3, 0.9, (1.01, 7.0), 0.4167),
+            (5.9e-3, 0.9, (1.01, 7.0), 0.4166), (5.9e-3, 0.9, (0.99, 7.0), 0.5), (6.1e-3, 0.9, (7.0, 7.0), 0.5))]
+    assert why[0] == "ok" and why[3] == "ok"
     assert why[1].startswith("not held at rest: the fibres let the tibia slide 6.1 mm") and "(more than 6 mm)" in why[1]
     assert why[2].startswith("not held at rest: the tibia slides 5.9 mm") and "every fibre is slack" in why[2]
+    assert "least contact force 0.5 N" in why[2] and "smallest stiffness 5 against 0.42" in why[2]
+    assert "every fibre is slack" in why[4] and "smallest stiffness 0.42 against 0.42" in why[4]
+    assert "every fibre is slack" in why[5] and "least contact force 0.99 N" in why[5]
+    assert why[6].startswith("not held at rest: the fibres let the tibia slide 6.1 mm")
+
+
+def test_the_measured_knee_is_held_at_rest_through_its_lax_mid_flexion_by_its_plateaus():
+    """lenhart2015 at 60 deg, unloaded: every strand under 1 N, both contacts closed, a stable rest near the passive
+    motion: held by its plateaus (its reduced stiffness above the 6 mm test's floor); without its ACL the same
+    place is softer than that and is not held by the intact knee's test."""
+    from planner.model.drawer import _rest, contact_hold_stiffness, drawer
+
+    knee = load_quiet("lenhart2015")
+    theta = math.radians(60.0)
+    sim = drawer(CompliantKnee(knee), [theta], [0.0])
+    assert sim.status[0][0] == "ok"
+    assert np.max(sim.rest_fibre_forces[0]) < 1.0 and np.min(sim.rest_contact_forces[0]) > 1.0
+    assert sim.rest_offset[0, 0] < 6e-3
+    eig = []
+    for remove in ((), ("ACL",)):
+        ck = CompliantKnee(knee, remove=remove)
+        s0, _, _, why = _rest(ck, theta, ck.motion.pose(theta), knee.compliance.joint_compression,
+                              np.asarray(knee.compliance.load_point_tibia, float))
+        assert s0.ok and np.max(s0.fibre_forces) < 1.0 and np.min(s0.contact_forces) > 1.0
+        eig.append(s0.min_eigenvalue)
+    assert eig[0] > contact_hold_stiffness() > eig[1] > 0.0
+    assert why.startswith("not held at rest") and "every fibre is slack" in why
 
 
 def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():

@@ -25,7 +25,7 @@ import numpy as np
 from ..model import compliant_kkt as kkt
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import GRAFT_HOLD_DISTANCE, HOLD_FORCE, drawer
+from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, held
 from ..model.kinematics import KneeMotion
 from .compliant_graft import CompliantGraftError, slack_from_tension
 
@@ -165,7 +165,7 @@ class CompliantBatch:
         code = np.where((code == 0) & ~(eig > 0.0), 3, code)
         if passive_p is not None:
             loose = (np.linalg.norm(z[:, 2:5] - passive_p, axis=1) > GRAFT_HOLD_DISTANCE) | \
-                (np.max(out["fibre_forces"], axis=1) < HOLD_FORCE)
+                ~held(out["fibre_forces"], lam, eig, GRAFT_HOLD_DISTANCE)
             code = np.where((code == 0) & loose, 4, code)
         return code
 

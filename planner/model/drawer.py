@@ -20,8 +20,9 @@ from anatomy import MIRROR
 from .compliant import CompliantKnee
 from .kinematics import KneeMotion
 
-#: at rest the compliant knee must stay this close to the rigid passive motion [m], and some fibre must
-#: carry at least HOLD_FORCE: otherwise its fibres do not hold it (it slid to where they are all slack)
+#: at rest the compliant knee must stay this close to the rigid passive motion [m], and something must hold
+#: it there: some fibre carrying at least HOLD_FORCE [N] or, where every fibre is slacker, its contacts
+#: (:func:`held`); otherwise it slid to where nothing holds it
 HOLD_DISTANCE, HOLD_FORCE = 6e-3, 1.0
 #: a reconstructed knee's graft moves its rest state (a pretensioned graft pulls the tibia back): it is
 #: held while it stays within this of the passive motion [m] (the screened grafts of the bundled cases
@@ -99,6 +100,26 @@ def ligament_resultants(ck, flexion, q, fibre_forces) -> dict:
     return out
 
 
+def contact_hold_stiffness(hold_distance=HOLD_DISTANCE) -> float:
+    """The smallest reduced stiffness eigenvalue [J, the scaled coordinates of :mod:`planner.model.compliant`]
+    with which a knee whose fibres are all slack is held by its contacts: HOLD_FORCE at the scale's lever
+    (LENGTH_SCALE) then moves it less than ``hold_distance``."""
+    from .compliant import LENGTH_SCALE
+
+    return HOLD_FORCE * LENGTH_SCALE ** 2 / hold_distance
+
+
+def held(fibre_forces, contact_forces, min_eigenvalue, hold_distance=HOLD_DISTANCE):
+    """Whether unloaded states (fibre forces (..., nf), contact forces (..., nc), smallest reduced stiffness
+    eigenvalues (...)) are held at rest: by a fibre carrying at least HOLD_FORCE or, where every fibre is
+    slacker (the measured knee's mid-flexion), by its contacts: every contact carrying at least HOLD_FORCE
+    (seated in both plateaus under the joint compression) and a stiffness at least
+    :func:`contact_hold_stiffness`.  A generic knee's flat plateaus give a slid tibia no such stiffness."""
+    by_fibres = np.max(fibre_forces, axis=-1, initial=0.0) >= HOLD_FORCE
+    seated = np.min(contact_forces, axis=-1, initial=np.inf) >= HOLD_FORCE
+    return by_fibres | (seated & (np.asarray(min_eigenvalue) >= contact_hold_stiffness(hold_distance)))
+
+
 def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=None):
     c = pose.R @ np.array([0.0, 1.0, 0.0])
     if s0 is None:
@@ -108,9 +129,12 @@ def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=N
         return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
     if not s0.stable:
         return s0, c, offset, f"unloaded equilibrium unstable (smallest stiffness eigenvalue {s0.min_eigenvalue:.3g})"
-    if np.max(s0.fibre_forces, initial=0.0) < HOLD_FORCE:
+    if not held(s0.fibre_forces, s0.contact_forces, s0.min_eigenvalue, hold_distance):
         return s0, c, offset, (f"not held at rest: the tibia slides {offset[0] * 1e3:.1f} mm / "
-                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where every fibre is slack")
+                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where every fibre is slack "
+                               f"and the contacts do not hold it (least contact force "
+                               f"{np.min(s0.contact_forces, initial=math.inf):.2g} N, smallest stiffness "
+                               f"{s0.min_eigenvalue:.2g} against {contact_hold_stiffness(hold_distance):.2g})")
     if offset[0] > hold_distance:
         return s0, c, offset, (f"not held at rest: the fibres let the tibia slide {offset[0] * 1e3:.1f} mm / "
                                f"{math.degrees(offset[1]):.1f} deg off the passive motion (more than "

@@ -129,6 +129,14 @@ def _whole_plan(figures, say, quick):
         f"linearised from the batch)   baseline, linearised from the graft Function: "
         f"{figures['baseline_plan_lenhart_compliant_function_s']:.1f} s (J "
         f"{found['baseline_plan_lenhart_compliant_function']:.6g})   goal < 20 s")
+    prob = load_case(case.parent / "demo_compliant.toml").problem
+    t0 = time.perf_counter()
+    plan = ms.solve_plan(prob)
+    figures["plan_demo_compliant_lenhart_0_90_s"] = time.perf_counter() - t0
+    say(f"whole compliant plan of demo_compliant.toml (lenhart2015, 0-90 deg by 5), in process: "
+        f"{figures['plan_demo_compliant_lenhart_0_90_s']:.1f} s (J {plan.deviation:.6g}; next to the 0-50 deg plan "
+        f"above: {figures['plan_demo_compliant_lenhart_0_90_s'] / figures['plan_lenhart_compliant_s']:.2f}x its "
+        "time for 19 angles against 11)   goal < 20 s")
 
 
 def _local_search(figures, say, quick):
@@ -222,16 +230,18 @@ def _graft_function(knee, figures, say, quick):
 
 
 def _batch(knee, figures, say, quick):
-    """The 55-strand compliant batch over 19 angles 0-50 deg (the knee is not held at rest at 55-65 deg, where
-    every pair would fail alike), pairs spread around the native insertions."""
+    """The 55-strand compliant batch over 19 angles 0-90 deg by 5 (the compliant demo's grid), and over 19 angles
+    0-50 deg (the grid of record from before the knee was held at rest at 55-65 deg), pairs spread around the native
+    insertions."""
     from .benchmark_compliant import time_batch
 
     n = 50 if quick else 400
-    figures["compliant_graft_lenhart_setup_s"], figures["compliant_graft_lenhart_pairs_per_s"], res, _ = time_batch(
-        knee, np.radians(np.linspace(0.0, 50.0, 19)), n)
-    say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-50 deg: "
-        f"{figures['compliant_graft_lenhart_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
-        f"set-up {figures['compliant_graft_lenhart_setup_s']:.2f} s)   goal >= 1,000 pairs/s")
+    for key, top in (("compliant_graft_lenhart_0_90", 90.0), ("compliant_graft_lenhart", 50.0)):
+        figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(
+            knee, np.radians(np.linspace(0.0, top, 19)), n)
+        say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
+            f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
+            f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s")
 
 
 def _drawer(ck, figures, say):

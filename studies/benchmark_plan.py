@@ -98,13 +98,13 @@ def bench_plans(figures, say, quick):
 
 
 def bench_compliant_plan(figures, say):
-    """The whole compliant plan of demo_compliant.toml, next to what screening alone would cost by the
+    """The whole compliant plan of sancisi2017_compliant.toml, next to what screening alone would cost by the
     exact path (one pair timed, times the screened pairs)."""
     from planner.app.case import demo_case_path, load_case
     from planner.planning.model import PlanModel
     from planner.planning.multistart import solve_plan
 
-    case = load_case(demo_case_path().parent / "demo_compliant.toml")
+    case = load_case(demo_case_path().parent / "sancisi2017_compliant.toml")
     res = {}
     figures["plan_compliant_s"] = _timed(lambda: res.setdefault("plan", solve_plan(case.problem)))
     model = PlanModel(case.problem)
@@ -122,7 +122,7 @@ def bench_compliant_plan(figures, say):
     finally:
         multistart.LINEARISED_SEARCH = True
     same = abs(ipopt["plan"].deviation - res["plan"].deviation) <= 1e-7 * max(1e-12, abs(res["plan"].deviation))
-    say(f"whole compliant plan of demo_compliant.toml: {figures['plan_compliant_s']:.1f} s (local searches by the "
+    say(f"whole compliant plan of sancisi2017_compliant.toml: {figures['plan_compliant_s']:.1f} s (local searches by the "
         f"linearised graft)   baselines, the same plan with IPOPT through the graft's rootfinder: "
         f"{figures['baseline_plan_compliant_ipopt_rootfinder_s']:.1f} s ({'the same' if same else 'a DIFFERENT'} "
         f"optimum: J {res['plan'].deviation:.8g} vs {ipopt['plan'].deviation:.8g}); "

@@ -140,3 +140,15 @@ def test_the_compliant_text_tables_read_back_as_the_json():
                                atol=0.0051)
     _, laxity = table("110N")
     np.testing.assert_allclose(laxity, np.column_stack([[0.0, 30.0], att[:, 0]]), atol=0.0051)
+
+
+def test_simulate_without_a_knee_is_feikes2003_rigid_and_the_measured_knee_compliant():
+    """The default knee follows the model: the published generic knee for the rigid method, lenhart2015 for the
+    compliant one, whose lax 60 deg (every strand under 1 N at rest) is held by its plateaus and reported."""
+    import json
+
+    rigid = json.loads(run_cli("simulate", "--json", "--flexion-deg", "60").stdout)
+    comp = json.loads(run_cli("simulate", "--model", "compliant", "--json", "--flexion-deg", "60").stdout)
+    assert rigid["knee"] == "feikes2003" and comp["knee"] == "lenhart2015"
+    assert comp["status"] == [["ok"]] and comp["att_mm"][0][0] > 0.0
+    assert max(v[0] for v in comp["rest"]["fibre_forces_N"].values()) < 1.0

@@ -358,7 +358,7 @@ def load_case_problem():
 
     from planner.app.case import load_case
 
-    return load_case(Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml").problem
+    return load_case(Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "sancisi2017_compliant.toml").problem
 
 
 def test_a_graft_fixed_without_pretension_is_just_taut_at_fixation(sancisi):

@@ -14,7 +14,7 @@ from planner.planning.problem import ObjectiveSpec, PlanError
 
 from conftest import run_cli
 
-BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "sancisi2017_compliant.toml"
 # the compliant demo with its graft fixed (90 N at 30 deg) rather than chosen by the optimiser: what these tests edit
 DEMO = BUNDLED.read_text().replace("pretension_bounds_N = [20.0, 90.0]", "# pretension_bounds_N = [40.0, 120.0]").replace(
     "fixation_bounds_deg = [0.0, 30.0]", "# fixation_bounds_deg = [0.0, 45.0]")
@@ -34,7 +34,30 @@ def write(tmp_path, text):
     return p
 
 
-def test_demo_compliant_case_loads_with_the_cited_defaults():
+def test_the_compliant_demo_is_the_measured_knee_over_0_90_and_compliant_modes_default_knee(tmp_path):
+    """demo_compliant.toml plans on lenhart2015 at 0-90 deg by 5; a case file without a knee plans on lenhart2015 in
+    compliant mode and on feikes2003 otherwise; `aclplan plan --mode compliant` without a case plans the compliant
+    demo, `aclplan plan` the demo; `simulate` without --knee is feikes2003, lenhart2015 with --model compliant."""
+    from planner.app.case import compliant_demo_path, demo_case_path
+    from planner.app.cli import DEFAULT_KNEE, plan_case_path
+
+    p = load_case(compliant_demo_path()).problem
+    assert p.knee.name == "lenhart2015" and p.mode == "compliant" and p.graft.decided
+    np.testing.assert_allclose(np.degrees(p.flexion), np.arange(0.0, 91.0, 5.0), atol=1e-12)
+    assert plan_case_path(None, "compliant") == compliant_demo_path()
+    assert plan_case_path(None, None) is None and plan_case_path(None, "native") is None
+    assert plan_case_path("x.toml", "compliant") == "x.toml"
+    assert load_case(plan_case_path(None, None)).problem.knee.name == "feikes2003"
+    assert DEFAULT_KNEE == {"rigid": "feikes2003", "compliant": "lenhart2015"}
+    text = demo_case_path().read_text().replace('knee = "feikes2003"', "")
+    assert "knee =" not in text
+    case = write(tmp_path, text)
+    assert load_case(case, "compliant").problem.knee.name == "lenhart2015"
+    assert load_case(case, "native").problem.knee.name == "feikes2003"
+    assert load_case(case).problem.knee.name == "feikes2003"
+
+
+def test_sancisi_compliant_case_loads_with_the_cited_defaults():
     p = load_case(DEMO_PATH).problem
     assert p.mode == "compliant" and p.knee.name == "sancisi2017"
     assert p.graft.stiffness == pytest.approx(171e3) and p.graft.pretension == 90.0 and not p.graft.decided
@@ -191,8 +214,15 @@ def test_a_knee_that_cannot_hold_a_graft_is_a_named_failure():
 LENHART = BUNDLED.parent / "lenhart2015_compliant.toml"
 
 
-def test_the_bundled_lenhart2015_case_plans_over_the_angles_where_that_knee_is_held():
+def test_the_bundled_lenhart2015_0_50_case_is_the_compliant_demo_over_0_50():
     p = load_case(LENHART).problem
+    assert p.knee.name == "lenhart2015" and len(p.flexion) == 11 and np.degrees(max(p.flexion)) == pytest.approx(50.0)
+
+    def body(path):
+        lines = [x for x in path.read_text().splitlines() if not x.startswith(("#", "name =", "flexion_deg ="))]
+        return "\n".join(x.split("  #")[0].rstrip() for x in lines)
+
+    assert body(LENHART) == body(BUNDLED.parent / "demo_compliant.toml")
     assert p.knee.name == "lenhart2015" and p.mode == "compliant"
     assert np.degrees(max(p.flexion)) == pytest.approx(50.0) and len(p.flexion) == 11
     assert p.graft.decided and p.tunnel_apertures
@@ -200,13 +230,13 @@ def test_the_bundled_lenhart2015_case_plans_over_the_angles_where_that_knee_is_h
 
 @pytest.mark.slow
 def test_a_small_compliant_plan_on_the_measured_knee_equals_the_exact_path():
-    """lenhart2015 (55 strands, 16 over tibial ellipsoids whose planes IPOPT's graft Function solves for) over three
-    angles: a plan in the regions, no worse than its best screened pair, whose graft force and ATT the exact path
-    (IPOPT per state on the unrolled plane iteration, brentq on the slack length) reproduces."""
+    """lenhart2015 (55 strands, 16 over tibial ellipsoids) over three angles of the compliant demo, 60 deg among them
+    (where every strand of the intact knee is slack at rest): a plan in the regions, no worse than its best screened
+    pair, whose graft force and ATT the batch reproduces."""
     from planner.planning.multistart import solve_plan
 
-    prob = load_case(LENHART).problem
-    prob = replace(prob, flexion=tuple(np.radians([0.0, 25.0, 50.0])), screening_points=4, max_starts=1, robust=False,
+    prob = load_case(BUNDLED.parent / "demo_compliant.toml").problem
+    prob = replace(prob, flexion=tuple(np.radians([0.0, 60.0, 90.0])), screening_points=4, max_starts=1, robust=False,
                    placement_samples=3, recommendation="optimum")
     res = solve_plan(prob)
     assert res.success, res.message

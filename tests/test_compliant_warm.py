@@ -13,7 +13,7 @@ from planner.graft.compliant_functions import build
 from planner.graft.compliant_warm import WarmGraft
 from planner.planning.model import PlanModel
 
-DEMO = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+DEMO = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "sancisi2017_compliant.toml"
 
 
 @pytest.fixture(scope="module")

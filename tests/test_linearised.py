@@ -16,7 +16,7 @@ from planner.planning.apertures import fits
 from planner.planning.model import PlanModel
 from planner.planning.nlp import MM, PlanNLP
 
-BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "demo_compliant.toml"
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parents[1] / "planner" / "app" / "cases" / "sancisi2017_compliant.toml"
 W = np.array([-9.5, 1.0, 1.0, 3.5, 0.7, 2.2])  # (u_t, v_t, u_f, v_f) mm, pretension 70 N, fixation 22 deg
 
 

@@ -208,13 +208,30 @@ def test_three_modes_study(tmp_path):
     model cannot hold a graft is reported as a failure, not a number."""
     from studies.three_modes.run import run, table
 
-    res = run({"cases": ["demo_compliant"], "modes": ["native", "compliant"], "out": str(tmp_path / "tm")})
+    res = run({"cases": ["sancisi2017_compliant"], "modes": ["native", "compliant"], "out": str(tmp_path / "tm")})
     modes = res["cases"][0]["modes"]
     comp, nat = modes["compliant"], modes["native"]
     assert comp["in_compliant_knee"]["ok"] and nat["in_compliant_knee"]["ok"]
     assert comp["in_compliant_knee"]["deviation"] == pytest.approx(comp["deviation_own_mode"], rel=1e-6)
     assert comp["in_compliant_knee"]["deviation"] < nat["in_compliant_knee"]["deviation"]
     assert "compliant" in table(res) and (tmp_path / "tm" / "three_modes.png").is_file()
+
+
+@pytest.mark.slow
+def test_three_modes_on_the_measured_knee():
+    """The compliant demo (lenhart2015, 0-90 deg): its compliant plan, evaluated by the exact path (IPOPT state by
+    state, brentq on the slack length) in the compliant knee, has its own plan's J (the batch's) to 1e-6 and beats
+    the native plan there; every angle, the lax 55-65 deg included, is evaluated."""
+    from studies.three_modes.run import run
+
+    res = run({"cases": ["demo_compliant"], "modes": ["native", "compliant"]})
+    c = res["cases"][0]
+    assert c["knee"] == "lenhart2015" and c["flexion_deg"] == list(np.arange(0.0, 91.0, 5.0))
+    comp, nat = c["modes"]["compliant"], c["modes"]["native"]
+    assert comp["success"] and comp["in_compliant_knee"]["ok"] and nat["in_compliant_knee"]["ok"]
+    assert comp["in_compliant_knee"]["deviation"] == pytest.approx(comp["deviation_own_mode"], rel=1e-6)
+    assert comp["in_compliant_knee"]["deviation"] < nat["in_compliant_knee"]["deviation"]
+    assert np.all(np.isfinite(comp["in_compliant_knee"]["graft_force_N"]))
 
 
 def test_lenhart2015_study_reproduces_its_pinned_figures(tmp_path):

@@ -52,6 +52,11 @@ def demo_case_path() -> Path:
     return Path(str(resources.files("planner.app") / "cases" / "demo.toml"))
 
 
+def compliant_demo_path() -> Path:
+    """The compliant mode's demo case: the demo's situation on the measured lenhart2015 over 0-90 deg."""
+    return Path(str(resources.files("planner.app") / "cases" / "demo_compliant.toml"))
+
+
 def points_case_path() -> Path:
     """The original method's case: insertion points in the demo's first, smaller adjacent areas, no
     clinical limits (kept to reproduce the method)."""
@@ -282,8 +287,8 @@ def _curves(top: Fields, path: Path):
     return read_markups(path.parent / top.string("markups")).curves()
 
 
-def _knee(top: Fields, path: Path) -> tuple[KneeGeometry, Path]:
-    ref = top.string("knee", "feikes2003")
+def _knee(top: Fields, path: Path, mode: str) -> tuple[KneeGeometry, Path]:
+    ref = top.string("knee", "lenhart2015" if mode == "compliant" else "feikes2003")
     resolved = resolve_knee(ref, path.parent)
     if ref not in bundled_knees() and not resolved.is_file():
         top.fail(f"field 'knee': {resolved}: no such knee file (nor a bundled knee: {', '.join(bundled_knees())})")
@@ -309,8 +314,8 @@ def load_case(path: str | Path | None = None, mode: str | None = None) -> Case:
     top = Fields(read_toml(path, "case file", CaseError), str(path), CaseError, TOP)
     if top.table.get("schema") != SCHEMA:
         top.fail(f"field 'schema' must be \"{SCHEMA}\" (got {top.table.get('schema')!r})")
-    knee, knee_path = _knee(top, path)
     mode = mode or top.string("mode", "native", choices=MODES)
+    knee, knee_path = _knee(top, path, mode)
     grid = flexion_grid_deg(top)
     reference, ref_label = _reference(top, grid)
     for key in ("tibial_region", "femoral_region"):

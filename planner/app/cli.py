@@ -20,6 +20,9 @@ from anatomy import AclplanError
 from .parsing import UsageError, finite, parse_flexion, parse_point_mm
 
 SIMULATE_MAX_ANGLES = 20000
+#: the knee ``simulate`` uses without --knee: the generic knee of the published rigid method, and for the compliant
+#: model the measured knee (held at rest over 0-90 deg; README, "A measured knee")
+DEFAULT_KNEE = {"rigid": "feikes2003", "compliant": "lenhart2015"}
 
 
 def version() -> str:
@@ -74,7 +77,7 @@ def cmd_simulate(args) -> int:
         report.check_out_dir(args.out)
     if args.remove and args.model != "compliant":
         raise UsageError("--remove needs --model compliant (the rigid model has exactly five constraints)")
-    knee = load_knee(args.knee)
+    knee = load_knee(args.knee or DEFAULT_KNEE[args.model])
     degs = None if args.flexion_deg is None else parse_flexion(args.flexion_deg, "--flexion-deg", SIMULATE_MAX_ANGLES)
     motion = KneeMotion(knee)
     if degs is None:
@@ -97,6 +100,14 @@ def cmd_simulate(args) -> int:
                  simulate_report.simulation_files(sim, doc) if args.out is not None else None)
 
 
+def plan_case_path(case, mode):
+    """The case ``aclplan plan`` plans: the one named, else the bundled demo, in compliant mode the compliant demo (on
+    the measured lenhart2015: that mode's default knee)."""
+    from .case import compliant_demo_path
+
+    return compliant_demo_path() if case is None and mode == "compliant" else case
+
+
 def cmd_plan(args) -> int:
     from ..planning.multistart import solve_plan
     from . import plan_doc, plan_text, report
@@ -104,7 +115,7 @@ def cmd_plan(args) -> int:
 
     if args.out is not None:
         report.check_out_dir(args.out)
-    case = load_case(args.case, args.mode)
+    case = load_case(plan_case_path(args.case, args.mode), args.mode)
     result = solve_plan(case.problem, progress=progress_wanted(args))
     doc = plan_doc.to_dict(result)
     doc["provenance"] = plan_doc.provenance(case)
@@ -145,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
                                 help="simulate, plan, calibrate or knee (aclplan COMMAND --help for each)")
     sim = sub.add_parser("simulate", help="forces in every ligament and contact under the anterior drawer")
-    sim.add_argument("--knee", default="feikes2003", help="bundled knee name or knee/1 file (default feikes2003)")
+    sim.add_argument("--knee", default=None, help="bundled knee name or knee/1 file (default feikes2003; with --model "
+                     "compliant the measured lenhart2015)")
     sim.add_argument("--model", choices=["rigid", "compliant"], default="rigid",
                      help="rigid: the published 1-DOF mechanism (default); compliant: elastic fibres, unilateral contacts")
     sim.add_argument("--load-N", default="110", help="anterior force on the tibia [N] (default 110); with --model "
@@ -162,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
     sim.set_defaults(func=cmd_simulate)
     plan = sub.add_parser("plan", help="graft insertion points whose force best matches the intact ACL")
-    plan.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
+    plan.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case; with --mode "
+                      "compliant the compliant demo on the measured lenhart2015)")
     plan.add_argument("--mode", choices=["native", "reconstructed", "compliant"], default=None,
                       help="graft model: native (intact motion, the original method), reconstructed "
                            "(the graft is the fifth constraint) or compliant (the graft a spring fixed with a "

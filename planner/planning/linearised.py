@@ -34,7 +34,7 @@ from .nlp import MM, PlanNLP
 #: :mod:`planner.planning.batch_curves`), "function" (the graft Function, exact by the implicit function theorem
 #: through its rootfinder) or "auto": the batch where the knee has strands over ellipsoids (there the Function costs
 #: ~13 s to build and ~0.3 s a call: a lenhart2015 plan 1 min 25 s against ~35 s by the batch), the Function
-#: elsewhere (a small batch's Newton pays its march angle by angle: the demo_compliant plan 5.7 s against 12.7 s)
+#: elsewhere (a small batch's Newton pays its march angle by angle: the sancisi2017_compliant plan 5.7 s against 12.7 s)
 CURVES = "auto"
 
 

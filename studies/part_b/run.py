@@ -75,14 +75,42 @@ def _problem(knee, cfg, mode, t_area, f_area, plane_t, plane_f):
     from planner.planning.problem import PlanProblem
     from planner.planning.regions import Ellipse, Region
 
-    prob = PlanProblem(knee=knee, tibial_region=None, femoral_region=None, mode=mode, name="part B",
+    from planner.planning.problem import GraftSpec
+
+    compliant = {} if mode != "compliant" else {"graft": GraftSpec(
+        pretension_bounds=tuple(cfg["pretension_bounds_N"]), fixation_bounds=tuple(np.radians(cfg["fixation_bounds_deg"])))}
+    prob = PlanProblem(knee=knee, tibial_region=None, femoral_region=None, mode=mode, name="part B", **compliant,
                        flexion=tuple(np.radians(parse_flexion(cfg["flexion_deg"], "flexion_deg"))), robust=False,
-                       screening_points=cfg["screening_points"], max_starts=cfg["max_starts"],
+                       screening_points=cfg["screening_points"],
+                       max_starts=cfg["compliant_max_starts" if mode == "compliant" else "max_starts"],
                        tunnel_diameter=cfg["tunnel_diameter_mm"] * MM, tunnel_apertures=True)
     rt = Region("tibial region", "tibia", plane_t, Ellipse(t_area[0], [1.0, 0.0], (t_area[1], t_area[1])))
     rf = Region("femoral region", "femur", plane_f, Ellipse(f_area[0], [1.0, 0.0], (f_area[1], f_area[1])))
     return replace(prob, tibial_region=clipped(rt, knee, "tibial", prob.back_wall, True),
                    femoral_region=clipped(rf, knee, "femoral", prob.back_wall, True))
+
+
+def _chosen(cfg, which, plane, found):
+    """The plane and the areas the config names under '<which>_areas' (all where it names none)."""
+    from ..common import StudyError
+
+    names = list(cfg[f"{which}_areas"])
+    bad = [n for n in names if n not in found]
+    if bad:
+        raise StudyError(f"config '{which}_areas': unknown area '{bad[0]}' ({', '.join(found)})")
+    return plane, {k: v for k, v in found.items() if not names or k in names}
+
+
+def _check(cfg):
+    from ..common import StudyError
+
+    bad = [m for m in cfg["modes"] if m not in ("native", "reconstructed", "compliant")]
+    if bad:
+        raise StudyError(f"config 'modes': unknown mode '{bad[0]}' (native, reconstructed, compliant)")
+    for key in ("pretension_bounds_N", "fixation_bounds_deg"):
+        v = cfg[key]
+        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and 0 <= v[0] <= v[1]):
+            raise StudyError(f"config '{key}' must be two increasing non-negative numbers (got {v!r})")
 
 
 def _plan(problem):
@@ -101,13 +129,14 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
     from planner.app import report
 
     cfg = load_config(HERE / "config.toml", config, config_file)
+    _check(cfg)
     if cfg.get("out"):
         report.check_out_dir(cfg["out"], "out")
     knee = small_knee(load_knee(cfg["knee"]), cfg["tibial_area_mm2"] * MM ** 2, cfg["femoral_area_mm2"] * MM ** 2)
     r_tunnel = 0.5 * cfg["tunnel_diameter_mm"] * MM
     fits = {k: bool(r_tunnel <= knee.footprints[k].semi_axes[1]) for k in ("tibial", "femoral")}
-    plane_t, t_areas = areas(knee, "tibial", cfg["tibial_area_radius_mm"] * MM)
-    plane_f, f_areas = areas(knee, "femoral", cfg["femoral_area_radius_mm"] * MM)
+    plane_t, t_areas = _chosen(cfg, "tibial", *areas(knee, "tibial", cfg["tibial_area_radius_mm"] * MM))
+    plane_f, f_areas = _chosen(cfg, "femoral", *areas(knee, "femoral", cfg["femoral_area_radius_mm"] * MM))
     plans = {}
     for mode in cfg["modes"]:
         for tn, ta in t_areas.items():
@@ -149,23 +178,32 @@ def summary(res) -> dict:
 
 
 def in_compliant_knee(knee, plan) -> dict:
-    """The plan evaluated in the compliant knee (a graft of the default stiffness and pretension, fixed
-    at 30 deg): graft force and ATT next to the intact compliant knee's ACL force and ATT.  Plans are
-    not optimised in the compliant knee (that mode is a later issue); this says how they perform there."""
+    """The plan evaluated in the compliant knee by the exact path: graft force and ATT next to the intact compliant
+    knee's ACL force and ATT.  A native or reconstructed plan's graft there is the default one (171 N/mm, 90 N at
+    30 deg: those modes do not choose it); a compliant plan's is its own (the pretension and fixation it chose)."""
     from anatomy import AclplanError
     from planner.graft.compliant_graft import compliant_graft
 
     t, f = knee.from_file_frame(plan.tibial_insertion_tibia), knee.from_file_frame(plan.femoral_insertion_femur)
+    m = plan.graft_mechanics if plan.mode == "compliant" else {}
+    own = {k: m[k] for k in ("stiffness", "pretension", "fixation") if k in m}
     try:
-        r = compliant_graft(knee, t, f, plan.flexion)
+        r = compliant_graft(knee, t, f, plan.flexion, **own)
     except AclplanError as exc:
         return {"ok": False, "message": str(exc).splitlines()[0]}
     ok = r.ok & np.isfinite(r.intact_att)
     if not np.any(ok):
         return {"ok": False, "message": "no angle where both knees are held"}
-    return {"ok": True, "angles": int(ok.sum()),
+    return {"ok": True, "angles": int(ok.sum()), "graft": _graft_words(plan, own),
             "rms_force_difference_N": float(np.sqrt(np.mean((r.graft_force[ok] - r.intact_acl_force[ok]) ** 2))),
             "rms_att_difference_mm": float(np.sqrt(np.mean((r.att[ok] - r.intact_att[ok]) ** 2)) * 1e3)}
+
+
+def _graft_words(plan, own) -> str:
+    if not own:
+        return "graft 171 N/mm, 90 N at 30 deg; not optimised there"
+    return (f"its own graft: {own['stiffness'] * 1e-3:g} N/mm, {own['pretension']:.1f} N at "
+            f"{math.degrees(own['fixation']):.1f} deg, optimised there")
 
 
 def table(res) -> str:
@@ -195,7 +233,7 @@ def table(res) -> str:
         lines.append(f"recommended ({mode}): {r['areas']} (J {r['deviation']:.4g}), tibial {r['tibial_insertion_tibia_mm']} mm, "
                      f"femoral {r['femoral_insertion_femur_mm']} mm")
         c = r["in_compliant_knee"]
-        lines.append("  in the compliant knee (graft 171 N/mm, 90 N at 30 deg; not optimised there): " + (
+        lines.append(f"  in the compliant knee ({c.get('graft', 'graft 171 N/mm, 90 N at 30 deg; not optimised there')}): " + (
             f"graft vs intact ACL force RMS {c['rms_force_difference_N']:.1f} N, ATT RMS {c['rms_att_difference_mm']:.2f} mm "
             f"over {c['angles']} angles" if c["ok"] else f"failed: {c['message']}"))
     modes = res["modes"]

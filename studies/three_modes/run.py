@@ -1,8 +1,8 @@
 """The three graft models side by side: where each puts the tunnels, and how each plan performs in
 the compliant knee -- the table a reviewer asks for first.
 
-For every case (default: the bundled compliant demo on sancisi2017, and the demo on feikes2003) the
-plan of each mode -- native (intact motion, the original method), reconstructed (an inextensible
+For every case (default: the bundled compliant demo on the measured lenhart2015, the same case on sancisi2017,
+and the demo on feikes2003) the plan of each mode -- native (intact motion, the original method), reconstructed (an inextensible
 graft as the fifth constraint), compliant (the graft a spring fixed with a pretension in the
 compliant knee) -- and then every plan evaluated by the exact path in the case's compliant knee
 (the graft of the case's stiffness and pretension, fixed at its fixation angle): graft force

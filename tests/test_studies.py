@@ -202,6 +202,41 @@ def test_part_b_reproduces_its_pinned_recommendation(tmp_path):
 
 
 @pytest.mark.slow
+def test_part_b_on_the_measured_knee_in_native_and_compliant_modes():
+    """studies/part_b/lenhart2015.toml, cut to one tibial area and two femoral ones at 0-90 deg by 30, native and
+    compliant (its reconstructed mode takes minutes here: README, "Part B"): every pair planned or named; where no plan is acceptable each mode's least deviation is still reported and evaluated in
+    the compliant knee by the exact path -- the compliant plan's there with its own graft, whose RMS force
+    difference equals the plan's own RMS force error (the batch's) to 1e-3 N."""
+    import tomllib
+    from pathlib import Path
+
+    from studies.part_b import run as run_b
+
+    cfg = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "part_b" / "lenhart2015.toml").read_text())
+    assert cfg["knee"] == "lenhart2015" and cfg["modes"] == ["native", "reconstructed", "compliant"]
+    modes = ["native", "compliant"]
+    res = run_b(dict(cfg, modes=modes, tibial_areas=["medial"], femoral_areas=["shallow", "high"], flexion_deg="0:90:30",
+                     screening_points=8, max_starts=2, compliant_max_starts=1))
+    s = res["summary"]
+    assert res["knee"].name == "lenhart2015" and res["t_areas"] == ["medial"] and res["f_areas"] == ["shallow", "high"]
+    assert not s["native_footprints"]["tibial"]["fits_tunnel"] and not s["native_footprints"]["femoral"]["fits_tunnel"]
+    for mode in modes:
+        assert set(s["deviation"][mode]) == {"medial/shallow", "medial/high"}
+        assert all(m.startswith("no ") for m in s["no_plan"][mode].values())
+        assert set(s["no_plan"][mode]) | set(s["verdict"][mode]) == set(s["deviation"][mode])
+    best = s["recommendation"]["compliant"] or s["best_not_acceptable"]["compliant"]
+    plan = res["plans"][("compliant", "medial", best["areas"].split("/")[1])]
+    c = best["in_compliant_knee"]
+    assert c["ok"] and c["angles"] == 4 and "optimised there" in c["graft"]
+    assert c["rms_force_difference_N"] == pytest.approx(best["rms_force_error_N"], abs=1e-3)
+    assert 20.0 <= plan.graft_mechanics["pretension"] <= 90.0
+    with pytest.raises(Exception, match="unknown area 'middle'"):
+        run_b(dict(cfg, tibial_areas=["middle"]))
+    with pytest.raises(Exception, match="pretension_bounds_N"):
+        run_b(dict(cfg, pretension_bounds_N=[90.0, 20.0]))
+
+
+@pytest.mark.slow
 def test_three_modes_study(tmp_path):
     """Each mode's plan evaluated in the compliant knee: the compliant-mode plan, optimised there, is
     the best of the three there, and its exact-path J equals its own plan's J; a knee whose compliant

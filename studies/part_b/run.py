@@ -165,16 +165,24 @@ def summary(res) -> dict:
         out["verdict"][mode] = {k: ("ACCEPTABLE" if p.acceptable else "NOT ACCEPTABLE: " + "; ".join(
             c.text for c in p.checks if not c.passed)) for k, p in plans.items() if not isinstance(p, str)}
         good = [k for k, p in plans.items() if not isinstance(p, str) and p.acceptable]
-        if not good:
-            out["recommendation"][mode] = None
-            continue
-        best = min(good, key=devs.get)
-        p = plans[best]
-        out["recommendation"][mode] = {"areas": best, "deviation": devs[best],
-                                       "tibial_insertion_tibia_mm": (p.tibial_insertion_tibia * 1e3).round(3).tolist(),
-                                       "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist(),
-                                       "in_compliant_knee": in_compliant_knee(res["knee"], p)}
+        planned = [k for k, p in plans.items() if not isinstance(p, str)]
+        out["recommendation"][mode] = _entry(res, plans, min(good, key=devs.get)) if good else None
+        # where no plan is acceptable, the least deviation still says how this mode's best plan performs
+        out.setdefault("best_not_acceptable", {})[mode] = (
+            _entry(res, plans, min(planned, key=devs.get)) if planned and not good else None)
     return out
+
+
+def _entry(res, plans, key) -> dict:
+    p = plans[key]
+    return {"areas": key, "deviation": p.deviation, "rms_force_error_N": _rms(p.graft.force, p.reference_force),
+            "tibial_insertion_tibia_mm": (p.tibial_insertion_tibia * 1e3).round(3).tolist(),
+            "femoral_insertion_femur_mm": (p.femoral_insertion_femur * 1e3).round(3).tolist(),
+            "in_compliant_knee": in_compliant_knee(res["knee"], p)}
+
+
+def _rms(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
 def in_compliant_knee(knee, plan) -> dict:
@@ -195,7 +203,7 @@ def in_compliant_knee(knee, plan) -> dict:
     if not np.any(ok):
         return {"ok": False, "message": "no angle where both knees are held"}
     return {"ok": True, "angles": int(ok.sum()), "graft": _graft_words(plan, own),
-            "rms_force_difference_N": float(np.sqrt(np.mean((r.graft_force[ok] - r.intact_acl_force[ok]) ** 2))),
+            "rms_force_difference_N": _rms(r.graft_force[ok], r.intact_acl_force[ok]),
             "rms_att_difference_mm": float(np.sqrt(np.mean((r.att[ok] - r.intact_att[ok]) ** 2)) * 1e3)}
 
 
@@ -229,9 +237,12 @@ def table(res) -> str:
         r = s["recommendation"][mode]
         if r is None:
             lines.append(f"recommended ({mode}): none -- no pair of areas gives a plan the verdict accepts")
-            continue
-        lines.append(f"recommended ({mode}): {r['areas']} (J {r['deviation']:.4g}), tibial {r['tibial_insertion_tibia_mm']} mm, "
-                     f"femoral {r['femoral_insertion_femur_mm']} mm")
+            r = s.get("best_not_acceptable", {}).get(mode)
+            if r is None:
+                continue
+        lines.append(f"{'recommended' if s['recommendation'][mode] else 'least deviation (not acceptable)'} ({mode}): "
+                     f"{r['areas']} (J {r['deviation']:.4g}, RMS force error {r['rms_force_error_N']:.1f} N), tibial "
+                     f"{r['tibial_insertion_tibia_mm']} mm, femoral {r['femoral_insertion_femur_mm']} mm")
         c = r["in_compliant_knee"]
         lines.append(f"  in the compliant knee ({c.get('graft', 'graft 171 N/mm, 90 N at 30 deg; not optimised there')}): " + (
             f"graft vs intact ACL force RMS {c['rms_force_difference_N']:.1f} N, ATT RMS {c['rms_att_difference_mm']:.2f} mm "

@@ -316,3 +316,40 @@ def test_the_plans_equivalent_fixations_keep_the_bounds_and_leave_out_slack_angl
 
     doc["compliant"]["intact_att_mm"] = [1.0, 2.0]
     assert "The same graft (slack length 27.50 mm) fixed at another angle: 120.0 N at 0 deg" in report_compliant(doc)
+
+
+def test_compliant_screening_does_not_evaluate_pairs_that_break_the_roof():
+    """sancisi2017's compliant case, 36 x 36 screened pairs: the pairs the roof limit (geometry alone) rules out are
+    not evaluated (force NaN, listed in the report's grid), the others get the deviations of the unfiltered
+    screening (1e-9 relative: the batch solves them in other chunks), and where every pair breaks the roof the
+    failure is named as without the filter."""
+    from planner.planning.explore import explore_payload
+    from planner.planning.multistart import screen
+
+    prob = replace(load_case(DEMO_PATH).problem, screening_points=36)
+    model = PlanModel(prob)
+    full, cut = screen(model, prefilter=False), screen(model)
+    roof = full["broken"]["roof"]
+    assert 0 < roof.sum() < len(roof) and not np.any(full["not_evaluated"])
+    np.testing.assert_array_equal(cut["not_evaluated"], roof)
+    assert np.all(np.isnan(cut["force"][roof])) and np.all(np.isinf(cut["deviation"][roof]))
+    keep = ~roof
+    np.testing.assert_array_equal(np.isfinite(cut["deviation"]), np.isfinite(full["deviation"]))
+    fin = np.isfinite(full["deviation"])
+    np.testing.assert_allclose(cut["deviation"][fin], full["deviation"][fin], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(cut["force"][keep], full["force"][keep], rtol=0, atol=1e-6, equal_nan=True)
+    assert sum(cut["failures"].values()) <= keep.sum()
+    grid = explore_payload(model, cut)["grid"]
+    assert grid["not_evaluated"] == np.flatnonzero(roof).tolist()
+    assert all(grid["force_N"][k] is None for k in grid["not_evaluated"])
+
+
+def test_a_compliant_case_whose_every_pair_breaks_the_roof_is_named_as_before(tmp_path):
+    from planner.planning.multistart import solve_plan
+
+    text = DEMO_PATH.read_text().replace("centre_mm = [0.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [20.0, 14.0]",
+                                         "centre_mm = [20.0, 0.0]\naxis = [1.0, 0.0]\nsemi_axes_mm = [6.0, 6.0]")
+    assert text != DEMO_PATH.read_text()
+    prob = replace(load_case(write(tmp_path, text)).problem, screening_points=8, robust=False)
+    with pytest.raises(PlanError, match="no screened insertion pair keeps the 9 mm graft clear of the roof at 0 deg"):
+        solve_plan(prob)

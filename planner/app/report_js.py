@@ -106,7 +106,9 @@ SCRIPT = r"""
     if (atPlan() && D.plan.force_N) { return {f: D.plan.force_N, note: "the plan itself (the summary's curve)"}; }
     if (X.screws) { return {f: nativeForces(bone("tibial", state.tibial), bone("femoral", state.femoral)), note: "this pair, exact (reciprocity closed form)"}; }
     var g = X.grid, i = nearest(g.tibial_uv, state.tibial), j = nearest(g.femoral_uv, state.femoral);
-    return {f: g.force_N[i * g.n_femoral + j], note: "not this pair: the nearest screened pair answers (" + X.mode + " mode), " +
+    var k = i * g.n_femoral + j, skipped = (g.not_evaluated || []).indexOf(k) >= 0;
+    return {f: g.force_N[k], note: (skipped ? "the nearest screened pair breaks the roof limit and was not evaluated (" +
+      X.mode + " mode), " : "not this pair: the nearest screened pair answers (" + X.mode + " mode), ") +
       (1e3 * dist(g.tibial_uv[i], state.tibial)).toFixed(1) + " mm from the click on the tibia and " +
       (1e3 * dist(g.femoral_uv[j], state.femoral)).toFixed(1) + " mm on the femur"};
   }

@@ -50,7 +50,8 @@ def explore_payload(model, scr) -> dict:
     else:
         force = np.asarray(scr["force"], float)
         out["grid"] = {"tibial_uv": scr["uv_t"].tolist(), "femoral_uv": scr["uv_f"].tolist(), "n_femoral": len(scr["uv_f"]),
-                       "force_N": [None if not np.all(np.isfinite(row)) else row.round(9).tolist() for row in force]}
+                       "force_N": [None if not np.all(np.isfinite(row)) else row.round(9).tolist() for row in force],
+                       "not_evaluated": np.flatnonzero(scr.get("not_evaluated", np.zeros(0, bool))).tolist()}
     return out
 
 

@@ -65,8 +65,29 @@ def aperture_grid(prob, which, region) -> np.ndarray:
                     "(tunnel_diameter_mm, tunnel_apertures)")
 
 
-def screen(model: PlanModel) -> dict:
-    """Every pair of a regular grid of both regions: deviations (inf where infeasible)."""
+def _forces_of(model: PlanModel, t, f, keep):
+    """model.forces of the pairs ``keep`` only, the others' force, fixation length and ATT NaN (not evaluated)."""
+    if np.all(keep):
+        return model.forces(t, f)
+    n = len(t)
+    force, dl = np.full((n, len(model.problem.flexion)), np.nan), np.zeros((n, len(model.problem.flexion)))
+    lfix, att = np.full(n, np.nan), np.full_like(force, np.nan)
+    if np.any(keep):
+        fk, dk, lk, n_exact, ak = model.forces(t[keep], f[keep])
+        force[keep], dl[keep], lfix[keep] = fk, dk, lk
+        att = None if ak is None else att
+        if ak is not None:
+            att[keep] = ak
+        return force, dl, lfix, n_exact, att
+    model.last_failures = {}
+    return force, dl, lfix, 0, att
+
+
+def screen(model: PlanModel, prefilter: bool = True) -> dict:
+    """Every pair of a regular grid of both regions: deviations (inf where infeasible).  In compliant mode a pair that
+    breaks the roof limit (geometry alone) is not evaluated (``prefilter``; its force NaN, ``not_evaluated``): the
+    batch's time goes to the pairs a plan may take.  Where no evaluated pair is feasible, the rest are evaluated too,
+    so that the failure is named as without the filter."""
     prob = model.problem
     uv_t = aperture_grid(prob, "tibial", prob.tibial_region)
     uv_f = aperture_grid(prob, "femoral", prob.femoral_region)
@@ -75,16 +96,22 @@ def screen(model: PlanModel) -> dict:
     it, jf = (a.ravel() for a in np.meshgrid(np.arange(len(uv_t)), np.arange(len(uv_f)), indexing="ij"))
     t = prob.tibial_region.plane.to_bone(uv_t)[it]
     f = prob.femoral_region.plane.to_bone(uv_f)[jf]
-    force, dl, lfix, n_exact, att = model.forces(t, f)
+    roof = model.limits.roof(t, f)
+    skip = np.zeros(len(t), bool)
+    if prefilter and prob.mode == "compliant":
+        skip = model.limits.violations(t, f, np.zeros((len(t), len(prob.flexion)))).get("roof", skip)
+    force, dl, lfix, n_exact, att = _forces_of(model, t, f, ~skip)
     dev = model.objective(force, dl, lfix, att)
     broken = model.limits.violations(t, f, dl)
     free = np.isfinite(dev)
     for mask in broken.values():
         dev = np.where(mask, np.inf, dev)
+    if np.any(skip) and not np.any(np.isfinite(dev)):
+        return screen(model, prefilter=False)
     return {"uv_t": uv_t, "uv_f": uv_f, "pair_t": it, "pair_f": jf, "tibial": t, "femoral": f,
             "deviation": dev, "exact_fallback": n_exact, "force": force, "failures": dict(model.last_failures),
             "broken": broken, "feasible_before_limits": free, "shortening": model.limits.shortening(dl),
-            "roof": model.limits.roof(t, f)}
+            "roof": roof, "not_evaluated": skip}
 
 
 def empty_set_message(model, scr) -> str:

@@ -71,3 +71,19 @@ def test_only_screws_slices_wrenches_and_twists(path):
     for i, line in enumerate(path.read_text().splitlines(), 1):
         if re.search(r"(wrench|twist|screw)", line, re.I):
             assert not SLICE.search(line), f"{path.name}:{i} slices a spatial vector: {line.strip()}"
+
+
+def test_every_package_and_its_data_files_are_in_the_wheel():
+    """pyproject's packages name every directory with an __init__.py under anatomy, planner and studies, and each
+    holding .toml files ships them as package data (a non-editable install would lose them otherwise)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {".".join(p.parent.relative_to(root).parts) for top in ("anatomy", "planner", "studies")
+             for p in (root / top).rglob("__init__.py")}
+    assert found - set(cfg["packages"]) == set()
+    data = cfg["package-data"]
+    for pkg in found:
+        if any(root.joinpath(*pkg.split(".")).glob("*.toml")):
+            assert "*.toml" in data.get(pkg, []), pkg

@@ -147,9 +147,22 @@ def test_a_self_intersecting_curve_names_the_crossing(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("delay", [0.1, 0.3, 0.6])
 def test_ctrl_c_while_loading_is_one_line(tmp_path, delay):
-    """Interrupts before the command's own handler is up (while numpy, scipy and casadi load)."""
-    for cmd in (aclplan_command() + ["plan", "--out", str(tmp_path / "o")], [sys.executable, "-m", "studies.part_b"]):
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    """Interrupts before the command's own handler is up (while numpy, scipy and casadi load): ``delay`` after the
+    early handler is up (the entry point says when, through a flag file: a fixed time from the process's start
+    would fall into Python's own start-up on a busy machine, which no handler can cover)."""
+    import os
+
+    from planner.app.entry import READY_FLAG
+
+    for k, cmd in enumerate((aclplan_command() + ["plan", "--out", str(tmp_path / "o")],
+                             [sys.executable, "-m", "studies.part_b"])):
+        flag = tmp_path / f"ready{k}"
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                             env=dict(os.environ, **{READY_FLAG: str(flag)}))
+        t0 = time.monotonic()
+        while not flag.exists() and p.poll() is None and time.monotonic() - t0 < 60:
+            time.sleep(0.005)
+        assert flag.exists(), "the early handler never came up"
         time.sleep(delay)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)

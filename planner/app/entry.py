@@ -19,10 +19,19 @@ def _quiet_exit(signum, frame):  # pragma: no cover - exercised through a subpro
         os._exit(130)
 
 
+#: an environment variable naming a file created once the early handler is up (the Ctrl-C tests wait for it
+#: instead of guessing how long the interpreter takes to start on a busy machine)
+READY_FLAG = "ACLPLAN_EARLY_HANDLER_FLAG"
+
+
 def install_early_handler() -> None:
-    """Ctrl-C ends the process at once with one line and status 130 (until a command installs its own)."""
+    """Ctrl-C ends the process at once with one line and status 130 (until a command installs its own).  Python's
+    own start-up, before this runs, is outside that promise."""
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, _quiet_exit)
+        flag = os.environ.get(READY_FLAG)
+        if flag:
+            open(flag, "w").close()
 
 
 def finish(status: int) -> int:

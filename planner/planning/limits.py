@@ -45,12 +45,13 @@ class Limits:
         """The most the graft shortens from fixation over the grid [m] (N,)."""
         return -np.min(np.asarray(dl, float), axis=1, initial=0.0)
 
-    def violations(self, t, f, dl) -> dict:
-        """{limit: (N,) bool} of the pairs that break each limit (empty when the limits are off)."""
+    def violations(self, t, f, dl, roof=None) -> dict:
+        """{limit: (N,) bool} of the pairs that break each limit (empty when the limits are off); ``roof``: the
+        pairs' :meth:`roof` clearances where already computed."""
         if not self.enabled:
             return {}
         out = {}
-        roof = self.roof(t, f)
+        roof = self.roof(t, f) if roof is None else roof
         if roof is not None:
             out["roof"] = roof < self.required - TOL
         if self.native:

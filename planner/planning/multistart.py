@@ -72,15 +72,15 @@ def _forces_of(model: PlanModel, t, f, keep):
     n = len(t)
     force, dl = np.full((n, len(model.problem.flexion)), np.nan), np.zeros((n, len(model.problem.flexion)))
     lfix, att = np.full(n, np.nan), np.full_like(force, np.nan)
-    if np.any(keep):
-        fk, dk, lk, n_exact, ak = model.forces(t[keep], f[keep])
-        force[keep], dl[keep], lfix[keep] = fk, dk, lk
-        att = None if ak is None else att
-        if ak is not None:
-            att[keep] = ak
-        return force, dl, lfix, n_exact, att
-    model.last_failures = {}
-    return force, dl, lfix, 0, att
+    if not np.any(keep):
+        model.last_failures = {}
+        return force, dl, lfix, 0, att
+    fk, dk, lk, n_exact, ak = model.forces(t[keep], f[keep])
+    force[keep], dl[keep], lfix[keep] = fk, dk, lk
+    if ak is None:
+        return force, dl, lfix, n_exact, None
+    att[keep] = ak
+    return force, dl, lfix, n_exact, att
 
 
 def screen(model: PlanModel, prefilter: bool = True) -> dict:
@@ -99,10 +99,10 @@ def screen(model: PlanModel, prefilter: bool = True) -> dict:
     roof = model.limits.roof(t, f)
     skip = np.zeros(len(t), bool)
     if prefilter and prob.mode == "compliant":
-        skip = model.limits.violations(t, f, np.zeros((len(t), len(prob.flexion)))).get("roof", skip)
+        skip = model.limits.violations(t, f, np.zeros((len(t), len(prob.flexion))), roof).get("roof", skip)
     force, dl, lfix, n_exact, att = _forces_of(model, t, f, ~skip)
     dev = model.objective(force, dl, lfix, att)
-    broken = model.limits.violations(t, f, dl)
+    broken = model.limits.violations(t, f, dl, roof)
     free = np.isfinite(dev)
     for mask in broken.values():
         dev = np.where(mask, np.inf, dev)

@@ -28,6 +28,13 @@ def load_config(default: Path, override: dict | None = None, path: str | None = 
     return cfg
 
 
+def check_modes(modes) -> None:
+    """The config's 'modes': each one of the planner's graft models."""
+    bad = [m for m in modes if m not in ("native", "reconstructed", "compliant")]
+    if bad:
+        raise StudyError(f"config 'modes': unknown mode '{bad[0]}' (native, reconstructed, compliant)")
+
+
 def positive_int(cfg: dict, key: str, maximum: int | None = None) -> int:
     v = cfg[key]
     if not isinstance(v, int) or isinstance(v, bool) or v < 1 or (maximum is not None and v > maximum):

@@ -320,3 +320,14 @@ def test_lenhart2015_study_bad_config_is_one_line(tmp_path):
     cfg.write_text("sensitivty = false\n")
     r = subprocess.run([sys.executable, "-m", "studies.lenhart2015", "--config", str(cfg)], capture_output=True, text=True)
     assert r.returncode == 2 and "unknown config key 'sensitivty'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("study", ["part_b", "three_modes"])
+def test_a_study_names_an_unknown_mode(study):
+    import importlib
+
+    from studies.common import StudyError
+
+    run_study = importlib.import_module(f"studies.{study}.run").run
+    with pytest.raises(StudyError, match="config 'modes': unknown mode 'rigid' \\(native, reconstructed, compliant\\)"):
+        run_study({"modes": ["native", "rigid"]})

@@ -102,11 +102,9 @@ def _chosen(cfg, which, plane, found):
 
 
 def _check(cfg):
-    from ..common import StudyError
+    from ..common import StudyError, check_modes
 
-    bad = [m for m in cfg["modes"] if m not in ("native", "reconstructed", "compliant")]
-    if bad:
-        raise StudyError(f"config 'modes': unknown mode '{bad[0]}' (native, reconstructed, compliant)")
+    check_modes(cfg["modes"])
     for key in ("pretension_bounds_N", "fixation_bounds_deg"):
         v = cfg[key]
         if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and 0 <= v[0] <= v[1]):

@@ -21,7 +21,7 @@ import numpy as np
 
 from anatomy import AclplanError
 
-from ..common import report_body, StudyError, load_config, main as study_main, parser as study_parser
+from ..common import report_body, StudyError, check_modes, load_config, main as study_main, parser as study_parser
 
 HERE = Path(__file__).parent
 
@@ -102,9 +102,7 @@ def run(config: dict | None = None, config_file: str | None = None) -> dict:
     from planner.app import report
 
     cfg = load_config(HERE / "config.toml", config, config_file)
-    bad = [m for m in cfg["modes"] if m not in ("native", "reconstructed", "compliant")]
-    if bad:
-        raise StudyError(f"config 'modes': unknown mode '{bad[0]}' (native, reconstructed, compliant)")
+    check_modes(cfg["modes"])
     if cfg.get("out"):
         report.check_out_dir(cfg["out"], "out")
     res = {"cases": [run_case(case_path(c), cfg["modes"]) for c in cfg["cases"]], "modes": list(cfg["modes"])}

@@ -149,6 +149,13 @@ class Compliance:
     contact_stiffness: float = 0.0  # [N/m]; 0 = rigid unilateral contacts
     load_point_tibia: tuple = (0.0, 0.0, 0.0)  # default drawer load point [m]
     source: str = ""
+    #: what "held at rest" measures an unloaded state's distance from (REST_REFERENCES): "rigid", the five-link
+    #: passive motion (the generic knees, whose fibres are built on it); "intact", the intact compliant knee's own
+    #: unloaded state at the same flexion (a measured knee, whose five-link motion is derived from its strands)
+    rest_reference: str = "rigid"
+
+
+REST_REFERENCES = ("rigid", "intact")
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ import numpy as np
 
 from .errors import AclplanError
 from .fields import Fields, read_toml
-from .geometry import Compliance, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere, Wrap, mirror
+from .geometry import (REST_REFERENCES, Compliance, Fibre, Footprint, KneeGeometry, Ligament, SphereOnPlane, SphereOnSphere,
+                       Wrap, mirror)
 
 SCHEMA = "knee/1"
 LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -265,14 +266,15 @@ def _wrap(rd: _Reader, table, i) -> Wrap:
 
 
 def _compliance(rd: _Reader, top: Fields) -> Compliance:
-    f = top.table_of("compliance", allowed={"joint_compression_N", "contact_stiffness_N_per_mm", "load_point_mm", "source"})
+    f = top.table_of("compliance", allowed={"joint_compression_N", "contact_stiffness_N_per_mm", "load_point_mm", "source",
+                                              "rest_reference"})
     point = rd.point(f, "load_point_mm", required=False)
     if point is not None:
         check_load_point(point / rd.scale * 1e-3, f"{f.where}: field 'load_point_mm'", KneeDataError)
     return Compliance(f.number("joint_compression_N", 10.0, minimum=0.0, maximum=1e4),
                       f.number("contact_stiffness_N_per_mm", 0.0, minimum=0.0, maximum=1e9, scale=1e3),
                       tuple(float(v) for v in (np.zeros(3) if point is None else point / rd.scale * 1e-3)),
-                      f.string("source", ""))
+                      f.string("source", ""), f.string("rest_reference", "rigid", choices=REST_REFERENCES))
 
 
 def _scan(top: Fields) -> dict | None:

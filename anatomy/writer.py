@@ -38,7 +38,8 @@ def _extras(knee) -> list[str]:
         lines += ["[landmarks]"] + [f"{k} = {_v(knee, v)}" for k, v in knee.landmarks.items()] + [""]
     c = knee.compliance
     lines += ["[compliance]", f"joint_compression_N = {c.joint_compression:.9g}",
-              f"contact_stiffness_N_per_mm = {c.contact_stiffness * 1e-3:.9g}", f"load_point_mm = {_v(knee, c.load_point_tibia)}", ""]
+              f"contact_stiffness_N_per_mm = {c.contact_stiffness * 1e-3:.9g}", f"load_point_mm = {_v(knee, c.load_point_tibia)}"]
+    lines += ([f'rest_reference = "{c.rest_reference}"'] if c.rest_reference != "rigid" else []) + [""]
     for w in knee.wraps.values():
         axes = knee.to_file_frame(w.axes) if knee.mirrored else w.axes
         dims = (f"semi_axes = [{', '.join(f'{d * 1e3:.12g}' for d in w.dimensions)}]" if w.kind == "ellipsoid" else

@@ -225,7 +225,7 @@ def test_held_at_rest_means_within_6_mm_of_the_passive_motion_held_by_a_fibre_or
         return SimpleNamespace(q=q, converged=True, stable=True, fibre_forces=np.array([0.2, force]), status="",
                                residual=0.0, contact_forces=np.array(contacts), min_eigenvalue=eig)
 
-    why = [_rest(None, 0.0, pose, 10.0, np.zeros(3), s0=state(*a))[3] for a in
+    why = [_rest(None, 0.0, pose, 10.0, np.zeros(3), s0=state(*a), ref=pose.coordinates)[3] for a in
            ((5.9e-3, 1.1), (6.1e-3, 1.1), (5.9e-3, 0.9), (5.9e-3, 0.9, (1.01, 7.0), 0.4167),
             (5.9e-3, 0.9, (1.01, 7.0), 0.4166), (5.9e-3, 0.9, (0.99, 7.0), 0.5), (6.1e-3, 0.9, (7.0, 7.0), 0.5))]
     assert why[0] == "ok" and why[3] == "ok"

@@ -94,7 +94,11 @@ class CompliantBatch:
         self.grid_intact = on_grid
         poses = self.motion.poses(grid)
         self.fix_coordinates = poses[-1].coordinates
-        self.passive_p = np.array([p.p for p in poses])
+        #: the unloaded states' rest reference on the grid and at the fixation angle (the drawer's: the passive
+        #: poses, or the intact knee's rest where the knee's rest_reference is "intact")
+        self.intact_reference = knee.compliance.rest_reference == "intact"
+        self.passive_p = (np.vstack([on_grid.rest_q[:, 2:5], at_fix.rest_q[:, 2:5]]) if self.intact_reference
+                          else np.array([p.p for p in poses]))
         self.comp_dir = np.array([p.R[:, 1] for p in poses])
         self.rest_guess = np.vstack([np.hstack([s.rest_q, s.rest_contact_forces]) for s in (on_grid, at_fix)])
         self.load_guess = np.vstack([np.hstack([s.q[:, 0], s.contact_forces[:, 0]]) for s in (on_grid, at_fix)])
@@ -217,8 +221,33 @@ class CompliantBatch:
                               np.broadcast_to(self.fix_coordinates, (n, 5)))
         values, inverse = np.unique(theta, return_inverse=True)
         poses = self.motion.poses(values)
-        return _Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], np.array([p.p for p in poses])[inverse],
+        ref = self._intact_rest(values) if self.intact_reference else np.array([p.p for p in poses])
+        return _Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], ref[inverse],
                           np.array([p.coordinates for p in poses])[inverse])
+
+    def _intact_rest(self, theta) -> np.ndarray:
+        """The intact knee's rest positions (k, 3) at the angles [rad]: the drawer's unloaded states
+        (:func:`planner.model.drawer_newton.states`), each from the intact rest known at the nearest angle (the grid's,
+        the fixation's, those found before); remembered (the optimiser's fixation angles and their derivatives' steps
+        come back).  A named failure where the intact knee has no stable rest there."""
+        from ..model import drawer_newton as dn
+
+        memo = self.__dict__.setdefault("_rest_memo", {})
+        keys = [round(float(x), 12) for x in theta]
+        new = np.array(sorted({k for k in keys if k not in memo}))
+        if len(new):
+            known = np.append(np.append(self.flexion, self.fixation), list(memo))
+            states = np.vstack([self.rest_guess] + [memo[k] for k in memo])
+            near = np.argmin(np.abs(known[None, :] - new[:, None]), axis=1)
+            ck = CompliantKnee(self.knee)
+            got = dn.states(ck, dn.fixed_terms(ck, self.knee.compliance.load_point_tibia), new, states[near],
+                            np.zeros(len(new)), np.zeros((len(new), 3)), np.array([p.R[:, 1] for p in self.motion.poses(new)]))
+            for k, st in zip(new, got):
+                if st is None:
+                    raise CompliantGraftError(f"the intact compliant knee, the rest reference, has no stable unloaded "
+                                              f"state at {np.degrees(k):g} deg")
+                memo[float(k)] = np.concatenate([st.q, st.contact_forces])
+        return np.array([memo[k][2:5] for k in keys])
 
     def _chunk(self, t, f, stiffness, pretension, offsets, guesses=None):
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc

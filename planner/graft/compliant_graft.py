@@ -22,7 +22,7 @@ from anatomy import AclplanError, Fibre, KneeGeometry
 
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer
+from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, intact_rest
 from ..model.kinematics import KneeMotion
 
 DEFAULT_STIFFNESS = 171e3  # [N/m], 4-strand hamstring construct
@@ -56,11 +56,21 @@ def _graft_knee(knee, t, f, stiffness, slack):
     return replace(knee, fibres=tuple(x for x in knee.fibres if x.ligament != "ACL") + (graft,))
 
 
-def _fixation_force(knee, t, f, stiffness, slack, fixation, motion, length=False):
+def graft_reference(knee, flexion, motion):
+    """The rest reference (n, 5) of the reconstructed knee's unloaded states at the flexion angles: the passive poses,
+    or the intact knee's rest where the knee's ``rest_reference`` is "intact" (:func:`planner.model.drawer.rest_reference`)."""
+    flexion = np.atleast_1d(np.asarray(flexion, float))
+    if knee.compliance.rest_reference == "rigid":
+        return np.array([p.coordinates for p in motion.poses(flexion)])
+    return intact_rest(knee, flexion, motion)
+
+
+def _fixation_force(knee, t, f, stiffness, slack, fixation, motion, length=False, reference=None):
     """The graft's force [N] in the unloaded fixation state with the given slack length (with ``length``: its
-    length there [m])."""
+    length there [m]); ``reference``: the rest reference at the fixation angle (default :func:`graft_reference`)."""
+    reference = graft_reference(knee, [fixation], motion) if reference is None else reference
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion,
-                 hold_distance=GRAFT_HOLD_DISTANCE)
+                 hold_distance=GRAFT_HOLD_DISTANCE, reference=reference)
     if not sim.ok[0, 0]:
         raise CompliantGraftError(f"{_pair_text(t, f)}: unloaded knee at fixation failed ({sim.status[0][0]})")
     if length:
@@ -100,10 +110,11 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -
     motion = motion or KneeMotion(knee)
     pose = motion.pose(fixation)
     length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
+    ref = graft_reference(knee, [fixation], motion)
     if not pretension > 0:  # just taut: its length in the fixation state it does not pull on (a slack graft's)
-        return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True)
+        return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True, reference=ref)
     guess = slack_from_tension(length, pretension, stiffness)
-    g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion) - pretension  # noqa: E731
+    g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion, reference=ref) - pretension  # noqa: E731
     g0 = g(guess)
     if g0 == 0.0:
         return guess
@@ -137,7 +148,7 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
     slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion)
     flexion = np.atleast_1d(np.asarray(flexion, float))
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion,
-                 hold_distance=GRAFT_HOLD_DISTANCE)
+                 hold_distance=GRAFT_HOLD_DISTANCE, reference=graft_reference(knee, flexion, motion))
     if intact is None:
         sim_i = drawer(CompliantKnee(knee), flexion, [load], motion=motion)
         intact = sim_i.ligament_forces["ACL"][:, 0], sim_i.att[:, 0]

@@ -20,7 +20,8 @@ from anatomy import MIRROR
 from .compliant import CompliantKnee
 from .kinematics import KneeMotion
 
-#: at rest the compliant knee must stay this close to the rigid passive motion [m], and something must hold
+#: at rest the compliant knee must stay this close to the rigid passive motion [m] (or, in a knee whose
+#: ``rest_reference`` is "intact", a modified knee to the intact knee's rest: :func:`rest_reference`), and something must hold
 #: it there: some fibre carrying at least HOLD_FORCE [N] or, where every fibre is slacker, its contacts
 #: (:func:`held`); otherwise it slid to where nothing holds it
 HOLD_DISTANCE, HOLD_FORCE = 6e-3, 1.0
@@ -62,7 +63,8 @@ class CompliantSimulation:
     mz: np.ndarray  # (n, m) [N m]
     residual: np.ndarray  # (n, m)
     min_eigenvalue: np.ndarray  # (n, m)
-    rest_offset: np.ndarray  # (n, 2): unloaded state's distance [m] and rotation [rad] from the passive pose
+    rest_offset: np.ndarray  # (n, 2): unloaded state's distance [m] and rotation [rad] from the rest reference
+    #: (rest_reference: the passive pose, or the intact knee's rest; 0 for the intact knee that is its own reference)
     rest_contact_forces: np.ndarray  # (n, nc) [N]
     rest_fibre_forces: np.ndarray  # (n, nf) [N]
     rest_q: np.ndarray  # (n, 5): the unloaded states' coordinates (beta, gamma, px, py, pz)
@@ -71,6 +73,9 @@ class CompliantSimulation:
     slack_lengths: np.ndarray = None  # (nf,) [m]
     theta_ref: float = 0.0  # the knee's reference flexion [rad] (R of a state from its coordinates)
     straightened: tuple = ()  # fibres with a wrap object the model treats as straight lines
+    #: what rest_offset is measured from, in words (:func:`reference_name`; "" where the knee's rest is its own
+    #: reference: the intact knee of a knee whose rest_reference is "intact")
+    offset_from: str = "the passive motion"
 
 
 #: the step of the central differences of the fibre lengths in the tibia's translation [m]
@@ -120,32 +125,76 @@ def held(fibre_forces, contact_forces, min_eigenvalue, hold_distance=HOLD_DISTAN
     return by_fibres | (seated & (np.asarray(min_eigenvalue) >= contact_hold_stiffness(hold_distance)))
 
 
-def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=None):
+def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=None, ref=None, whence="the passive motion"):
+    """(state, compression direction, offset from ``ref`` (coordinates (5,); None: the knee's own rest, offset 0), why
+    not held or "ok") of the unloaded state at theta."""
     c = pose.R @ np.array([0.0, 1.0, 0.0])
     if s0 is None:
         s0 = ck.solve(theta, pose.coordinates, point=point, compression=compression, comp_direction=c)
-    offset = (float(np.linalg.norm(s0.q[2:5] - pose.p)), float(np.max(np.abs(s0.q[:2] - pose.coordinates[:2]))))
+    offset = (0.0, 0.0) if ref is None else (float(np.linalg.norm(s0.q[2:5] - ref[2:5])),
+                                             float(np.max(np.abs(s0.q[:2] - ref[:2]))))
     if not s0.converged:
         return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
     if not s0.stable:
         return s0, c, offset, f"unloaded equilibrium unstable (smallest stiffness eigenvalue {s0.min_eigenvalue:.3g})"
     if not held(s0.fibre_forces, s0.contact_forces, s0.min_eigenvalue, hold_distance):
-        return s0, c, offset, (f"not held at rest: the tibia slides {offset[0] * 1e3:.1f} mm / "
-                               f"{math.degrees(offset[1]):.1f} deg off the passive motion, to where every fibre is slack "
+        where = f"{offset[0] * 1e3:.1f} mm / {math.degrees(offset[1]):.1f} deg off {whence}, " if ref is not None else ""
+        return s0, c, offset, (f"not held at rest: the tibia slides {where}to where every fibre is slack "
                                f"and the contacts do not hold it (least contact force "
                                f"{np.min(s0.contact_forces, initial=math.inf):.2g} N, smallest stiffness "
                                f"{s0.min_eigenvalue:.2g} against {contact_hold_stiffness(hold_distance):.2g})")
     if offset[0] > hold_distance:
         return s0, c, offset, (f"not held at rest: the fibres let the tibia slide {offset[0] * 1e3:.1f} mm / "
-                               f"{math.degrees(offset[1]):.1f} deg off the passive motion (more than "
+                               f"{math.degrees(offset[1]):.1f} deg off {whence} (more than "
                                f"{hold_distance * 1e3:g} mm)")
     return s0, c, offset, "ok"
 
 
+#: the ligament name of a graft fibre (a reconstructed knee): its rest reference is the intact knee's, which its
+#: caller gives (:func:`rest_reference`)
+GRAFT_LIGAMENT = "graft"
+
+
+def rest_reference(ck: CompliantKnee, flexion, poses, motion=None):
+    """The coordinates (n, 5) an unloaded state's "held at rest" distance is measured from, by the knee file's
+    ``rest_reference``: "rigid", the five-link passive poses; "intact", the intact compliant knee's own unloaded
+    states (:func:`intact_rest`) -- for the intact knee itself None (its rest is the reference: no distance test).
+    A reconstructed knee (a graft fibre) of an "intact" knee has no intact knee to ask: its caller gives the
+    reference."""
+    knee = ck.knee
+    if knee.compliance.rest_reference == "rigid":
+        return np.array([p.coordinates for p in poses])
+    if any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres):
+        raise ValueError("a reconstructed knee's rest reference is the intact knee's: pass it (drawer(reference=...))")
+    return intact_rest(knee, flexion, motion) if ck.removed else None
+
+
+def intact_rest(knee, flexion, motion=None) -> np.ndarray:
+    """The intact compliant knee's unloaded states (n, 5) at the flexion angles [rad]: the rest reference of a knee
+    whose ``rest_reference`` is "intact".  A reference needs a converged, stable state, not a held one (where the intact
+    knee itself is not held, its drawer says so); a named failure where there is none."""
+    from anatomy import AclplanError
+
+    flexion = np.atleast_1d(np.asarray(flexion, float))
+    sim = drawer(CompliantKnee(knee), flexion, [0.0], motion=motion)
+    for theta, row in zip(flexion, sim.status):
+        if row[0] != "ok" and not row[0].startswith("not held at rest"):
+            raise AclplanError(f"the intact compliant knee, the rest reference, fails at {math.degrees(theta):g} deg "
+                               f"({row[0]})")
+    return sim.rest_q
+
+
+def reference_name(knee) -> str:
+    """What the rest offsets of ``knee`` are measured from, in words."""
+    return "the passive motion" if knee.compliance.rest_reference == "rigid" else "the intact knee's rest"
+
+
 def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,
-           hold_distance=HOLD_DISTANCE, newton=True) -> CompliantSimulation:
+           hold_distance=HOLD_DISTANCE, newton=True, reference=None) -> CompliantSimulation:
     """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other); the states by the
-    batched Newton where it gives them (``newton``), else by IPOPT (:mod:`planner.model.drawer_newton`)."""
+    batched Newton where it gives them (``newton``), else by IPOPT (:mod:`planner.model.drawer_newton`).  Each
+    unloaded state must be held within ``hold_distance`` of ``reference`` (coordinates (n, 5); default
+    :func:`rest_reference`)."""
     knee = ck.knee
     motion = motion or ck.motion
     flexion, loads = np.atleast_1d(np.asarray(flexion, float)), np.atleast_1d(np.asarray(loads, float))
@@ -160,9 +209,12 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
     ok, status, lift = np.zeros((n, m), bool), [], np.zeros((n, m, nc), bool)
     rest_off, rest_con, rest_fib, rest_q = np.zeros((n, 2)), np.zeros((n, nc)), np.zeros((n, nf)), np.zeros((n, 5))
     poses = motion.poses(flexion)
+    ref = rest_reference(ck, flexion, poses, motion) if reference is None else np.asarray(reference, float).reshape(n, 5)
+    whence = reference_name(knee)
     fast = _batched(ck, flexion, poses, loads, point) if newton else [[None] * (len(loads) + 1) for _ in flexion]
     for i, (theta, pose) in enumerate(zip(flexion, poses)):
-        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point, hold_distance, fast[i][0])
+        s0, c, rest_off[i], why = _rest(ck, theta, pose, comp, point, hold_distance, fast[i][0],
+                                        None if ref is None else ref[i], whence)
         rest_con[i], rest_fib[i], rest_q[i] = s0.contact_forces, s0.fibre_forces, s0.q
         row, d, q, chain = [], s0.R @ np.array([1.0, 0.0, 0.0]), s0.q, fast[i][0] is not None
         for j, load in enumerate(loads):
@@ -194,7 +246,8 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
                                tuple(f.ligament for f in ck.fibres), tuple(c.name for c in knee.contacts), ck.removed,
                                ok, tuple(status), arr["att"], arr["rot"], arr["fib"], ligf, arr["con"], lift, arr["mz"],
                                arr["res"], arr["eig"], rest_off, rest_con, rest_fib, rest_q, arr["q"], arr["eps"],
-                               np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion, ck.straightened)
+                               np.array([f.slack_length for f in ck.fibres]), knee.reference_flexion, ck.straightened,
+                               whence if ref is not None else "")
 
 
 def _batched(ck, flexion, poses, loads, point) -> list:
@@ -272,7 +325,8 @@ def to_dict(sim: CompliantSimulation) -> dict:
         "fibre_slack_lengths_mm": (sim.slack_lengths * 1e3).tolist(),
         "Mz_Nm": _nullable(sim.mz), "equilibrium_residual": _nullable(sim.residual),
         "min_stiffness_eigenvalue": _nullable(sim.min_eigenvalue),
-        "rest": {"offset_from_passive_mm": (sim.rest_offset[:, 0] * 1e3).tolist(),
+        "rest": {"offset_from": sim.offset_from or "none: the intact knee's rest is its own reference",
+                 "offset_from_passive_mm": (sim.rest_offset[:, 0] * 1e3).tolist(),
                  "offset_from_passive_deg": np.degrees(sim.rest_offset[:, 1]).tolist(),
                  "contact_forces_N": {n: sim.rest_contact_forces[:, i].tolist() for i, n in enumerate(sim.contact_names)},
                  "fibre_forces_N": {n: sim.rest_fibre_forces[:, i].tolist() for i, n in enumerate(sim.fibre_names)},

@@ -22,6 +22,8 @@ from .problem import PlanError, PlanProblem
 WARM_START = True
 #: pairs whose batch answers are remembered (the last MEMO_ROWS), keyed by their insertions to QUANTUM [m]
 MEMO_ROWS, QUANTUM = 20_000, 1e-13
+#: the central differences' step of the intact rest in the fixation angle [rad] (a smooth path: truncation ~1e-10)
+REFERENCE_STEP = 1e-5
 
 
 def _row_key(t, f, pretension, fixation):
@@ -126,6 +128,20 @@ class CompliantEvaluator:
             for mine, theirs in zip(_columns(res), redo):
                 mine[bad] = theirs
         return res
+
+    def rest_reference(self):
+        """(the grid's rest reference positions (n, 3), whether they are the intact knee's rest): the unloaded states'
+        reference of the held test (:class:`CompliantBatch`'s)."""
+        b = self.batch(self.problem.fixation)
+        return b.passive_p[:len(self.flexion)], b.intact_reference
+
+    def fixation_reference(self, fixation, step=REFERENCE_STEP):
+        """(position (3,), d position / d fixation (3,)) of the intact knee's rest at the fixation angle [rad] (the
+        reference of the fixation state where the knee's rest_reference is "intact"); the derivative by central
+        differences of the intact rest."""
+        b = self._batches[self._nearest(fixation)]
+        p = b._intact_rest(np.array([fixation, fixation + step, fixation - step]))
+        return p[0], (p[1] - p[2]) / (2.0 * step)
 
     def _nearest(self, fixation) -> float:
         """The key of the batch already built nearest the fixation angle [rad]."""

@@ -135,28 +135,42 @@ class LinearisedNLP(PlanNLP):
         self.lam_idx = np.concatenate([np.arange(5, 5 + nc)] + [head + per * j + np.r_[5:5 + nc, 10 + nc:per]
                                                                for j in range(n)])
         self.rest_idx = [np.arange(2, 5)] + [head + per * j + np.arange(2, 5) for j in range(n)]
-        self.passive = [None] + [pose.p for pose in self.model.poses]  # the fixation state's: its own passive pose
+        grid_ref, self.intact_reference = self.model.compliant.rest_reference()
+        self.passive = [None] + list(grid_ref)  # the fixation state's: its own passive pose, or the intact rest there
         self.xp_idx = np.arange(8 + nc, 11 + nc)  # the passive position at the (decided) fixation angle
         self.n_rows = len(self.lam_idx) + len(self.rest_idx)
 
-    def _rest_offsets(self, states, jac=None):
-        """Each unloaded state's tibial position less the passive motion's (the fixation state's: its own passive
-        pose in the states), and with ``jac`` (dstates/dw) its derivative."""
+    def _fixation_reference(self, states, fix, dfix_dw, jac):
+        """(position, and with ``jac`` its derivative in w) the fixation state is held near: its own passive pose in the
+        states (dstates/dw ``jac``), or the intact knee's rest at the fixation angle ``fix`` [rad] (``dfix_dw`` (m,))."""
+        if not self.intact_reference:
+            return states[self.xp_idx], None if jac is None else jac[self.xp_idx]
+        p, dp = self.model.compliant.fixation_reference(fix)
+        return p, None if jac is None else np.outer(dp, dfix_dw)
+
+    def _rest_offsets(self, states, fix, dfix_dw, jac=None):
+        """Each unloaded state's tibial position less its rest reference's (the grid's: the passive motion or the intact
+        knee's rest; the fixation state's: :meth:`_fixation_reference`), and with ``jac`` (dstates/dw) its derivative."""
         for idx, passive in zip(self.rest_idx, self.passive):
-            own = passive is None
-            d = states[idx] - (states[self.xp_idx] if own else passive)
-            yield (d, None) if jac is None else (d, jac[idx] - (jac[self.xp_idx] if own else 0.0))
+            if passive is None:
+                passive, dp = self._fixation_reference(states, fix, dfix_dw, jac)
+            else:
+                dp = 0.0
+            d = states[idx] - passive
+            yield (d, None) if jac is None else (d, jac[idx] - dp)
 
-    def _loose(self, states) -> bool:
-        """Whether an unloaded state of one pair's states lies beyond the graft's hold distance from the passive motion."""
-        return any(np.linalg.norm(d) > GRAFT_HOLD_DISTANCE for d, _ in self._rest_offsets(states))
+    def _loose(self, states, fix=None) -> bool:
+        """Whether an unloaded state of one pair's states lies beyond the graft's hold distance from its reference (at
+        the fixation angle ``fix`` [rad], default the problem's)."""
+        fix = self.model.problem.fixation if fix is None else fix
+        return any(np.linalg.norm(d) > GRAFT_HOLD_DISTANCE for d, _ in self._rest_offsets(states, fix, None))
 
-    def _held(self, states, jac):
+    def _held(self, states, jac, fix, dfix_dw):
         """(c (rows,), dc/dw (rows, m)) of one pair's states: every contact force at least LAMBDA_MARGIN, every
         unloaded tibia within the graft's hold distance (less DISTANCE_MARGIN) of the passive motion; c <= 0 where held."""
         c = [(LAMBDA_MARGIN - states[self.lam_idx]) / 100.0]  # rows in units of 100 N and of mm: scaled alike
         dc = [-jac[self.lam_idx] / 100.0]
-        for d, dd in self._rest_offsets(states, jac):
+        for d, dd in self._rest_offsets(states, fix, dfix_dw, jac):
             norm = max(float(np.linalg.norm(d)), 1e-12)
             c.append([1e3 * (norm - (GRAFT_HOLD_DISTANCE - DISTANCE_MARGIN))])
             dc.append(1e3 * (d / norm) @ dd)
@@ -177,13 +191,13 @@ class LinearisedNLP(PlanNLP):
                 out = batch_curves.curves(self.model.compliant, self.planes, args, np.any(chain != 0.0, axis=1), jacobian,
                                           states[j], march_failures=jacobian)
             s_j = np.array(out[3]).ravel()
-            if float(out[2]) < 0.5 or self._loose(s_j):
+            if float(out[2]) < 0.5 or self._loose(s_j, args[3]):
                 return None
             forces.append(np.array(out[0]).ravel()), atts.append(np.array(out[1]).ravel()), new.append(s_j)
             if jacobian:
                 d = np.array(out[4]) @ chain
                 jfs.append(d[:n]), jas.append(d[n:2 * n]), dss.append(d[2 * n:])
-                held.append(self._held(s_j, dss[-1]))
+                held.append(self._held(s_j, dss[-1], args[3], chain[5]))
         force, att, new = np.column_stack(forces), np.column_stack(atts), np.vstack(new)
         if not jacobian:
             return force, att, new, None, None, None, None, None

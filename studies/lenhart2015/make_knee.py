@@ -8,7 +8,9 @@ and its meshes), by the importer (:func:`planner.app.knee_cli.import_knee`) and 
 The 55 strands that join femur and tibia are imported as published (stiffness, slack length: never retuned); the
 ITB (its path runs through the pelvis) and the patellar structures (they do not span the tibiofemoral joint) are
 left out.  Joint compression 10 N along the tibial long axis (the project's default for the compliant knee: it
-makes the unloaded state unique; the study reports the sensitivity to 50 N).
+makes the unloaded state unique; the study reports the sensitivity to 50 N).  "Held at rest" is measured from the
+intact compliant knee's own unloaded states (``rest_reference = "intact"``): its five-link motion is derived from the
+strands (2.6-5.5 mm from their rest over 15-90 deg), so it is no reference for them.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ MESHES = {"femur": "lenhart2015-R-femur-subchondral-bone.stl", "cartilage": "len
           "subchondral": "lenhart2015-R-tibia-subchondral-bone.stl", "bone": "lenhart2015-R-tibia-bone.stl"}
 EXCLUDE = ("ITB1",)
 COMPRESSION_N = 10.0
+#: the measured strands define the passive motion; the five-link motion is derived from them (see the docstring)
+REST_REFERENCE = "intact"
 
 
 def fits():
@@ -45,11 +49,13 @@ def fits():
                  f"{gaps['lateral'] * 1e3:.2f} mm (< 0: the fits overlap there)",
                  "Landmarks (anatomy.mesh_fits): plateau extremes of the tibial bone at the joint line (measured); "
                  "the notch outlet (measured); Blumensaat's line LAID through it at the mean 37.5 deg to the femoral "
-                 "shaft -- the meshes have no notch roof; its deep end and the notch floor from the lateral condyle."]
+                 "shaft -- the meshes have no notch roof; its deep end and the notch floor from the lateral condyle.",
+                 "Held at rest (rest_reference = \"intact\"): an unloaded state's distance is measured from the intact "
+                 "compliant knee's own unloaded state at that flexion, not from the five-link motion derived from it."]
     extra = {"contact": [mf.contact(side, cond[side], plat[side]) for side in ("medial", "lateral")],
              "landmarks": {k: [round(float(v) * 1e3, 6) for v in p] for k, p in lm.items()},
              "compliance": {"joint_compression_N": COMPRESSION_N, "contact_stiffness_N_per_mm": 0.0,
-                            "load_point_mm": [0.0, 0.0, 0.0]},
+                            "load_point_mm": [0.0, 0.0, 0.0], "rest_reference": REST_REFERENCE},
              "source": "anatomy.mesh_fits on the vendored meshes", "comments": comments}
     return extra, {"condyles": cond, "plateaus": plat, "gaps": gaps, "landmarks": lm}
 

@@ -159,7 +159,8 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     """The energy's gradient and Hessian of lenhart2015's 16 strands over its tibial ellipsoids at 3,000 random
     states, by the compiled chain kernel and by the batch's numpy terms (CasADi's derivatives at the settled plane,
     the chain rule through R by hand): lengths to 1e-15 m, gradient to 1e-11 and Hessian to 1e-9 relative.  States with a
-    path the kernel has not settled are redone by numpy: with one unrolled step, the same numbers."""
+    path the kernel has not settled are redone by the late kernel, those it has not settled by numpy: with one
+    unrolled step in either, the same numbers."""
     from planner.model import compliant_kkt as kkt
     from planner.model import wrap_terms as wt
 
@@ -184,15 +185,26 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
     ek.chain_kernels.cache_clear()
     try:
-        straight, wrapped = ek.chain_kernels()
+        straight, wrapped, late = ek.chain_kernels()
         states = np.column_stack([rot.angles, p])
         consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
                   np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi]
         w, m = np.nonzero(straight.grid([states], consts)[3][0])
         assert len(w) > 0.2 * el.semi.shape[0] * len(p)  # many strands cross their ellipsoids
         excess = wrapped(states[m], *(c[w] for c in consts))[3][:, 0]
-        assert np.mean(np.isin(np.arange(len(p)), m[excess > ew.TERMS_SETTLED])) > 0.5  # most states redone by numpy
+        assert np.mean(np.isin(np.arange(len(p)), m[excess > ew.TERMS_SETTLED])) > 0.5  # most paths redone
+        redo = excess > ew.TERMS_SETTLED
+        assert np.all(late(states[m[redo]], *(c[w[redo]] for c in consts))[3][:, 0] <= ew.TERMS_SETTLED)
+        same(terms(rot))  # by the late kernel
+        numpy_terms, rows = wt._ellipsoid_terms_numpy, []
+        monkeypatch.setattr(wt, "_ellipsoid_terms_numpy", lambda el, r, p, *a, **k: rows.append(len(p)) or
+                            numpy_terms(el, r, p, *a, **k))
         same(terms(rot))
+        assert rows == []  # the late kernel settled every one
+        monkeypatch.setattr(ew, "LATE_KERNEL_STEPS", ew.LATE_KERNEL_STEPS[:1])
+        ek.chain_kernels.cache_clear()
+        same(terms(rot))  # the late kernel settles few of them either: numpy redoes those states
+        assert rows and rows[0] > 0.3 * len(p)
     finally:
         ek.chain_kernels.cache_clear()
 

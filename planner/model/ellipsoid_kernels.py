@@ -81,8 +81,9 @@ def cylinder_chain_kernel():
                                   {"cse": True}), per_row=1)
 
 
-def _chain(ca, ops, wrapped: bool):
-    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test)."""
+def _chain(ca, ops, wrapped: bool, steps=None):
+    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test); a
+    wrapped one after ``steps`` (default TERMS_KERNEL_STEPS) unrolled Newton steps of its plane."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
                                    ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
     q, r = s[1:], state_rotation(ca, s)
@@ -92,7 +93,8 @@ def _chain(ca, ops, wrapped: bool):
     curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
     b = ca.SX.sym("b", 3)  # the path's femoral end
     if wrapped:  # at the plane settled by the unrolled steps
-        psi, last = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T), ew.TERMS_KERNEL_STEPS)
+        psi, last = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T),
+                              ew.TERMS_KERNEL_STEPS if steps is None else steps)
         path = ca.Function("path", [a, b, semi], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi), last])
     else:  # the straight line, and whether the segment crosses the ellipsoid
         d = b - a
@@ -103,13 +105,15 @@ def _chain(ca, ops, wrapped: bool):
     length, gy, hy, last = path(a, y, semi)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
-    return ca.Function("ellipsoid_chain" + ("" if wrapped else "_straight"), [s, f, a, axes, centre, semi],
+    name = "ellipsoid_chain" + ("" if wrapped else "_straight") + ("" if steps is None else f"_{len(steps)}_steps")
+    return ca.Function(name, [s, f, a, axes, centre, semi],
                        [length, gq, hq, last], {"cse": True})
 
 
 @functools.lru_cache(maxsize=None)
 def chain_kernels():
-    """The batch's paths over tibial ellipsoids: (straight, wrapped) kernels, or None where they cannot be compiled.
+    """The batch's paths over tibial ellipsoids: (straight, wrapped, late) kernels, or None where they cannot be
+    compiled.
     Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
     tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes.  The femoral end in
     the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and
@@ -119,11 +123,15 @@ def chain_kernels():
     - straight (a grid kernel: strand by state): the straight line's, and whether the segment crosses the ellipsoid;
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
-      plane's last step."""
+      plane's last step;
+    - late (a row kernel, as wrapped): the same after LATE_KERNEL_STEPS unrolled steps, for the rows the wrapped one
+      has not settled (0.14 % of random physiological poses; numpy's iteration, which costs ~100x a kernel row in a
+      small batch, takes those it does not settle either)."""
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True))
+    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
+               row_kernel(_chain(ca, ops, True, ew.LATE_KERNEL_STEPS)))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD

@@ -392,3 +392,22 @@ def test_the_evaluators_exact_path_names_the_first_angle_where_the_pair_fails():
     t, f = native_insertions(prob.knee)
     res, why = ev.exact(t, f, 40.0)
     assert why == "" and res.ok.all()
+
+
+def test_the_exact_paths_slack_search_from_the_batchs_answer_finds_its_own_root():
+    """The exact path's slack length started from the batch's (what the plan's report does) or from guesses 0.3 %
+    off it: the exact path's own root (its force at fixation the pretension to 1e-6 N), the one it finds from its
+    passive-pose guess to that search's 1e-10 m."""
+    from planner.graft.compliant_graft import _fixation_force, slack_length_for
+    from planner.model.kinematics import KneeMotion
+
+    knee = load_quiet("sancisi2017")
+    t, f = native_insertions(knee)
+    fix = math.radians(30.0)
+    plain = slack_length_for(knee, t, f, 171e3, 90.0, fix)
+    batch = CompliantBatch(knee, [fix], fix).solve(t[None], f[None], 171e3, 90.0).slack_length[0]
+    motion = KneeMotion(knee)
+    for guess in (batch, batch * (1 + 3e-3), batch * (1 - 3e-3)):
+        got = slack_length_for(knee, t, f, 171e3, 90.0, fix, motion, guess=guess)
+        assert got == pytest.approx(plain, abs=2e-10)
+        assert _fixation_force(knee, t, f, 171e3, got, fix, motion) == pytest.approx(90.0, abs=1e-6)

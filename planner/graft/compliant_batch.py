@@ -35,6 +35,9 @@ REASONS = ("ok", "the equilibrium did not converge", "a contact would open (nega
 #: a contact force below this is negative (an opening contact) [N]
 LAMBDA_TOL = -1e-9
 CHUNK_PAIRS = 1000
+#: the neighbours solved with a new angle of the intact rest reference [rad] (the linearised search's central
+#: differences of it in the fixation angle: a smooth path, truncation ~1e-10 relative)
+REFERENCE_STEP = 1e-5
 
 
 @dataclass(frozen=True)
@@ -226,27 +229,32 @@ class CompliantBatch:
                           np.array([p.coordinates for p in poses])[inverse])
 
     def _intact_rest(self, theta) -> np.ndarray:
-        """The intact knee's rest positions (k, 3) at the angles [rad]: the drawer's unloaded states
-        (:func:`planner.model.drawer_newton.states`), each from the intact rest known at the nearest angle (the grid's,
-        the fixation's, those found before); remembered (the optimiser's fixation angles and their derivatives' steps
-        come back).  A named failure where the intact knee has no stable rest there."""
-        from ..model import drawer_newton as dn
-
+        """The intact knee's rest positions (k, 3) at the angles [rad]: its unloaded states by the batch's Newton (the
+        kkt equations of every fibre, contacts closed: the drawer's states where they are closed, tested equal), each
+        from the intact rest known at the nearest angle (the grid's, the fixation's, those found before), a new angle
+        with its neighbours at +-REFERENCE_STEP (the linearised search's derivative of the reference) in the same
+        Newton; remembered (the optimiser's fixation angles come back).  A named failure where the intact knee has no
+        stable rest with both contacts closed there."""
         memo = self.__dict__.setdefault("_rest_memo", {})
         keys = [round(float(x), 12) for x in theta]
-        new = np.array(sorted({k for k in keys if k not in memo}))
-        if len(new):
-            known = np.append(np.append(self.flexion, self.fixation), list(memo))
-            states = np.vstack([self.rest_guess] + [memo[k] for k in memo])
-            near = np.argmin(np.abs(known[None, :] - new[:, None]), axis=1)
-            ck = CompliantKnee(self.knee)
-            got = dn.states(ck, dn.fixed_terms(ck, self.knee.compliance.load_point_tibia), new, states[near],
-                            np.zeros(len(new)), np.zeros((len(new), 3)), np.array([p.R[:, 1] for p in self.motion.poses(new)]))
-            for k, st in zip(new, got):
-                if st is None:
-                    raise CompliantGraftError(f"the intact compliant knee, the rest reference, has no stable unloaded "
-                                              f"state at {np.degrees(k):g} deg")
-                memo[float(k)] = np.concatenate([st.q, st.contact_forces])
+        new = sorted({k for k in keys if k not in memo})
+        if new:
+            new = np.array(sorted({round(k + d, 12) for k in new for d in (-REFERENCE_STEP, 0.0, REFERENCE_STEP)} - set(memo)))
+            known = np.concatenate([self.flexion, [self.fixation], list(memo)])
+            guess = np.vstack([self.rest_guess] + [memo[k] for k in memo])[np.argmin(np.abs(known[None] - new[:, None]), axis=1)]
+            fixed = self.__dict__.setdefault("_intact_fixed", kkt.Fixed.of(self.knee, self.knee.fibres))
+            comp = np.array([p.R[:, 1] for p in self.motion.poses(new)])
+
+            def fun(z, idx):
+                out = kkt.kkt(fixed, new[idx], z[:, :5], z[:, 5:], 0.0, np.zeros((len(idx), 3)), comp[idx])
+                return out["r"], out["J"], _extras(out)
+            z, conv, out = kkt.newton(fun, guess, kkt.residual_scale(5 + self.nc, self.nc))
+            code = self._codes(z, conv, out)
+            for k, zk, c in zip(new, z, code):
+                if c:
+                    raise CompliantGraftError(f"the intact compliant knee, the rest reference, has no unloaded state at "
+                                              f"{np.degrees(k):g} deg ({REASONS[c]})")
+                memo[float(k)] = zk
         return np.array([memo[k][2:5] for k in keys])
 
     def _chunk(self, t, f, stiffness, pretension, offsets, guesses=None):

@@ -98,12 +98,18 @@ def slack_from_tension(length, tension, stiffness) -> float:
     return length / (1.0 + eps)
 
 
-def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -> float:
+#: the bracket's first relative step from a slack length guessed by the graft's length in the passive pose, and from
+#: one another method gives (the batch's: it agrees with this path to ~1e-10 relative; the root is then taken to
+#: 1e-13 m instead of 1e-10 m, a bracket narrower than the guess's own distance from it)
+FIRST_STEP, GIVEN_FIRST_STEP = 0.002, 1e-8
+
+
+def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None, guess=None) -> float:
     """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state (a pretension of zero:
     the graft just taut there, its length in the state of the knee it does not pull on).
 
-    The first guess is the slack length for the graft's length in the passive pose; the bracket of
-    the root (scipy's brentq) grows from there in steps that double, so that it never reaches far
+    The first guess is ``guess`` (another method's answer) or the slack length for the graft's length in the passive
+    pose; the bracket of the root (scipy's brentq) grows from there in steps that double, so that it never reaches far
     into slack grafts (with which a cruciate-deficient knee may not be held at rest at all)."""
     from scipy.optimize import brentq
 
@@ -113,29 +119,31 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None) -
     ref = graft_reference(knee, [fixation], motion)
     if not pretension > 0:  # just taut: its length in the fixation state it does not pull on (a slack graft's)
         return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True, reference=ref)
-    guess = slack_from_tension(length, pretension, stiffness)
+    first = FIRST_STEP if guess is None else GIVEN_FIRST_STEP
+    guess = slack_from_tension(length, pretension, stiffness) if guess is None else float(guess)
     g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion, reference=ref) - pretension  # noqa: E731
     g0 = g(guess)
     if g0 == 0.0:
         return guess
     step = 1.0 if g0 > 0 else -1.0  # too much force: lengthen the graft
-    for k in range(12):
-        s = guess * (1.0 + step * min(0.002 * 2 ** k, 0.5))
+    for k in range(12 if first == FIRST_STEP else 30):
+        s = guess * (1.0 + step * min(first * 2 ** k, 0.5))
         try:
             gs = g(s)
         except CompliantGraftError as exc:
             raise CompliantGraftError(f"no slack length gives {pretension:g} N at fixation: with a slack length of "
                                       f"{s * 1e3:.2f} mm {str(exc).split(': ', 1)[1]}") from None
         if np.sign(gs) != np.sign(g0):
-            return brentq(g, min(guess, s), max(guess, s), xtol=1e-10)
+            return brentq(g, min(guess, s), max(guess, s), xtol=1e-10 if first == FIRST_STEP else 1e-13)
         guess, g0 = s, gs
     raise CompliantGraftError(f"{_pair_text(t, f)}: no slack length gives {pretension:g} N at fixation")
 
 
 def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNESS, pretension=DEFAULT_PRETENSION,
-                    fixation=DEFAULT_FIXATION, load=110.0, intact=None) -> CompliantGraftResult:
+                    fixation=DEFAULT_FIXATION, load=110.0, intact=None, slack_guess=None) -> CompliantGraftResult:
     """Graft force and ATT over ``flexion`` [rad] for the graft t (tibia frame) - f (femur frame) [m]
-    (``intact``: the intact knee's (ACL force, ATT) over the same grid and load, when already computed)."""
+    (``intact``: the intact knee's (ACL force, ATT) over the same grid and load, when already computed;
+    ``slack_guess``: where the slack length's root search starts, another method's answer)."""
     if stiffness <= 0:
         raise CompliantGraftError(f"graft stiffness must be positive (got {stiffness:g} N/m)")
     if pretension < 0:
@@ -145,7 +153,7 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
         motion.check_reachable([fixation])
     except AclplanError as exc:
         raise CompliantGraftError(f"fixation: {exc}") from None
-    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion)
+    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion, slack_guess)
     flexion = np.atleast_1d(np.asarray(flexion, float))
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion,
                  hold_distance=GRAFT_HOLD_DISTANCE, reference=graft_reference(knee, flexion, motion))

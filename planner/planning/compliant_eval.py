@@ -13,7 +13,7 @@ import numpy as np
 
 from anatomy import AclplanError
 
-from ..graft.compliant_batch import CompliantBatch, CompliantBatchResult
+from ..graft.compliant_batch import REFERENCE_STEP, CompliantBatch, CompliantBatchResult
 from ..graft.compliant_functions import build
 from ..graft.compliant_graft import compliant_graft
 from .problem import PlanError, PlanProblem
@@ -22,14 +22,17 @@ from .problem import PlanError, PlanProblem
 WARM_START = True
 #: pairs whose batch answers are remembered (the last MEMO_ROWS), keyed by their insertions to QUANTUM [m]
 MEMO_ROWS, QUANTUM = 20_000, 1e-13
-#: the central differences' step of the intact rest in the fixation angle [rad] (a smooth path: truncation ~1e-10)
-REFERENCE_STEP = 1e-5
 
 
 def _row_key(t, f, pretension, fixation):
     """A pair's memo key: its insertions rounded to QUANTUM (a start point's millimetre round trip changes the last
     bits only), its pretension and fixation angle."""
     return (tuple(np.round(np.concatenate([t, f]) / QUANTUM).astype(np.int64)), float(pretension), fixation)
+
+
+#: a remembered row's slack length and ok (indices of CompliantBatchResult's fields)
+_SLACK, _OK = [f.name for f in fields(CompliantBatchResult)].index("slack_length"), \
+    [f.name for f in fields(CompliantBatchResult)].index("ok")
 
 
 def _columns(res):
@@ -157,12 +160,16 @@ class CompliantEvaluator:
                         float(pretension), float(fixation) - near, states, moves, steps)
 
     def exact(self, t, f, pretension=None, fixation=None):
-        """(CompliantGraftResult, "") or (None, why it failed) for one pair."""
+        """(CompliantGraftResult, "") or (None, why it failed) for one pair (its slack length's root search starting
+        from the batch's where the batch has answered the pair)."""
         g = self.problem.graft
+        pretension = g.pretension if pretension is None else pretension
+        fixation = self.problem.fixation if fixation is None else fixation
+        row = self._rows.get(_row_key(np.asarray(t, float), np.asarray(f, float), float(pretension), float(fixation)))
+        guess = row[_SLACK] if row is not None and row[_OK] and row[_SLACK] > 0 else None
         try:
-            res = compliant_graft(self.knee, t, f, self.flexion, g.stiffness, g.pretension if pretension is None else pretension,
-                                  self.problem.fixation if fixation is None else fixation, self.problem.load.force,
-                                  intact=(self.intact_force, self.intact_att))
+            res = compliant_graft(self.knee, t, f, self.flexion, g.stiffness, pretension, fixation, self.problem.load.force,
+                                  intact=(self.intact_force, self.intact_att), slack_guess=guess)
         except AclplanError as exc:
             return None, str(exc)
         if not res.ok.all():

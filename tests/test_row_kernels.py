@@ -185,28 +185,31 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
     ek.chain_kernels.cache_clear()
     try:
-        straight, wrapped, late = ek.chain_kernels()
+        straight, wrapped = ek.chain_kernels()
         states = np.column_stack([rot.angles, p])
         consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
                   np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi]
         w, m = np.nonzero(straight.grid([states], consts)[3][0])
         assert len(w) > 0.2 * el.semi.shape[0] * len(p)  # many strands cross their ellipsoids
-        excess = wrapped(states[m], *(c[w] for c in consts))[3][:, 0]
-        assert np.mean(np.isin(np.arange(len(p)), m[excess > ew.TERMS_SETTLED])) > 0.5  # most paths redone
-        redo = excess > ew.TERMS_SETTLED
-        assert np.all(late(states[m[redo]], *(c[w[redo]] for c in consts))[3][:, 0] <= ew.TERMS_SETTLED)
-        same(terms(rot))  # by the late kernel
+        out = wrapped(states[m], *(c[w] for c in consts))
+        redo = out[3][:, 0] > ew.TERMS_SETTLED
+        assert np.mean(np.isin(np.arange(len(p)), m[redo])) > 0.5  # most paths redone
+        late = ek.late_kernel()(states[m[redo]], *(c[w[redo]] for c in consts), out[4][redo])
+        settled = late[3][:, 0] <= ew.TERMS_SETTLED
+        assert np.mean(settled) > 0.99  # from the first kernel's plane, 4 more steps settle nearly all
         numpy_terms, rows = wt._ellipsoid_terms_numpy, []
         monkeypatch.setattr(wt, "_ellipsoid_terms_numpy", lambda el, r, p, *a, **k: rows.append(len(p)) or
                             numpy_terms(el, r, p, *a, **k))
-        same(terms(rot))
-        assert rows == []  # the late kernel settled every one
+        same(terms(rot))  # by the late kernel, numpy for the states of the paths it leaves
+        assert sum(rows) == len(np.unique(m[redo][~settled]))
         monkeypatch.setattr(ew, "LATE_KERNEL_STEPS", ew.LATE_KERNEL_STEPS[:1])
-        ek.chain_kernels.cache_clear()
+        ek.late_kernel.cache_clear()
+        rows.clear()
         same(terms(rot))  # the late kernel settles few of them either: numpy redoes those states
         assert rows and rows[0] > 0.3 * len(p)
     finally:
         ek.chain_kernels.cache_clear()
+        ek.late_kernel.cache_clear()
 
 
 @needs_kernels

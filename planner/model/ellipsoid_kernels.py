@@ -21,9 +21,10 @@ def _symbols():
     return ca, ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T)
 
 
-def _unrolled(ops, a, b, semi, frame, quadratures):
-    """(psi, excess of its last step) after one safeguarded Newton step per quadrature, from the guess (CasADi)."""
-    psi, excess = ew.plane_guess(ops, a.T, b.T, semi.T, frame), None
+def _unrolled(ops, a, b, semi, frame, quadratures, psi=None):
+    """(psi, excess of its last step) after one safeguarded Newton step per quadrature, from ``psi`` (default the
+    guess) (CasADi)."""
+    psi, excess = ew.plane_guess(ops, a.T, b.T, semi.T, frame) if psi is None else psi, None
     for quadrature in quadratures:
         step, slope = ew.newton_step(ops, a.T, b.T, semi.T, psi, frame, quadrature)
         psi, excess = psi + step, 0.5 * ops.fabs(slope * step)
@@ -81,9 +82,10 @@ def cylinder_chain_kernel():
                                   {"cse": True}), per_row=1)
 
 
-def _chain(ca, ops, wrapped: bool, steps=None):
-    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test); a
-    wrapped one after ``steps`` (default TERMS_KERNEL_STEPS) unrolled Newton steps of its plane."""
+def _chain(ca, ops, wrapped: bool, late: bool = False):
+    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test[, psi]);
+    a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
+    output; a late one after LATE_KERNEL_STEPS from a given plane (a seventh input: the wrapped kernel's)."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
                                    ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
     q, r = s[1:], state_rotation(ca, s)
@@ -92,28 +94,31 @@ def _chain(ca, ops, wrapped: bool, steps=None):
     jac = ca.jacobian(y, q)
     curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
     b = ca.SX.sym("b", 3)  # the path's femoral end
+    psi0 = ca.SX.sym("psi0")
     if wrapped:  # at the plane settled by the unrolled steps
         psi, last = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T),
-                              ew.TERMS_KERNEL_STEPS if steps is None else steps)
-        path = ca.Function("path", [a, b, semi], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi), last])
+                              ew.LATE_KERNEL_STEPS if late else ew.TERMS_KERNEL_STEPS, psi0 if late else None)
+        path = ca.Function("path", [a, b, semi, psi0], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi),
+                                                        last, psi])
     else:  # the straight line, and whether the segment crosses the ellipsoid
         d = b - a
         length = ca.norm_2(d)
         u = d / length
-        path = ca.Function("path", [a, b, semi], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
-                                                  ew.crosses(ops, a.T, b.T, semi.T)])
-    length, gy, hy, last = path(a, y, semi)
+        path = ca.Function("path", [a, b, semi, psi0], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
+                                                        ew.crosses(ops, a.T, b.T, semi.T), 0.0 * psi0])
+    length, gy, hy, last, psi = path(a, y, semi, psi0)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
-    name = "ellipsoid_chain" + ("" if wrapped else "_straight") + ("" if steps is None else f"_{len(steps)}_steps")
-    return ca.Function(name, [s, f, a, axes, centre, semi],
-                       [length, gq, hq, last], {"cse": True})
+    name = "ellipsoid_chain" + ("" if wrapped else "_straight") + ("_late" if late else "")
+    if not wrapped:
+        return ca.Function(name, [s, f, a, axes, centre, semi], [length, gq, hq, last], {"cse": True})
+    return ca.Function(name, [s, f, a, axes, centre, semi] + ([psi0] if late else []), [length, gq, hq, last, psi],
+                       {"cse": True})
 
 
 @functools.lru_cache(maxsize=None)
 def chain_kernels():
-    """The batch's paths over tibial ellipsoids: (straight, wrapped, late) kernels, or None where they cannot be
-    compiled.
+    """The batch's paths over tibial ellipsoids: (straight, wrapped) kernels, or None where they cannot be compiled.
     Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
     tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes.  The femoral end in
     the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and
@@ -123,16 +128,24 @@ def chain_kernels():
     - straight (a grid kernel: strand by state): the straight line's, and whether the segment crosses the ellipsoid;
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
-      plane's last step;
-    - late (a row kernel, as wrapped): the same after LATE_KERNEL_STEPS unrolled steps, for the rows the wrapped one
-      has not settled (0.14 % of random physiological poses; numpy's iteration, which costs ~100x a kernel row in a
-      small batch, takes those it does not settle either)."""
+      plane's last step, and the plane.  (:func:`late_kernel` continues from that plane.)"""
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
-               row_kernel(_chain(ca, ops, True, ew.LATE_KERNEL_STEPS)))
+    kernels = row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD
     return kernels
+
+
+@functools.lru_cache(maxsize=None)
+def late_kernel():
+    """The row kernel for the crossing paths the wrapped kernel has not settled (0.14 % of random physiological poses):
+    its inputs and the wrapped kernel's plane, LATE_KERNEL_STEPS more unrolled steps from it, the same outputs; built
+    on first need (its expression costs ~0.4 s to make); None where it cannot be compiled.  Numpy's iteration, which
+    costs ~100x a kernel row in a small batch, takes the paths it does not settle either."""
+    from .row_kernels import row_kernel
+
+    ca, ops, _, _, _, _ = _symbols()
+    return row_kernel(_chain(ca, ops, True, late=True))

@@ -53,9 +53,9 @@ TINY = 1e-30
 LENGTH_KERNEL_STEPS = 4
 TERMS_KERNEL_STEPS = (SETTLE_QUADRATURE, SETTLE_QUADRATURE) + ((GL_NODES, GL_WEIGHTS),) * 3
 TERMS_SETTLED = 1e-6 * SETTLED  # m: a kernel row's last step shortened its path by less (the numpy settle's test)
-#: the steps of the kernel for the rows the first has not settled: as many as the numpy iteration takes at most, on
-#: 10 nodes (those it leaves unsettled still go to numpy, which names them)
-LATE_KERNEL_STEPS = ((GL_NODES, GL_WEIGHTS),) * NUMERIC_STEPS
+#: the steps of the kernel for the rows the first has not settled, from its plane, on 10 nodes (those it leaves
+#: unsettled still go to numpy, which names them)
+LATE_KERNEL_STEPS = ((GL_NODES, GL_WEIGHTS),) * 4
 
 
 def _dot(ops, a, b):

@@ -162,7 +162,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     crossing test for every strand and state, the wrapped paths where they cross) where they build and the states'
     angles are known; the paths the wrapped kernel has not settled by the late kernel's more steps, the states with a
     path that has not settled either by numpy (:func:`_ellipsoid_terms_numpy`)."""
-    from .ellipsoid_kernels import chain_kernels
+    from .ellipsoid_kernels import chain_kernels, late_kernel
     from .ellipsoid_wrap import TERMS_SETTLED
 
     kernels = chain_kernels() if rot.angles is not None else None
@@ -179,11 +179,13 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
         out = kernels[1](states[s_idx], *(c[w] for c in consts))
         length[0, w, s_idx], gq[:, w, s_idx], hq[:, w, s_idx] = out[0][:, 0], out[1].T, out[2].T
         redo = np.flatnonzero(~(out[3][:, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
-        if len(redo):
-            more = kernels[2](states[s_idx[redo]], *(c[w[redo]] for c in consts))
+        more = late_kernel() if len(redo) else None
+        if more is not None:
+            more = more(states[s_idx[redo]], *(c[w[redo]] for c in consts), out[4][redo])
             length[0, w[redo], s_idx[redo]], gq[:, w[redo], s_idx[redo]] = more[0][:, 0], more[1].T
             hq[:, w[redo], s_idx[redo]] = more[2].T
-            late = np.unique(s_idx[redo[~(more[3][:, 0] <= TERMS_SETTLED)]])  # states with a path still not settled
+            redo = redo[~(more[3][:, 0] <= TERMS_SETTLED)]
+        late = np.unique(s_idx[redo])  # states with a path still not settled
     lengths, gq, hq = length[0].T, np.moveaxis(gq, 0, -1).swapaxes(0, 1), np.moveaxis(hq, 0, -1).swapaxes(0, 1)
     hq = hq.reshape(m, nw, 5, 5)
     if len(late):

@@ -205,3 +205,52 @@ def test_clicks_evaluate_the_tunnel_and_other_modes_say_which_pair_answers(tmp_p
             assert "not this pair: the nearest screened pair answers" in note and "mm from the click" in note
     finally:
         d.quit()
+
+
+def test_a_click_whose_nearest_screened_pair_was_not_evaluated_says_so(tmp_path):
+    """The compliant screening skips the pairs the roof limit rules out (their forces null, their indices in the grid's
+    not_evaluated): a click whose nearest screened pair is one of them says that pair was not evaluated and shows no
+    force; a click nearest an evaluated pair says which pair answers.  The page is a small reconstructed plan's with
+    that pair marked so in its payload (what the page reads of a compliant one)."""
+    from dataclasses import replace
+
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    from planner.app import plan_doc
+    from planner.app.case import load_case
+    from planner.app.plan_figures import plan_files
+    from planner.planning.multistart import solve_plan
+
+    case = load_case(mode="reconstructed")
+    prob = replace(case.problem, screening_points=16, max_starts=2, robust=False)
+    result = solve_plan(prob)
+    g = result.explore["grid"]
+    page = tmp_path / "report.html"
+
+    def click(offset):
+        d.get(page.as_uri())
+        ActionChains(d).move_to_element_with_offset(d.find_element(By.ID, "map-tibial"), *offset).click().perform()
+        uv = {w: np.array([float(d.find_element(By.ID, f"explore-uv-{w}").get_attribute(a)) for a in ("data-u", "data-v")])
+              for w in ("tibial", "femoral")}
+        i = int(np.argmin(np.linalg.norm(np.array(g["tibial_uv"]) - uv["tibial"], axis=1)))
+        j = int(np.argmin(np.linalg.norm(np.array(g["femoral_uv"]) - uv["femoral"], axis=1)))
+        cells = [c.text for c in d.find_elements(By.CSS_SELECTOR, "#explore-table td.force")]
+        return i * g["n_femoral"] + j, d.find_element(By.ID, "explore-note").text, cells
+
+    d = _browser()
+    try:
+        page.write_text(plan_files(result, plan_doc.to_dict(result))["report.html"])
+        k, note, _ = click((25, 15))
+        assert "not this pair: the nearest screened pair answers" in note and "not evaluated" not in note
+        g["not_evaluated"] = [k]
+        g["force_N"][k] = [None] * len(g["force_N"][k])  # as the compliant screening leaves a skipped pair
+        page.write_text(plan_files(result, plan_doc.to_dict(result))["report.html"])
+        k2, note, cells = click((25, 15))
+        assert k2 == k and "the nearest screened pair breaks the roof limit and was not evaluated" in note
+        assert "mm from the click on the tibia" in note and all(c in ("infeasible", "—", "") for c in cells), cells
+        k3, note, _ = click((-60, 35))
+        assert k3 != k and "not this pair" in note
+        assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        d.quit()

@@ -242,7 +242,9 @@ class CompliantBatch:
             new = np.array(sorted({round(k + d, 12) for k in new for d in (-REFERENCE_STEP, 0.0, REFERENCE_STEP)} - set(memo)))
             known = np.concatenate([self.flexion, [self.fixation], list(memo)])
             guess = np.vstack([self.rest_guess] + [memo[k] for k in memo])[np.argmin(np.abs(known[None] - new[:, None]), axis=1)]
-            fixed = self.__dict__.setdefault("_intact_fixed", kkt.Fixed.of(self.knee, self.knee.fibres))
+            if "_intact_fixed" not in self.__dict__:  # the intact knee's fibres as the kkt equations stack them
+                self._intact_fixed = kkt.Fixed.of(self.knee, self.knee.fibres)
+            fixed = self._intact_fixed
             comp = np.array([p.R[:, 1] for p in self.motion.poses(new)])
 
             def fun(z, idx):

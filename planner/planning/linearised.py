@@ -167,7 +167,7 @@ class LinearisedNLP(PlanNLP):
 
     def _held(self, states, jac, fix, dfix_dw):
         """(c (rows,), dc/dw (rows, m)) of one pair's states: every contact force at least LAMBDA_MARGIN, every
-        unloaded tibia within the graft's hold distance (less DISTANCE_MARGIN) of the passive motion; c <= 0 where held."""
+        unloaded tibia within the graft's hold distance (less DISTANCE_MARGIN) of its rest reference; c <= 0 where held."""
         c = [(LAMBDA_MARGIN - states[self.lam_idx]) / 100.0]  # rows in units of 100 N and of mm: scaled alike
         dc = [-jac[self.lam_idx] / 100.0]
         for d, dd in self._rest_offsets(states, fix, dfix_dw, jac):

@@ -100,6 +100,7 @@ class CompliantBatch:
         #: the unloaded states' rest reference on the grid and at the fixation angle (the drawer's: the passive
         #: poses, or the intact knee's rest where the knee's rest_reference is "intact")
         self.intact_reference = knee.compliance.rest_reference == "intact"
+        self._rest_memo, self._intact_fixed = {}, None  # the intact rest at other angles (_intact_rest)
         self.passive_p = (np.vstack([on_grid.rest_q[:, 2:5], at_fix.rest_q[:, 2:5]]) if self.intact_reference
                           else np.array([p.p for p in poses]))
         self.comp_dir = np.array([p.R[:, 1] for p in poses])
@@ -235,14 +236,14 @@ class CompliantBatch:
         with its neighbours at +-REFERENCE_STEP (the linearised search's derivative of the reference) in the same
         Newton; remembered (the optimiser's fixation angles come back).  A named failure where the intact knee has no
         stable rest with both contacts closed there."""
-        memo = self.__dict__.setdefault("_rest_memo", {})
+        memo = self._rest_memo
         keys = [round(float(x), 12) for x in theta]
         new = sorted({k for k in keys if k not in memo})
         if new:
             new = np.array(sorted({round(k + d, 12) for k in new for d in (-REFERENCE_STEP, 0.0, REFERENCE_STEP)} - set(memo)))
             known = np.concatenate([self.flexion, [self.fixation], list(memo)])
             guess = np.vstack([self.rest_guess] + [memo[k] for k in memo])[np.argmin(np.abs(known[None] - new[:, None]), axis=1)]
-            if "_intact_fixed" not in self.__dict__:  # the intact knee's fibres as the kkt equations stack them
+            if self._intact_fixed is None:  # the intact knee's fibres as the kkt equations stack them
                 self._intact_fixed = kkt.Fixed.of(self.knee, self.knee.fibres)
             fixed = self._intact_fixed
             comp = np.array([p.R[:, 1] for p in self.motion.poses(new)])

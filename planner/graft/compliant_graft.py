@@ -22,7 +22,7 @@ from anatomy import AclplanError, Fibre, KneeGeometry
 
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, intact_rest
+from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, modified_reference
 from ..model.kinematics import KneeMotion
 
 DEFAULT_STIFFNESS = 171e3  # [N/m], 4-strand hamstring construct
@@ -60,9 +60,7 @@ def graft_reference(knee, flexion, motion):
     """The rest reference (n, 5) of the reconstructed knee's unloaded states at the flexion angles: the passive poses,
     or the intact knee's rest where the knee's ``rest_reference`` is "intact" (:func:`planner.model.drawer.rest_reference`)."""
     flexion = np.atleast_1d(np.asarray(flexion, float))
-    if knee.compliance.rest_reference == "rigid":
-        return np.array([p.coordinates for p in motion.poses(flexion)])
-    return intact_rest(knee, flexion, motion)
+    return modified_reference(knee, flexion, motion.poses(flexion), motion)
 
 
 def _fixation_force(knee, t, f, stiffness, slack, fixation, motion, length=False, reference=None):
@@ -119,14 +117,15 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None, g
     ref = graft_reference(knee, [fixation], motion)
     if not pretension > 0:  # just taut: its length in the fixation state it does not pull on (a slack graft's)
         return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True, reference=ref)
-    first = FIRST_STEP if guess is None else GIVEN_FIRST_STEP
-    guess = slack_from_tension(length, pretension, stiffness) if guess is None else float(guess)
+    given = guess is not None
+    first = GIVEN_FIRST_STEP if given else FIRST_STEP
+    guess = float(guess) if given else slack_from_tension(length, pretension, stiffness)
     g = lambda s: _fixation_force(knee, t, f, stiffness, s, fixation, motion, reference=ref) - pretension  # noqa: E731
     g0 = g(guess)
     if g0 == 0.0:
         return guess
     step = 1.0 if g0 > 0 else -1.0  # too much force: lengthen the graft
-    for k in range(12 if first == FIRST_STEP else 30):
+    for k in range(30 if given else 12):
         s = guess * (1.0 + step * min(first * 2 ** k, 0.5))
         try:
             gs = g(s)
@@ -134,7 +133,7 @@ def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None, g
             raise CompliantGraftError(f"no slack length gives {pretension:g} N at fixation: with a slack length of "
                                       f"{s * 1e3:.2f} mm {str(exc).split(': ', 1)[1]}") from None
         if np.sign(gs) != np.sign(g0):
-            return brentq(g, min(guess, s), max(guess, s), xtol=1e-10 if first == FIRST_STEP else 1e-13)
+            return brentq(g, min(guess, s), max(guess, s), xtol=1e-13 if given else 1e-10)
         guess, g0 = s, gs
     raise CompliantGraftError(f"{_pair_text(t, f)}: no slack length gives {pretension:g} N at fixation")
 

@@ -161,12 +161,18 @@ def rest_reference(ck: CompliantKnee, flexion, poses, motion=None):
     states (:func:`intact_rest`) -- for the intact knee itself None (its rest is the reference: no distance test).
     A reconstructed knee (a graft fibre) of an "intact" knee has no intact knee to ask: its caller gives the
     reference."""
-    knee = ck.knee
+    if ck.knee.compliance.rest_reference == "intact" and any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres):
+        raise ValueError("a reconstructed knee's rest reference is the intact knee's: pass it (drawer(reference=...))")
+    return modified_reference(ck.knee, flexion, poses, motion, own=not ck.removed)
+
+
+def modified_reference(knee, flexion, poses, motion=None, own=False):
+    """The rest reference (n, 5) of a knee modified from the intact ``knee`` (a ligament cut, a graft) at the flexion
+    angles (``poses``: their passive poses), or of ``knee`` itself (``own``: None where its rest is its own
+    reference)."""
     if knee.compliance.rest_reference == "rigid":
         return np.array([p.coordinates for p in poses])
-    if any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres):
-        raise ValueError("a reconstructed knee's rest reference is the intact knee's: pass it (drawer(reference=...))")
-    return intact_rest(knee, flexion, motion) if ck.removed else None
+    return None if own else intact_rest(knee, flexion, motion)
 
 
 def intact_rest(knee, flexion, motion=None) -> np.ndarray:

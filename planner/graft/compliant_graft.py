@@ -102,19 +102,20 @@ def slack_from_tension(length, tension, stiffness) -> float:
 FIRST_STEP, GIVEN_FIRST_STEP = 0.002, 1e-8
 
 
-def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None, guess=None) -> float:
+def slack_length_for(knee, t, f, stiffness, pretension, fixation, motion=None, guess=None, reference=None) -> float:
     """The graft slack length [m] giving ``pretension`` [N] at the unloaded fixation state (a pretension of zero:
     the graft just taut there, its length in the state of the knee it does not pull on).
 
     The first guess is ``guess`` (another method's answer) or the slack length for the graft's length in the passive
     pose; the bracket of the root (scipy's brentq) grows from there in steps that double, so that it never reaches far
-    into slack grafts (with which a cruciate-deficient knee may not be held at rest at all)."""
+    into slack grafts (with which a cruciate-deficient knee may not be held at rest at all).  ``reference``: the rest
+    reference at the fixation angle where the caller has it (default :func:`graft_reference`)."""
     from scipy.optimize import brentq
 
     motion = motion or KneeMotion(knee)
     pose = motion.pose(fixation)
     length = float(np.linalg.norm(np.asarray(f) - pose.tibia2femur(t)))
-    ref = graft_reference(knee, [fixation], motion)
+    ref = graft_reference(knee, [fixation], motion) if reference is None else reference
     if not pretension > 0:  # just taut: its length in the fixation state it does not pull on (a slack graft's)
         return _fixation_force(knee, t, f, stiffness, 2.0 * length, fixation, motion, length=True, reference=ref)
     given = guess is not None
@@ -152,7 +153,8 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
         motion.check_reachable([fixation])
     except AclplanError as exc:
         raise CompliantGraftError(f"fixation: {exc}") from None
-    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion, slack_guess)
+    ref_fix = graft_reference(knee, [fixation], motion)  # for the slack search and the pretension reached
+    slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion, slack_guess, ref_fix)
     flexion = np.atleast_1d(np.asarray(flexion, float))
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion,
                  hold_distance=GRAFT_HOLD_DISTANCE, reference=graft_reference(knee, flexion, motion))
@@ -161,7 +163,7 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
         intact = sim_i.ligament_forces["ACL"][:, 0], sim_i.att[:, 0]
     return CompliantGraftResult(flexion, sim.ligament_forces["graft"][:, 0], sim.att[:, 0], intact[0], intact[1],
                                 sim.ok[:, 0], tuple(r[0] for r in sim.status), slack,
-                                _fixation_force(knee, t, f, stiffness, slack, fixation, motion), fixation,
+                                _fixation_force(knee, t, f, stiffness, slack, fixation, motion, reference=ref_fix), fixation,
                                 np.where(sim.ok[:, 0], sim.rest_fibre_forces[:, sim.fibre_names.index("graft")], np.nan))
 
 

@@ -233,15 +233,28 @@ def _batch(knee, figures, say, quick):
     """The 55-strand compliant batch over 19 angles 0-90 deg by 5 (the compliant demo's grid), and over 19 angles
     0-50 deg (the grid of record from before the knee was held at rest at 55-65 deg), pairs spread around the native
     insertions."""
+    import os
+
+    from planner.model import kkt_kernel
+
     from .benchmark_compliant import time_batch
 
     n = 50 if quick else 400
     for key, top in (("compliant_graft_lenhart_0_90", 90.0), ("compliant_graft_lenhart", 50.0)):
-        figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(
-            knee, np.radians(np.linspace(0.0, top, 19)), n)
+        grid = np.radians(np.linspace(0.0, top, 19))
+        figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
+        base = ""
+        if top == 90.0:  # the baseline: the straight fibres, contacts and load by numpy (the wrapped paths compiled)
+            os.environ[kkt_kernel.NUMPY_ENV] = "1"
+            try:
+                figures[f"baseline_{key}_numpy_terms_pairs_per_s"] = time_batch(knee, grid, n)[1]
+            finally:
+                del os.environ[kkt_kernel.NUMPY_ENV]
+            base = (f"   baseline, the terms but the wrapped paths' by numpy: "
+                    f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s")
         say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
             f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
-            f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s")
+            f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s" + base)
 
 
 def _drawer(ck, figures, say):

@@ -198,16 +198,29 @@ class CompliantBatch:
             levels.setdefault(depth[j], []).append((j, parent))
         return [levels[d] for d in sorted(levels)]
 
-    def _angle(self, js, parents, rows, t, f, l0, kg, z_rest, z_load):
+    def _angle(self, js, parents, grands, rows, t, f, l0, kg, z_rest, z_load):
         """Unloaded and loaded states of the pairs ``rows`` at grid angles ``js`` (one per row), guessed from the
-        parent angles' states (the graft's effect there added to the intact knee's states here)."""
+        parent angles' states (the graft's effect there added to the intact knee's states here), the effect
+        extrapolated linearly in flexion from the parent's parent (``grands``; -2: none) where there is one."""
         nc, k = self.nc, len(rows)
-        base, base_intact = z_rest[parents, rows], self.rest_guess[parents]
+        rest_effect = z_rest[parents, rows] - self.rest_guess[parents]
+        load_effect = (z_load[parents, rows] - z_rest[parents, rows]) - (self.load_guess[parents] - self.rest_guess[parents])
+        has = grands > -2
+        if np.any(has):
+            angle = np.append(self.flexion, self.fixation)
+            gp, pp, jj = angle[grands[has]], angle[parents[has]], angle[js[has]]
+            span = pp - gp
+            s = np.where(np.abs(span) > 1e-9, (jj - pp) / np.where(np.abs(span) > 1e-9, span, 1.0), 0.0)
+            s = np.where(np.abs(s) <= 2.0, s, 0.0)[:, None]
+            g, r = grands[has], rows[has]
+            rest_effect[has] += s * (rest_effect[has] - (z_rest[g, r] - self.rest_guess[g]))
+            loaded = grands[has] >= 0
+            old_load = (z_load[g, r] - z_rest[g, r]) - (self.load_guess[g] - self.rest_guess[g])
+            load_effect[has] += np.where(loaded[:, None], s * (load_effect[has] - old_load), 0.0)
         delta = self.load_guess[js] - self.rest_guess[js]
-        graft_effect = (z_load[parents, rows] - z_rest[parents, rows]) - (self.load_guess[parents] - self.rest_guess[parents])
-        delta = delta + np.where((parents >= 0)[:, None], graft_effect, 0.0)
+        delta = delta + np.where((parents >= 0)[:, None], load_effect, 0.0)
         args = (js, t[rows], f[rows], l0[rows], kg[rows])
-        z0, c0, o0 = self._states(self.rest_guess[js] + base - base_intact, *args, 0.0, np.zeros((k, 3)))
+        z0, c0, o0 = self._states(self.rest_guess[js] + rest_effect, *args, 0.0, np.zeros((k, 3)))
         d = o0["R"][:, :, 0]
         z1, c1, o1 = self._states(z0 + delta, *args, self.load, d)
         code = self._codes(z0, c0, o0, self.passive_p[js])
@@ -273,14 +286,17 @@ class CompliantBatch:
         if guesses is not None:
             self._from_guesses(guesses, t, f, l0, stiffness * l0, code, z_rest, z_load, force, att)
             return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)
+        parent_of = {-1: -2}
         for level in self._levels():
             alive = np.flatnonzero(code == 0)
             if not len(alive):
                 break
+            parent_of.update(level)
             js = np.repeat([j for j, _ in level], len(alive))
             rows = np.tile(alive, len(level))
             z_rest[js, rows], z_load[js, rows], c, force[rows, js], att[rows, js] = self._angle(
-                js, np.repeat([p for _, p in level], len(alive)), rows, t, f, l0, stiffness * l0, z_rest, z_load)
+                js, np.repeat([p for _, p in level], len(alive)), np.repeat([parent_of[p] for _, p in level], len(alive)),
+                rows, t, f, l0, stiffness * l0, z_rest, z_load)
             for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
                 code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
         return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)

@@ -19,12 +19,16 @@ Ry(gamma); a fibre's length L = |x(t) - f| has gradient u^T dx/dq and Hessian
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import fibres as law
+from . import kkt_kernel
 from . import wrap_terms as _wraps
+from .batch_newton import (GAP_STIFFNESS, LINE_SEARCH_STEPS, NEWTON_MAX_ITER, NEWTON_TOL,  # noqa: F401 (the batch's names)
+                           newton, reduced_min_eigenvalues, residual_scale)
 from .wrap_terms import Ellipsoids, Wrapped, angle_block as _angle_block
 
 
@@ -222,9 +226,45 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     """Residual r (M, 5 + nc) and KKT Jacobian J (M, 5 + nc, 5 + nc) of M states under the drawer
     force ``load`` (M,) along ``direction`` (M, 3), and what they are made of: the Lagrangian's
     Hessian in q, the gaps and their gradients, the load point and R, the fibre strains (the extra
-    fibre first) and the extra fibre's length and gradient."""
+    fibre first) and the extra fibre's length and gradient.  Everything but the wrapped paths by the
+    compiled kernels of :mod:`planner.model.kkt_kernel` where they build, else by numpy (:func:`_numpy_terms`)."""
     m, nc = len(q), len(fixed.contacts)
-    rot = Rotations.of(theta, q, fixed.theta_ref)
+    fd = np.broadcast_to(np.asarray(load, float).reshape(-1, 1) * direction, (m, 3))
+    angles = np.column_stack([np.broadcast_to(-(np.asarray(theta, float) - fixed.theta_ref), (m,)), q[:, 0], q[:, 1]])
+    terms = kkt_kernel.terms(fixed, angles, q, lam, fd, comp_direction, extra)
+    if terms is None:
+        rot = Rotations.of(theta, q, fixed.theta_ref)
+        terms = _numpy_terms(fixed, rot, q, lam, fd, comp_direction, extra)
+    else:
+        rot = _LazyRotations(angles, theta, q, fixed.theta_ref)
+    grad, hess, gap, jac_g, load_point, r, strain, extra_length, extra_grad = terms
+    wl = _wraps.all_terms(fixed, rot, q[:, 2:5], grad, hess)
+    big = np.zeros((m, 5 + nc, 5 + nc))
+    big[:, :5, :5] = hess
+    big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
+    big[:, 5:, :5] = jac_g
+    out = dict(r=np.concatenate([grad, gap], axis=1), J=big, hessian=hess, gap=gap, gap_jacobian=jac_g,
+               load_point=load_point, R=r, **_fibre_outputs(fixed, extra, strain, wl))
+    if extra is not None:
+        out["extra_length"], out["extra_grad"] = extra_length, extra_grad
+    return out
+
+
+class _LazyRotations:
+    """The states' angles, and R with its derivatives made only if a wrapped path's numpy form asks for them."""
+
+    def __init__(self, angles, theta, q, theta_ref):
+        self.angles, self._of = angles, (theta, q, theta_ref)
+
+    @functools.cached_property
+    def mats(self):
+        return Rotations.of(*self._of).mats
+
+
+def _numpy_terms(fixed: Fixed, rot, q, lam, fd, comp_direction, extra):
+    """:func:`planner.model.kkt_kernel.terms` by numpy: the same tuple (grad, Lagrangian Hessian, gaps, their Jacobian,
+    load point, R, strains, the extra fibre's length and gradient or None) from the hand-written derivatives."""
+    m, nc = len(q), len(fixed.contacts)
     p = q[:, 2:5]
     spheres = [j for j, c in enumerate(fixed.contacts) if c.kind == "sphere_on_sphere"]
     fem = np.concatenate([fixed.femur] + [np.array([fixed.contacts[j].sphere_centre_femur for j in spheres]).reshape(-1, 3)])
@@ -235,10 +275,8 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
         fem = np.concatenate([extra.femur[:, :, None], fem], axis=2)
     force, stiff, slack = _laws(fixed, extra, lam, m)
     grad, hess, length, g = _distance_terms(rv, p, fem, force, stiff)
-    wl = _wraps.all_terms(fixed, rot, p, grad, hess)
     planes = _plane_contacts(fixed, rot, p, lam, grad, hess)
     rp = rot.apply(fixed.load_point)
-    fd = np.asarray(load, float).reshape(-1, 1) * direction
     grad[:, 0] -= np.einsum("mi,mi->m", fd, rp[1])
     grad[:, 1] -= np.einsum("mi,mi->m", fd, rp[2])
     grad[:, 2:5] -= fd + fixed.compression * comp_direction
@@ -251,15 +289,8 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
         else:
             i = nfib + spheres.index(j)
             gap[:, j], jac_g[:, j] = fixed.contacts[j].centre_distance - length[:, i], -g[:, :, i]
-    big = np.zeros((m, 5 + nc, 5 + nc))
-    big[:, :5, :5] = hess
-    big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
-    big[:, 5:, :5] = jac_g
-    out = dict(r=np.concatenate([grad, gap], axis=1), J=big, hessian=hess, gap=gap, gap_jacobian=jac_g,
-               load_point=p + rp[0], R=rot.r, **_fibre_outputs(fixed, extra, length[:, :nfib] / slack - 1.0, wl))
-    if extra is not None:
-        out["extra_length"], out["extra_grad"] = length[:, 0], g[:, :, 0]
-    return out
+    ex = (length[:, 0], g[:, :, 0]) if extra is not None else (None, None)
+    return (grad, hess, gap, jac_g, p + rp[0], rot.r, length[:, :nfib] / slack - 1.0) + ex
 
 
 def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
@@ -297,100 +328,3 @@ def rotation_matrices(theta, beta, gamma, theta_ref=0.0) -> np.ndarray:
         r[:, 1, j] = sa * rx_ry[0][j] + ca * rx_ry[1][j]
         r[:, 2, j] = rx_ry[2][j]
     return r
-
-
-#: residual scales: moments [N m] over LENGTH (the compliant model's 50 mm) weigh like forces [N];
-#: a gap [m] times GAP_STIFFNESS [N/m] is a force
-GAP_STIFFNESS = 1e5
-#: a batched state has converged when every scaled residual is below this [N] (a force error of about
-#: 1e-7 N / 1e5 N/m = 1e-12 m of displacement)
-NEWTON_TOL = 1e-7
-NEWTON_MAX_ITER = 40
-LINE_SEARCH_STEPS = 12
-
-
-def residual_scale(nz: int, nc: int) -> np.ndarray:
-    """Weights that make every residual of z = (q, lambda, extra...) a force [N]."""
-    from .compliant import LENGTH_SCALE
-
-    s = np.ones(nz)
-    s[:2] = 1.0 / LENGTH_SCALE
-    s[5:5 + nc] = GAP_STIFFNESS
-    return s
-
-
-def _solve_steps(jac, r):
-    """Newton steps (k, nz); NaN rows where the Jacobian is singular."""
-    try:
-        return np.linalg.solve(jac, -r[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        out = np.full(r.shape, np.nan)
-        for i in range(len(r)):
-            try:
-                out[i] = np.linalg.solve(jac[i], -r[i])
-            except np.linalg.LinAlgError:
-                pass
-        return out
-
-
-def _merit(r, scale):
-    m = np.sum((r * scale) ** 2, axis=1)
-    return np.where(np.isfinite(m), m, np.inf)
-
-
-def _keep(store, idx, extras, take):
-    for key, val in extras.items():
-        if key not in store:
-            store[key] = np.full((store["size"],) + val.shape[1:], np.nan)
-        store[key][idx] = val[take]
-
-
-def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
-    """Damped Newton on many independent systems: fun(z (k, nz), idx (k,)) -> (r (k, nz), J (k, nz, nz),
-    extras: dict of (k, ...) arrays) for the states idx.  Backtracking on the scaled residual norm.
-    Returns (z, converged (M,), the extras at the returned z)."""
-    z = np.array(z0, dtype=float)
-    done = np.zeros(len(z), bool)
-    active = np.arange(len(z))
-    r, jac, extras = fun(z, active)
-    store = {"size": len(z)}
-    _keep(store, active, extras, slice(None))
-    for _ in range(max_iter):
-        conv = np.all(np.abs(r * scale) < tol, axis=1)
-        done[active[conv]] = True
-        active, r, jac = active[~conv], r[~conv], jac[~conv]
-        if not len(active):
-            break
-        dz = _solve_steps(jac, r)
-        alive = np.all(np.isfinite(dz), axis=1)
-        active, r, jac, dz = active[alive], r[alive], jac[alive], dz[alive]
-        m0, pending = _merit(r, scale), np.arange(len(active))
-        for k in range(LINE_SEARCH_STEPS):  # halve the step until the scaled residual drops
-            alpha = 0.5 ** k
-            trial = z[active[pending]] + alpha * dz[pending]
-            rt, jt, ext = fun(trial, active[pending])
-            take = _merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[pending]
-            if k == LINE_SEARCH_STEPS - 1:
-                take[:] = True  # the smallest step is taken anyway: the next iteration may recover
-            z[active[pending[take]]], r[pending[take]], jac[pending[take]] = trial[take], rt[take], jt[take]
-            _keep(store, active[pending[take]], ext, take)
-            pending = pending[~take]
-            if not len(pending):
-                break
-    del store["size"]
-    return z, done, store
-
-
-def reduced_min_eigenvalues(hessian, gap_jacobian) -> np.ndarray:
-    """The smallest eigenvalue of the Lagrangian's Hessian on the tangent space of the (closed)
-    contacts, coordinates scaled as :func:`planner.model.compliant._reduced_min_eigenvalue` scales them."""
-    from .compliant import LENGTH_SCALE
-
-    s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
-    h = hessian * s[None, :, None] * s[None, None, :]
-    nc = gap_jacobian.shape[1]
-    if nc == 0:
-        return np.linalg.eigvalsh(h)[:, 0]
-    _, _, vt = np.linalg.svd(gap_jacobian * s[None, None, :])
-    z = np.swapaxes(vt[:, nc:, :], 1, 2)  # (M, 5, 5 - nc)
-    return np.linalg.eigvalsh(np.swapaxes(z, 1, 2) @ h @ z)[:, 0]

@@ -1,0 +1,104 @@
+"""The batched Newton of :mod:`planner.model.compliant_kkt`'s equations: many independent small systems damped together,
+their residuals scaled to forces, and the stability test of their states (the smallest eigenvalue of the Lagrangian's
+Hessian on the contacts' tangent space)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+#: residual scales: moments [N m] over LENGTH (the compliant model's 50 mm) weigh like forces [N];
+#: a gap [m] times GAP_STIFFNESS [N/m] is a force
+GAP_STIFFNESS = 1e5
+#: a batched state has converged when every scaled residual is below this [N] (a force error of about
+#: 1e-7 N / 1e5 N/m = 1e-12 m of displacement)
+NEWTON_TOL = 1e-7
+NEWTON_MAX_ITER = 40
+LINE_SEARCH_STEPS = 12
+
+
+def residual_scale(nz: int, nc: int) -> np.ndarray:
+    """Weights that make every residual of z = (q, lambda, extra...) a force [N]."""
+    from .compliant import LENGTH_SCALE
+
+    s = np.ones(nz)
+    s[:2] = 1.0 / LENGTH_SCALE
+    s[5:5 + nc] = GAP_STIFFNESS
+    return s
+
+
+def _solve_steps(jac, r):
+    """Newton steps (k, nz); NaN rows where the Jacobian is singular."""
+    try:
+        return np.linalg.solve(jac, -r[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full(r.shape, np.nan)
+        for i in range(len(r)):
+            try:
+                out[i] = np.linalg.solve(jac[i], -r[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def _merit(r, scale):
+    m = np.sum((r * scale) ** 2, axis=1)
+    return np.where(np.isfinite(m), m, np.inf)
+
+
+def _keep(store, idx, extras, take):
+    for key, val in extras.items():
+        if key not in store:
+            store[key] = np.full((store["size"],) + val.shape[1:], np.nan)
+        store[key][idx] = val[take]
+
+
+def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
+    """Damped Newton on many independent systems: fun(z (k, nz), idx (k,)) -> (r (k, nz), J (k, nz, nz),
+    extras: dict of (k, ...) arrays) for the states idx.  Backtracking on the scaled residual norm.
+    Returns (z, converged (M,), the extras at the returned z)."""
+    z = np.array(z0, dtype=float)
+    done = np.zeros(len(z), bool)
+    active = np.arange(len(z))
+    r, jac, extras = fun(z, active)
+    store = {"size": len(z)}
+    _keep(store, active, extras, slice(None))
+    for _ in range(max_iter):
+        conv = np.all(np.abs(r * scale) < tol, axis=1)
+        done[active[conv]] = True
+        active, r, jac = active[~conv], r[~conv], jac[~conv]
+        if not len(active):
+            break
+        dz = _solve_steps(jac, r)
+        alive = np.all(np.isfinite(dz), axis=1)
+        active, r, jac, dz = active[alive], r[alive], jac[alive], dz[alive]
+        m0, pending = _merit(r, scale), np.arange(len(active))
+        for k in range(LINE_SEARCH_STEPS):  # halve the step until the scaled residual drops
+            alpha = 0.5 ** k
+            trial = z[active[pending]] + alpha * dz[pending]
+            rt, jt, ext = fun(trial, active[pending])
+            take = _merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[pending]
+            if k == LINE_SEARCH_STEPS - 1:
+                take[:] = True  # the smallest step is taken anyway: the next iteration may recover
+            z[active[pending[take]]], r[pending[take]], jac[pending[take]] = trial[take], rt[take], jt[take]
+            _keep(store, active[pending[take]], ext, take)
+            pending = pending[~take]
+            if not len(pending):
+                break
+    del store["size"]
+    return z, done, store
+
+
+def reduced_min_eigenvalues(hessian, gap_jacobian) -> np.ndarray:
+    """The smallest eigenvalue of the Lagrangian's Hessian on the tangent space of the (closed)
+    contacts, coordinates scaled as :func:`planner.model.compliant._reduced_min_eigenvalue` scales them."""
+    from .compliant import LENGTH_SCALE
+
+    s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    h = hessian * s[None, :, None] * s[None, None, :]
+    nc = gap_jacobian.shape[1]
+    if nc == 0:
+        return np.linalg.eigvalsh(h)[:, 0]
+    _, _, vt = np.linalg.svd(gap_jacobian * s[None, None, :])
+    z = np.swapaxes(vt[:, nc:, :], 1, 2)  # (M, 5, 5 - nc)
+    return np.linalg.eigvalsh(np.swapaxes(z, 1, 2) @ h @ z)[:, 0]

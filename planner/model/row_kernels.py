@@ -148,7 +148,12 @@ class RowKernel:
         rows = [np.ascontiguousarray(x) for x in rows]
         groups = [np.ascontiguousarray(x) for x in groups]
         chunks = max(1, min(THREADS, (n * nw) // self.rows_per_thread, nw if nw > 1 else n))
-        cuts = np.linspace(0, nw if nw > 1 else n, chunks + 1).astype(int)
+        if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
+            self._fn(nw, n, nw * n, *(x.ctypes.data for x in rows), *(g.ctypes.data for g in groups),
+                     *(o.ctypes.data for o in outs))
+            return outs
+        total = nw if nw > 1 else n
+        cuts = [i * total // chunks for i in range(chunks + 1)]
 
         def run(i):
             lo, hi = int(cuts[i]), int(cuts[i + 1])
@@ -164,10 +169,7 @@ class RowKernel:
                 for o, q in zip(outs, part):
                     o[:, :, lo:hi] = q
 
-        if chunks == 1:
-            run(0)
-        else:
-            list(_pool().map(run, range(chunks)))  # ctypes lets go of the GIL during the call
+        list(_pool().map(run, range(chunks)))  # ctypes lets go of the GIL during the call
         return outs
 
 

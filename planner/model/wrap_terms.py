@@ -5,6 +5,7 @@ model (:func:`planner.model.elements.cylinder_path`) and against differences."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -48,6 +49,11 @@ class Wrapped(_OverObjects):
     """The fibres that wrap over a cylinder fixed in the femur (femur frame; the axes' z is the cylinder's axis)."""
 
     radius: np.ndarray  # (nw,)
+
+    @functools.cached_property
+    def kernel_constants(self) -> list:
+        """The chain kernel's per-strand inputs: f, t, A, c, the radius."""
+        return [self.femur, self.tibia, entries(self.axes), self.centre, self.radius[:, None]]
 
 
 def cylinder_path_terms(y, z, radius):
@@ -110,9 +116,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     if kernel is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
     m, nw = len(p), len(wr.slack)
-    axes = entries(wr.axes)
-    length, gq, hq = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])],
-                                                                 [wr.femur, wr.tibia, axes, wr.centre, wr.radius[:, None]]))
+    length, gq, hq = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants))
     lengths = length[..., 0].T
     _add_fibres(grad, hess, lengths, np.swapaxes(gq, 0, 1), np.swapaxes(hq, 0, 1).reshape(m, nw, 5, 5), wr.slack, wr.k)
     return lengths
@@ -155,6 +159,12 @@ class Ellipsoids(_OverObjects):
 
     semi: np.ndarray  # (nw, 3)
 
+    @functools.cached_property
+    def kernel_constants(self) -> list:
+        """The chain kernels' per-strand inputs: f, the tibial end in the ellipsoid's frame, A, c, the semi-axes."""
+        return [self.femur, np.einsum("wij,wj->wi", self.axes, self.tibia - self.centre), entries(self.axes), self.centre,
+                self.semi]
+
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
@@ -170,8 +180,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     m, nw = len(p), len(el.slack)
     states = np.column_stack([rot.angles, p])
-    consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
-              entries(el.axes), el.centre, el.semi]
+    consts = el.kernel_constants
     length, gq, hq, cut = kernels[0].grid([states], consts)  # (k, nw, M) each
     w, s_idx = np.nonzero(cut[0])
     late = np.zeros(0, int)

@@ -411,3 +411,34 @@ def test_the_exact_paths_slack_search_from_the_batchs_answer_finds_its_own_root(
         got = slack_length_for(knee, t, f, 171e3, 90.0, fix, motion, guess=guess)
         assert got == pytest.approx(plain, abs=2e-10)
         assert _fixation_force(knee, t, f, 171e3, got, fix, motion) == pytest.approx(90.0, abs=1e-6)
+
+
+def test_the_march_extrapolates_the_grafts_effect_from_two_parent_angles(monkeypatch):
+    """The march guesses a graft state from the parent angle's graft effect extrapolated linearly in flexion from the
+    parent's parent: the same answers as from the parent's effect alone (forces to 1e-7 N, ATT to 1e-9 m), from guesses
+    closer to them, the Newton's first residuals."""
+    knee = load_quiet("sancisi2017")
+    batch = CompliantBatch(knee, np.radians(np.arange(0.0, 91.0, 10.0)), math.radians(30.0))
+    t0, f0 = native_insertions(knee)
+    rng = np.random.default_rng(2)
+    t, f = t0 + rng.uniform(-2e-3, 2e-3, (12, 3)), f0 + rng.uniform(-2e-3, 2e-3, (12, 3))
+    first = []
+    real = batch._states
+
+    def counted(z0, ang, *args):
+        fun = batch.state_system(ang, *args)
+        first.append(np.max(np.abs(fun(z0, np.arange(len(z0)))[0] * kkt.residual_scale(z0.shape[1], batch.nc)), axis=1))
+        return real(z0, ang, *args)
+
+    monkeypatch.setattr(batch, "_states", counted)
+    found = {}
+    for mode in (False, True):
+        monkeypatch.setattr(batch, "extrapolate", mode)
+        first.clear()
+        found[mode] = batch.solve(t, f, 171e3, 90.0), np.concatenate(first)
+    (plain, r_plain), (extra, r_extra) = found[False], found[True]
+    assert plain.ok.all() and extra.ok.all()
+    np.testing.assert_allclose(extra.graft_force, plain.graft_force, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(extra.att, plain.att, rtol=0, atol=1e-9)
+    assert len(r_plain) == len(r_extra)
+    assert np.median(r_extra) < 0.75 * np.median(r_plain)

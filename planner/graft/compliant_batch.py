@@ -74,6 +74,10 @@ class CompliantBatchResult:
 class CompliantBatch:
     """Graft force and ATT under the drawer over a flexion grid, for batches of insertion pairs."""
 
+    #: the march guesses the graft's effect at an angle by extrapolating it from the parent angle and the parent's
+    #: parent (False: the parent's effect alone, the baseline)
+    extrapolate = True
+
     def __init__(self, knee, flexion, fixation, load=110.0, motion: KneeMotion | None = None, grid_intact=None):
         """``grid_intact``: the intact knee's drawer over ``flexion`` at ``load`` (another batch's ``grid_intact``),
         shared by batches that differ in their fixation angle only (each angle's states are independent)."""
@@ -295,7 +299,7 @@ class CompliantBatch:
             js = np.repeat([j for j, _ in level], len(alive))
             rows = np.tile(alive, len(level))
             z_rest[js, rows], z_load[js, rows], c, force[rows, js], att[rows, js] = self._angle(
-                js, np.repeat([p for _, p in level], len(alive)), np.repeat([parent_of[p] for _, p in level], len(alive)),
+                js, np.repeat([p for _, p in level], len(alive)), np.repeat([parent_of[p] if self.extrapolate else -2 for _, p in level], len(alive)),
                 rows, t, f, l0, stiffness * l0, z_rest, z_load)
             for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
                 code[alive] = np.where(code[alive] == 0, c_angle, code[alive])

@@ -296,3 +296,30 @@ def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():
     # the plateau moved 1 mm the other way: the condyle sinks 1 mm into it, rejected too
     s = with_plateau_moved(-1e-3)
     assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(-1e-3, abs=1e-9) and not s.converged
+
+
+def test_a_knee_without_a_ligament_is_held_within_the_reconstructed_knees_distance(capsys):
+    """A knee with a ligament removed rests further from the intact knee's rest (the ligament held the tibia there), as a
+    reconstructed knee does: the drawer's default hold distance is then the graft's 10 mm (and its contacts' floor
+    1 N x (50 mm)^2 / 10 mm = 0.25 J), so `aclplan simulate --model compliant --remove ACL` answers the ACL-deficient
+    drawer the lenhart2015 study reports: lenhart2015 without its ACL lies 7-8 mm from the intact rest at 90 deg
+    (distance recomputed here from the two rests), held; the intact knee's 6 mm, asked for, says why it is not."""
+    from planner.model.drawer import GRAFT_HOLD_DISTANCE, HOLD_DISTANCE, default_hold_distance, drawer
+
+    knee = load_quiet("lenhart2015")
+    theta = np.radians([60.0, 90.0])
+    cut, intact = CompliantKnee(knee, remove=("ACL",)), CompliantKnee(knee)
+    assert default_hold_distance(cut) == GRAFT_HOLD_DISTANCE and default_hold_distance(intact) == HOLD_DISTANCE
+    sim = drawer(cut, theta, [110.0])
+    rest = drawer(intact, theta, [0.0])
+    offset = np.linalg.norm(sim.rest_q[:, 2:5] - rest.rest_q[:, 2:5], axis=1)
+    np.testing.assert_allclose(sim.rest_offset[:, 0], offset, rtol=1e-9)
+    assert HOLD_DISTANCE < offset[1] < GRAFT_HOLD_DISTANCE
+    assert [row[0] for row in sim.status] == ["ok", "ok"] and np.all(sim.ok)
+    strict = drawer(cut, theta[1:], [110.0], hold_distance=HOLD_DISTANCE)
+    assert not strict.ok[0, 0] and "(more than 6 mm)" in strict.status[0][0]
+    from planner.app.cli import main
+
+    assert main(["simulate", "--model", "compliant", "--remove", "ACL", "--flexion-deg", "90"]) == 0
+    row = [line for line in capsys.readouterr().out.splitlines() if line.strip().startswith("90.00")]
+    assert row and row[0].split()[-1] == "ok"

@@ -195,13 +195,20 @@ def reference_name(knee) -> str:
     return "the passive motion" if knee.compliance.rest_reference == "rigid" else "the intact knee's rest"
 
 
+def default_hold_distance(ck: CompliantKnee) -> float:
+    """The intact knee's HOLD_DISTANCE; a knee with a ligament or fibre removed rests further from the intact knee's
+    rest (the ligament held the tibia there), as a reconstructed one does: GRAFT_HOLD_DISTANCE."""
+    return GRAFT_HOLD_DISTANCE if ck.removed else HOLD_DISTANCE
+
+
 def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,
-           hold_distance=HOLD_DISTANCE, newton=True, reference=None) -> CompliantSimulation:
+           hold_distance=None, newton=True, reference=None) -> CompliantSimulation:
     """The drawer test at every flexion [rad] and load [N] (ascending loads follow each other); the states by the
     batched Newton where it gives them (``newton``), else by IPOPT (:mod:`planner.model.drawer_newton`).  Each
     unloaded state must be held within ``hold_distance`` of ``reference`` (coordinates (n, 5); default
-    :func:`rest_reference`)."""
+    :func:`rest_reference`); default distance :func:`default_hold_distance`."""
     knee = ck.knee
+    hold_distance = default_hold_distance(ck) if hold_distance is None else hold_distance
     motion = motion or ck.motion
     flexion, loads = np.atleast_1d(np.asarray(flexion, float)), np.atleast_1d(np.asarray(loads, float))
     point = np.asarray(knee.compliance.load_point_tibia if load_point is None else load_point, float)

@@ -57,14 +57,6 @@ def _bundle_sums(ck, forces):
     return forces[..., am].sum(axis=-1), forces[..., pl].sum(axis=-1)
 
 
-def _hold(remove):
-    """The drawer's "held at rest" allowance: a knee without its ACL rests further from the intact rigid passive
-    motion (the ACL held the tibia back), as a reconstructed knee does: it gets the reconstructed knee's 10 mm."""
-    from planner.model.drawer import GRAFT_HOLD_DISTANCE, HOLD_DISTANCE
-
-    return GRAFT_HOLD_DISTANCE if remove else HOLD_DISTANCE
-
-
 def peer_drawer(knee, loads=None, remove=(), motion=None) -> dict:
     """The peer's drawer on the compliant knee: 25 deg, its load point, its loads; "held at rest" judged against
     ``motion`` (default: the knee's own rigid passive motion)."""
@@ -74,7 +66,7 @@ def peer_drawer(knee, loads=None, remove=(), motion=None) -> dict:
     d = peer()["drawer"]
     ck = CompliantKnee(knee, remove)
     sim = drawer(ck, [math.radians(d["flexion_deg"])], d["load_N"] if loads is None else loads,
-                 load_point=np.array(d["load_point_mm"]) * 1e-3, hold_distance=_hold(remove), motion=motion)
+                 load_point=np.array(d["load_point_mm"]) * 1e-3, motion=motion)
     ok = sim.ok[0]
     am, pl = _bundle_sums(ck, sim.fibre_forces[0])
     return {"ok": ok.tolist(), "status": list(sim.status[0]), "loads": list(sim.loads),
@@ -99,7 +91,7 @@ def drawer_at(knee, degs, load, remove=()) -> dict:
     from planner.model.compliant import CompliantKnee
     from planner.model.drawer import drawer
 
-    sim = drawer(CompliantKnee(knee, remove), np.radians(degs), [load], hold_distance=_hold(remove))
+    sim = drawer(CompliantKnee(knee, remove), np.radians(degs), [load])  # cut: drawer.default_hold_distance
     acl = sim.ligament_forces.get("ACL", np.full((len(degs), 1), np.nan))[:, 0]
     return {"att_mm": sim.att[:, 0] * 1e3, "acl_N": acl, "status": [s[0] for s in sim.status]}
 

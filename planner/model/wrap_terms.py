@@ -106,6 +106,14 @@ def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
     hess += np.einsum("mwk,mwl->mkl", fs[:, :, None] * gq, gq) + np.einsum("mw,mwkl->mkl", f, hq)
 
 
+def _add_columns(grad, hess, length, gq, hq, slack, k):
+    """:func:`_add_fibres` in the kernels' layout: length (nw, M), gq (5, nw, M), hq (25, nw, M)."""
+    eps = length / slack[:, None] - 1.0
+    f, fs = law.force(eps, k[:, None]), law.stiffness(eps, k[:, None]) / slack[:, None]
+    grad += np.einsum("wm,kwm->mk", f, gq)
+    hess += np.einsum("kwm,lwm->mkl", gq * fs, gq) + np.einsum("wm,kwm->mk", f, hq).reshape(len(grad), 5, 5)
+
+
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw): by
     the compiled chain kernel (:func:`planner.model.ellipsoid_kernels.cylinder_chain_kernel`) where it builds and
@@ -115,11 +123,9 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     kernel = cylinder_chain_kernel() if rot.angles is not None else None
     if kernel is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
-    m, nw = len(p), len(wr.slack)
-    length, gq, hq = (np.moveaxis(o, 0, -1) for o in kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants))
-    lengths = length[..., 0].T
-    _add_fibres(grad, hess, lengths, np.swapaxes(gq, 0, 1), np.swapaxes(hq, 0, 1).reshape(m, nw, 5, 5), wr.slack, wr.k)
-    return lengths
+    length, gq, hq = kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants)
+    _add_columns(grad, hess, length[0], gq, hq, wr.slack, wr.k)
+    return length[0].T
 
 
 def _wrapped_terms_numpy(wr: Wrapped, rot, p, grad, hess):
@@ -165,6 +171,11 @@ class Ellipsoids(_OverObjects):
         return [self.femur, np.einsum("wij,wj->wi", self.axes, self.tibia - self.centre), entries(self.axes), self.centre,
                 self.semi]
 
+    @functools.cached_property
+    def kernel_columns(self) -> list:
+        """:attr:`kernel_constants` column by column ((k, nw) each), for the row kernels' column calls."""
+        return [np.ascontiguousarray(c.T) for c in self.kernel_constants]
+
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
@@ -178,31 +189,32 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     kernels = chain_kernels() if rot.angles is not None else None
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
-    m, nw = len(p), len(el.slack)
+    nw = len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = el.kernel_constants
     length, gq, hq, cut = kernels[0].grid([states], consts)  # (k, nw, M) each
     w, s_idx = np.nonzero(cut[0])
     late = np.zeros(0, int)
-    if len(w):
-        out = kernels[1](states[s_idx], *(c[w] for c in consts))
-        length[0, w, s_idx], gq[:, w, s_idx], hq[:, w, s_idx] = out[0][:, 0], out[1].T, out[2].T
-        redo = np.flatnonzero(~(out[3][:, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
+    if len(w):  # the crossing cells, column by column (the kernels' own layout: no transposes)
+        cols, s_cols = el.kernel_columns, states.T
+        out = kernels[1].columns([s_cols[:, s_idx]] + [c[:, w] for c in cols], [])
+        length[0, w, s_idx], gq[:, w, s_idx], hq[:, w, s_idx] = out[0][0, 0], out[1][:, 0], out[2][:, 0]
+        redo = np.flatnonzero(~(out[3][0, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
         more = late_kernel() if len(redo) else None
         if more is not None:
-            more = more(states[s_idx[redo]], *(c[w[redo]] for c in consts), out[4][redo])
-            length[0, w[redo], s_idx[redo]], gq[:, w[redo], s_idx[redo]] = more[0][:, 0], more[1].T
-            hq[:, w[redo], s_idx[redo]] = more[2].T
-            redo = redo[~(more[3][:, 0] <= TERMS_SETTLED)]
+            wr, sr = w[redo], s_idx[redo]
+            more = more.columns([s_cols[:, sr]] + [c[:, wr] for c in cols] + [out[4][:, 0, redo]], [])
+            length[0, wr, sr], gq[:, wr, sr], hq[:, wr, sr] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
+            redo = redo[~(more[3][0, 0] <= TERMS_SETTLED)]
         late = np.unique(s_idx[redo])  # states with a path still not settled
-    lengths, gq, hq = length[0].T, np.moveaxis(gq, 0, -1).swapaxes(0, 1), np.moveaxis(hq, 0, -1).swapaxes(0, 1)
-    hq = hq.reshape(m, nw, 5, 5)
     if len(late):
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
-        lengths[late], gq[late], hq[late] = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)
-    _add_fibres(grad, hess, lengths, gq, hq, el.slack, el.k)
-    return lengths
+        ln, gl, hl = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)  # (k, nw, ...) rows
+        length[0][:, late], gq[:, :, late] = ln.T, np.transpose(gl, (2, 1, 0))
+        hq[:, :, late] = np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0))
+    _add_columns(grad, hess, length[0], gq, hq, el.slack, el.k)
+    return length[0].T
 
 
 def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess, chain=False):

@@ -1,6 +1,9 @@
-"""The compliant knee's equilibrium equations for many states at once (numpy): the same model as
-:mod:`planner.model.compliant` (which writes it for CasADi and IPOPT), with the first and second
-derivatives written out by hand, so that thousands of states can share one Newton iteration.
+"""The compliant knee's equilibrium equations for many states at once: the same model as
+:mod:`planner.model.compliant` (which writes it for CasADi and IPOPT), with its first and second
+derivatives as arrays, so that thousands of states can share one Newton iteration.  The terms of the
+straight fibres, contacts, load and graft come from compiled kernels (:mod:`planner.model.kkt_kernel`,
+CasADi's derivatives) where they build, else from the numpy form here, written out by hand; the wrapped
+paths' from :mod:`planner.model.wrap_terms`.
 
 A state is a held flexion theta and the unknowns z = (q, lambda): q = (beta, gamma, px, py, pz),
 lambda the contact forces of closed rigid contacts (gap = 0).  The equations are

@@ -53,6 +53,31 @@ def _keep(store, idx, extras, take):
         store[key][idx] = val[take]
 
 
+#: backtracking with at most FEW_STATES states left tries the next TRIALS_AT_ONCE step lengths in one call (the step
+#: taken is the same, the first acceptable one: a small call costs its fixed overhead, not its rows)
+FEW_STATES = 32
+TRIALS_AT_ONCE = 4
+
+
+def _backtrack(fun, z, active, dz, r, jac, m0, scale, store):
+    """Take each state's Newton step dz, halved until its scaled residual drops (Armijo; the smallest step taken
+    anyway: the next iteration may recover): z, r, jac and the extras updated in place.  The full steps in one call,
+    then the halvings, several at once where few states are left."""
+    pending, k = np.arange(len(active)), 0
+    while len(pending) and k < LINE_SEARCH_STEPS:
+        ks = np.arange(k, min(k + (TRIALS_AT_ONCE if k and len(pending) <= FEW_STATES else 1), LINE_SEARCH_STEPS))
+        rows, alpha = np.repeat(pending, len(ks)), np.tile(0.5 ** ks, len(pending))
+        trial = z[active[rows]] + alpha[:, None] * dz[rows]
+        rt, jt, ext = fun(trial, active[rows])
+        ok = (_merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[rows]) | np.tile(ks == LINE_SEARCH_STEPS - 1, len(pending))
+        ok = ok.reshape(len(pending), len(ks))
+        has = ok.any(axis=1)
+        pick, took = np.flatnonzero(has) * len(ks) + np.argmax(ok[has], axis=1), pending[has]
+        z[active[took]], r[took], jac[took] = trial[pick], rt[pick], jt[pick]
+        _keep(store, active[took], ext, pick)
+        pending, k = pending[~has], k + len(ks)
+
+
 def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
     """Damped Newton on many independent systems: fun(z (k, nz), idx (k,)) -> (r (k, nz), J (k, nz, nz),
     extras: dict of (k, ...) arrays) for the states idx.  Backtracking on the scaled residual norm.
@@ -72,19 +97,7 @@ def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
         dz = _solve_steps(jac, r)
         alive = np.all(np.isfinite(dz), axis=1)
         active, r, jac, dz = active[alive], r[alive], jac[alive], dz[alive]
-        m0, pending = _merit(r, scale), np.arange(len(active))
-        for k in range(LINE_SEARCH_STEPS):  # halve the step until the scaled residual drops
-            alpha = 0.5 ** k
-            trial = z[active[pending]] + alpha * dz[pending]
-            rt, jt, ext = fun(trial, active[pending])
-            take = _merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[pending]
-            if k == LINE_SEARCH_STEPS - 1:
-                take[:] = True  # the smallest step is taken anyway: the next iteration may recover
-            z[active[pending[take]]], r[pending[take]], jac[pending[take]] = trial[take], rt[take], jt[take]
-            _keep(store, active[pending[take]], ext, take)
-            pending = pending[~take]
-            if not len(pending):
-                break
+        _backtrack(fun, z, active, dz, r, jac, _merit(r, scale), scale, store)
     del store["size"]
     return z, done, store
 

@@ -1,0 +1,58 @@
+"""The batched damped Newton (planner.model.batch_newton) against a state-by-state damped Newton written here: the same
+iterates whether the step halvings are tried one call at a time or several in one call."""
+
+import math
+
+import numpy as np
+
+from planner.model import batch_newton as bn
+
+
+def _reference(x0, tol):
+    """Newton on atan(x) = 0 from x0, halving the step until |r|^2 drops by the Armijo factor (the smallest step
+    taken anyway), one trial at a time: (x, iterations)."""
+    x, its = x0, 0
+    for _ in range(bn.NEWTON_MAX_ITER):
+        r = math.atan(x)
+        if abs(r) < tol:
+            return x, its
+        dx, m0 = -r * (1.0 + x * x), r * r
+        for k in range(bn.LINE_SEARCH_STEPS):
+            alpha = 0.5 ** k
+            if math.atan(x + alpha * dx) ** 2 <= (1.0 - 1e-4 * alpha) * m0 or k == bn.LINE_SEARCH_STEPS - 1:
+                x = x + alpha * dx
+                break
+        its += 1
+    return x, its
+
+
+def test_the_batched_backtracking_takes_each_states_own_steps(monkeypatch):
+    """atan(x) = 0 from 1.0-20.0: undamped Newton diverges beyond 1.39, so the states need from none to several halvings
+    per step, and few states are left at the end (their halvings then tried four at once).  Every state's root and its
+    extras equal the state-by-state reference's to the last bit, with the halvings tried several at once or one at a
+    time; the former in fewer calls."""
+    x0 = np.linspace(1.0, 20.0, 40)
+
+    def run():
+        calls = []
+
+        def fun(z, idx):
+            calls.append(idx.copy())
+            x = z[:, 0]
+            return np.arctan(x)[:, None], (1.0 / (1.0 + x * x))[:, None, None], {"x": x.copy(), "who": idx.astype(float)}
+
+        z, done, store = bn.newton(fun, x0[:, None], np.ones(1), tol=1e-12)
+        assert done.all()
+        np.testing.assert_array_equal(store["x"], z[:, 0])  # the extras are the returned state's
+        np.testing.assert_array_equal(store["who"], np.arange(len(x0)))
+        return z[:, 0], calls
+
+    ref = [_reference(x, 1e-12) for x in x0]
+    assert max(its for _, its in ref) >= 5
+    together, calls = run()
+    np.testing.assert_array_equal(together, [x for x, _ in ref])
+    assert any(len(np.unique(c)) < len(c) for c in calls)  # a state's several halvings in one call
+    monkeypatch.setattr(bn, "TRIALS_AT_ONCE", 1)
+    alone, calls_alone = run()
+    np.testing.assert_array_equal(alone, together)
+    assert all(len(np.unique(c)) == len(c) for c in calls_alone) and len(calls) < len(calls_alone)

@@ -274,3 +274,21 @@ def test_the_cylinder_chain_kernel_gives_the_batchs_numpy_cylinder_terms():
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max())
     x = p[:, None, :] + np.einsum("mij,wj->mwi", rot.r, wr.tibia)
     assert np.mean(fast[0] > np.linalg.norm(x - wr.femur[None], axis=2) + 1e-6) > 0.2
+
+
+def test_the_first_compilation_is_announced_once_on_a_terminal_only(monkeypatch, tmp_path):
+    """The first build in a process says, on a terminal, that the kernels are being compiled and where they are
+    cached; never twice, never on a pipe (a tool's output)."""
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(comp, "_NOTED", [])
+    pipe, tty = io.StringIO(), Terminal()
+    assert not comp.note_first_build(tmp_path, pipe) and pipe.getvalue() == ""
+    assert comp.note_first_build(tmp_path, tty)
+    assert not comp.note_first_build(tmp_path, tty)
+    lines = tty.getvalue().splitlines()
+    assert len(lines) == 1 and "compiling" in lines[0] and str(tmp_path) in lines[0]

@@ -15,6 +15,7 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -64,8 +65,23 @@ def compiled(f):
         return f
 
 
+_NOTED = []
+
+
+def note_first_build(where: Path, stream=None) -> bool:
+    """Say once per process, on a terminal, that the kernels are being compiled (the first plan on a new installation
+    waits ~30 s for them; nothing on a pipe or a file, where the output is a tool's)."""
+    stream = sys.stderr if stream is None else stream
+    if _NOTED or not getattr(stream, "isatty", lambda: False)():
+        return False
+    print(f"aclplan: compiling the model's C kernels on first use (once, ~30 s; cached in {where})", file=stream, flush=True)
+    _NOTED.append(True)
+    return True
+
+
 def build(cc: str, code: str, target: Path, flags=FLAGS, libs=("-lm",)) -> None:
     """Compile code into target atomically (a temporary object renamed into place: concurrent processes may race)."""
+    note_first_build(target.parent)
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         c_file, so_file = Path(tmp) / "f.c", Path(tmp) / "f.so"

@@ -247,11 +247,15 @@ def _batch(knee, figures, say, quick):
         if top == 90.0:  # the baseline: the straight fibres, contacts and load by numpy (the wrapped paths compiled)
             os.environ[kkt_kernel.NUMPY_ENV] = "1"
             try:
-                figures[f"baseline_{key}_numpy_terms_pairs_per_s"] = time_batch(knee, grid, n)[1]
+                _, figures[f"baseline_{key}_numpy_terms_pairs_per_s"], plain, _ = time_batch(knee, grid, n)
             finally:
                 del os.environ[kkt_kernel.NUMPY_ENV]
+            both = res.ok & plain.ok
+            figures[f"{key}_vs_numpy_terms_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - plain.graft_force[both]),
+                                                                       initial=0.0)) if np.array_equal(res.ok, plain.ok) else np.inf
             base = (f"   baseline, the terms but the wrapped paths' by numpy: "
-                    f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s")
+                    f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s (the same pairs held, graft forces "
+                    f"within {figures[f'{key}_vs_numpy_terms_max_diff_N']:.1e} N)")
         say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
             f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
             f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s" + base)

@@ -50,6 +50,7 @@ def test_benchmark_quick_smoke():
     # the fast paths compute the same forces as the baselines they are timed against
     assert figures["native_vs_baseline_max_diff_N"] < 1e-8
     assert figures["reconstructed_vs_baseline_max_diff_N"] < 1e-8
+    assert figures["compliant_graft_lenhart_0_90_vs_numpy_terms_max_diff_N"] < 1e-6  # compiled kkt terms vs numpy's
 
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):

@@ -129,10 +129,28 @@ def boundary_warnings(prob, uv_t, uv_f) -> list[str]:
     return out
 
 
-def cautions(model: PlanModel, curve: GraftCurve, candidates) -> list[str]:
+def landmark_cautions(prob, zone) -> list[str]:
+    """What the verdict's checks, made at the landmarks as laid, do not say: the recommendation's expected force match
+    under landmark error beyond the force-match limit, and an expectation that rests on fewer than half of the sampled
+    knees (the others failed in the model)."""
+    e = (zone or {}).get("expected")
+    if not e:
+        return []
+    kept, rec, out = e["samples"] - e["failed"], float(e["mean"][1]), []
+    if np.isfinite(rec) and rec > prob.max_rms_force_error:
+        out.append(f"under landmark error ({e['sigma'] * 1e3:g} mm SD, {kept} of {e['samples']} sampled knees) the "
+                   f"recommendation's expected RMS force error is {rec:.2f} N, beyond the verdict's force-match limit of "
+                   f"{prob.max_rms_force_error:g} N: its force match depends on where the landmarks were laid")
+    if 2 * e["failed"] > e["samples"]:
+        out.append(f"{e['failed']} of the {e['samples']} knees sampled within the landmark uncertainty failed in the model "
+                   f"({e['reason']}): the expectation under landmark error rests on {kept}")
+    return out
+
+
+def cautions(model: PlanModel, curve: GraftCurve, candidates, zone=None) -> list[str]:
     """What the user should know that is neither a verdict reason nor a model diagnostic."""
     prob = model.problem
-    out = []
+    out = landmark_cautions(prob, zone)
     if prob.load.force <= 0:
         out.append(f"load_N = {prob.load.force:g}: not an anterior drawer (the force must be positive)")
     if prob.mode == "native" and curve.length_change is not None:
@@ -251,7 +269,7 @@ def summarise(model: PlanModel, scr, optima, best, fallback, uv_t, uv_f, pe, rob
                         "tension_only": prob.objective.tension_only, "att_weight": prob.objective.att_weight}, graft, native, cands, _screening(knee, scr), pe,
         _robust(knee, robust), solver, (region_picture(knee, rt), region_picture(knee, rf)),
         (rt.plane.to_plane(t_nat), rf.plane.to_plane(f_nat)), _clinical(model, knee, t, f, clearance),
-        tuple(reasons + cautions(model, graft, cands) + diag),
+        tuple(reasons + cautions(model, graft, cands, zone) + diag),
         dict(times),
         prob.length_change_limit, {"diameter": prob.tunnel_diameter, "femoral_diameter": 2 * prob.tunnel_radius("femoral"),
                                    "apertures": prob.tunnel_apertures, "native_fits": tunnel_fits(prob)},

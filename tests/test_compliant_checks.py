@@ -310,6 +310,11 @@ def test_a_knee_without_a_ligament_is_held_within_the_reconstructed_knees_distan
     theta = np.radians([60.0, 90.0])
     cut, intact = CompliantKnee(knee, remove=("ACL",)), CompliantKnee(knee)
     assert default_hold_distance(cut) == GRAFT_HOLD_DISTANCE and default_hold_distance(intact) == HOLD_DISTANCE
+    from planner.graft.compliant_graft import _graft_knee
+    from planner.graft.exact import native_insertions
+
+    grafted = CompliantKnee(_graft_knee(knee, *native_insertions(knee), 171e3, 0.03))
+    assert default_hold_distance(grafted) == GRAFT_HOLD_DISTANCE  # a reconstructed knee: the graft's 10 mm
     sim = drawer(cut, theta, [110.0])
     rest = drawer(intact, theta, [0.0])
     offset = np.linalg.norm(sim.rest_q[:, 2:5] - rest.rest_q[:, 2:5], axis=1)

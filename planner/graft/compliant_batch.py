@@ -202,25 +202,27 @@ class CompliantBatch:
             levels.setdefault(depth[j], []).append((j, parent))
         return [levels[d] for d in sorted(levels)]
 
+    def _effects(self, at, rows, z_rest, z_load):
+        """The graft's effect on the unloaded states and on their response to the load, at angles ``at`` (index -1:
+        the fixation state, which has no loaded one) of the pairs ``rows``: the differences from the intact knee's."""
+        rest = z_rest[at, rows] - self.rest_guess[at]
+        return rest, (z_load[at, rows] - z_rest[at, rows]) - (self.load_guess[at] - self.rest_guess[at])
+
     def _angle(self, js, parents, grands, rows, t, f, l0, kg, z_rest, z_load):
         """Unloaded and loaded states of the pairs ``rows`` at grid angles ``js`` (one per row), guessed from the
         parent angles' states (the graft's effect there added to the intact knee's states here), the effect
         extrapolated linearly in flexion from the parent's parent (``grands``; -2: none) where there is one."""
         nc, k = self.nc, len(rows)
-        rest_effect = z_rest[parents, rows] - self.rest_guess[parents]
-        load_effect = (z_load[parents, rows] - z_rest[parents, rows]) - (self.load_guess[parents] - self.rest_guess[parents])
+        rest_effect, load_effect = self._effects(parents, rows, z_rest, z_load)
         has = grands > -2
         if np.any(has):
             angle = np.append(self.flexion, self.fixation)
-            gp, pp, jj = angle[grands[has]], angle[parents[has]], angle[js[has]]
-            span = pp - gp
-            s = np.where(np.abs(span) > 1e-9, (jj - pp) / np.where(np.abs(span) > 1e-9, span, 1.0), 0.0)
+            g, span = grands[has], angle[parents[has]] - angle[grands[has]]
+            s = (angle[js[has]] - angle[parents[has]]) / np.where(np.abs(span) > 1e-9, span, np.inf)  # 0 where no span
             s = np.where(np.abs(s) <= 2.0, s, 0.0)[:, None]
-            g, r = grands[has], rows[has]
-            rest_effect[has] += s * (rest_effect[has] - (z_rest[g, r] - self.rest_guess[g]))
-            loaded = grands[has] >= 0
-            old_load = (z_load[g, r] - z_rest[g, r]) - (self.load_guess[g] - self.rest_guess[g])
-            load_effect[has] += np.where(loaded[:, None], s * (load_effect[has] - old_load), 0.0)
+            rest_g, load_g = self._effects(g, rows[has], z_rest, z_load)
+            rest_effect[has] += s * (rest_effect[has] - rest_g)
+            load_effect[has] += np.where((g >= 0)[:, None], s * (load_effect[has] - load_g), 0.0)  # -1: no loaded state
         delta = self.load_guess[js] - self.rest_guess[js]
         delta = delta + np.where((parents >= 0)[:, None], load_effect, 0.0)
         args = (js, t[rows], f[rows], l0[rows], kg[rows])
@@ -298,9 +300,10 @@ class CompliantBatch:
             parent_of.update(level)
             js = np.repeat([j for j, _ in level], len(alive))
             rows = np.tile(alive, len(level))
+            grands = [parent_of[p] if self.extrapolate else -2 for _, p in level]
             z_rest[js, rows], z_load[js, rows], c, force[rows, js], att[rows, js] = self._angle(
-                js, np.repeat([p for _, p in level], len(alive)), np.repeat([parent_of[p] if self.extrapolate else -2 for _, p in level], len(alive)),
-                rows, t, f, l0, stiffness * l0, z_rest, z_load)
+                js, np.repeat([p for _, p in level], len(alive)), np.repeat(grands, len(alive)), rows, t, f, l0,
+                stiffness * l0, z_rest, z_load)
             for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
                 code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
         return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)

@@ -22,7 +22,7 @@ from anatomy import AclplanError, Fibre, KneeGeometry
 
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
-from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, modified_reference
+from ..model.drawer import drawer, modified_reference
 from ..model.kinematics import KneeMotion
 
 DEFAULT_STIFFNESS = 171e3  # [N/m], 4-strand hamstring construct
@@ -68,7 +68,7 @@ def _fixation_force(knee, t, f, stiffness, slack, fixation, motion, length=False
     length there [m]); ``reference``: the rest reference at the fixation angle (default :func:`graft_reference`)."""
     reference = graft_reference(knee, [fixation], motion) if reference is None else reference
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), [fixation], [0.0], motion=motion,
-                 hold_distance=GRAFT_HOLD_DISTANCE, reference=reference)
+                 reference=reference)  # a graft knee: drawer.default_hold_distance
     if not sim.ok[0, 0]:
         raise CompliantGraftError(f"{_pair_text(t, f)}: unloaded knee at fixation failed ({sim.status[0][0]})")
     if length:
@@ -157,7 +157,7 @@ def compliant_graft(knee: KneeGeometry, t, f, flexion, stiffness=DEFAULT_STIFFNE
     slack = slack_length_for(knee, t, f, stiffness, pretension, fixation, motion, slack_guess, ref_fix)
     flexion = np.atleast_1d(np.asarray(flexion, float))
     sim = drawer(CompliantKnee(_graft_knee(knee, t, f, stiffness, slack)), flexion, [load], motion=motion,
-                 hold_distance=GRAFT_HOLD_DISTANCE, reference=graft_reference(knee, flexion, motion))
+                 reference=graft_reference(knee, flexion, motion))
     if intact is None:
         sim_i = drawer(CompliantKnee(knee), flexion, [load], motion=motion)
         intact = sim_i.ligament_forces["ACL"][:, 0], sim_i.att[:, 0]

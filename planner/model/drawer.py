@@ -196,9 +196,10 @@ def reference_name(knee) -> str:
 
 
 def default_hold_distance(ck: CompliantKnee) -> float:
-    """The intact knee's HOLD_DISTANCE; a knee with a ligament or fibre removed rests further from the intact knee's
-    rest (the ligament held the tibia there), as a reconstructed one does: GRAFT_HOLD_DISTANCE."""
-    return GRAFT_HOLD_DISTANCE if ck.removed else HOLD_DISTANCE
+    """The intact knee's HOLD_DISTANCE; a modified knee's GRAFT_HOLD_DISTANCE: a reconstructed knee (a graft fibre)
+    rests further from the intact knee's rest, the graft's pretension pulling it, and so does a knee with a ligament
+    or fibre removed (the ligament held the tibia there)."""
+    return GRAFT_HOLD_DISTANCE if ck.removed or any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres) else HOLD_DISTANCE
 
 
 def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,

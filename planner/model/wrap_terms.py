@@ -98,16 +98,14 @@ def cylinder_path_terms(y, z, radius):
 
 
 def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
-    """Add the fibres' energy gradients f dL/dq and Hessians (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law):
-    lengths (M, nw), gq (M, nw, 5), hq (M, nw, 5, 5)."""
-    eps = lengths / slack[None] - 1.0
-    f, fs = law.force(eps, k[None]), law.stiffness(eps, k[None]) / slack[None]
-    grad += np.einsum("mw,mwk->mk", f, gq)
-    hess += np.einsum("mwk,mwl->mkl", fs[:, :, None] * gq, gq) + np.einsum("mw,mwkl->mkl", f, hq)
+    """:func:`_add_columns` from the numpy forms' layout: lengths (M, nw), gq (M, nw, 5), hq (M, nw, 5, 5)."""
+    m, nw = lengths.shape
+    _add_columns(grad, hess, lengths.T, np.transpose(gq, (2, 1, 0)), np.transpose(hq.reshape(m, nw, 25), (2, 1, 0)), slack, k)
 
 
 def _add_columns(grad, hess, length, gq, hq, slack, k):
-    """:func:`_add_fibres` in the kernels' layout: length (nw, M), gq (5, nw, M), hq (25, nw, M)."""
+    """Add the fibres' energy gradients f dL/dq and Hessians (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law), in
+    the kernels' layout: length (nw, M), gq (5, nw, M), hq (25, nw, M) (row by row)."""
     eps = length / slack[:, None] - 1.0
     f, fs = law.force(eps, k[:, None]), law.stiffness(eps, k[:, None]) / slack[:, None]
     grad += np.einsum("wm,kwm->mk", f, gq)

@@ -32,14 +32,15 @@ def _law(ca, eps, k, slack):
 
 
 def _fibre(ca, s, f, t, slack, k):
-    """(length, gradient, force, its stiffness in length) of a straight fibre from f (femur) to t (tibia) at state s."""
+    """(length, its gradient, strain, the energy's gradient F dL/dq, its Hessian dF/dL dL/dq dL/dq' + F d2L/dq2) of a
+    straight fibre from f (femur) to t (tibia) at state s, q = (beta, gamma, p)."""
     from .ellipsoid_kernels import state_rotation
 
     q = s[1:]
     length = ca.norm_2(s[3:] + ca.mtimes(state_rotation(ca, s), t) - f)
     h, g = ca.hessian(length, q)
     force, stiff = _law(ca, length / slack - 1.0, k, slack)
-    return length, g, h, force, stiff
+    return length, g, length / slack - 1.0, force * g, stiff * ca.mtimes(g, g.T) + force * h
 
 
 def _rows(ca, m):
@@ -53,9 +54,8 @@ def fibre_function():
     import casadi as ca
 
     s, f, t, slack, k = ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("t", 3), ca.SX.sym("slack"), ca.SX.sym("k")
-    length, g, h, force, stiff = _fibre(ca, s, f, t, slack, k)
-    return ca.Function("kkt_fibre", [s, f, t, slack, k],
-                       [length / slack - 1.0, force * g, _rows(ca, stiff * ca.mtimes(g, g.T) + force * h)], {"cse": True})
+    _, _, strain, grad, hess = _fibre(ca, s, f, t, slack, k)
+    return ca.Function("kkt_fibre", [s, f, t, slack, k], [strain, grad, _rows(ca, hess)], {"cse": True})
 
 
 def joint_function(kinds: tuple, extra: bool):
@@ -75,10 +75,8 @@ def joint_function(kinds: tuple, extra: bool):
     grad, hess, more = ca.SX.zeros(5), ca.SX.zeros(5, 5), []
     if extra:
         e = ca.SX.sym("extra", 8)
-        length, g, h, force, stiff = _fibre(ca, s, e[0:3], e[3:6], e[6], e[7])
-        grad += force * g
-        hess += stiff * ca.mtimes(g, g.T) + force * h
-        more = [length / e[6] - 1.0, length, g]
+        length, g, strain, grad, hess = _fibre(ca, s, e[0:3], e[3:6], e[6], e[7])
+        more = [strain, length, g]
     at, gaps, gap_grads = 0, [], []
     for j, kind in enumerate(kinds):
         v = c[at:at + CONTACT_SIZES[kind]]

@@ -155,13 +155,18 @@ def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=N
 GRAFT_LIGAMENT = "graft"
 
 
+def reconstructed(ck: CompliantKnee) -> bool:
+    """Whether the knee carries a graft (a fibre of the GRAFT_LIGAMENT)."""
+    return any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres)
+
+
 def rest_reference(ck: CompliantKnee, flexion, poses, motion=None):
     """The coordinates (n, 5) an unloaded state's "held at rest" distance is measured from, by the knee file's
     ``rest_reference``: "rigid", the five-link passive poses; "intact", the intact compliant knee's own unloaded
     states (:func:`intact_rest`) -- for the intact knee itself None (its rest is the reference: no distance test).
     A reconstructed knee (a graft fibre) of an "intact" knee has no intact knee to ask: its caller gives the
     reference."""
-    if ck.knee.compliance.rest_reference == "intact" and any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres):
+    if ck.knee.compliance.rest_reference == "intact" and reconstructed(ck):
         raise ValueError("a reconstructed knee's rest reference is the intact knee's: pass it (drawer(reference=...))")
     return modified_reference(ck.knee, flexion, poses, motion, own=not ck.removed)
 
@@ -199,7 +204,7 @@ def default_hold_distance(ck: CompliantKnee) -> float:
     """The intact knee's HOLD_DISTANCE; a modified knee's GRAFT_HOLD_DISTANCE: a reconstructed knee (a graft fibre)
     rests further from the intact knee's rest, the graft's pretension pulling it, and so does a knee with a ligament
     or fibre removed (the ligament held the tibia there)."""
-    return GRAFT_HOLD_DISTANCE if ck.removed or any(f.ligament == GRAFT_LIGAMENT for f in ck.fibres) else HOLD_DISTANCE
+    return GRAFT_HOLD_DISTANCE if ck.removed or reconstructed(ck) else HOLD_DISTANCE
 
 
 def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotion | None = None,

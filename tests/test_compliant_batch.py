@@ -442,3 +442,45 @@ def test_the_march_extrapolates_the_grafts_effect_from_two_parent_angles(monkeyp
     np.testing.assert_allclose(extra.att, plain.att, rtol=0, atol=1e-9)
     assert len(r_plain) == len(r_extra)
     assert np.median(r_extra) < 0.75 * np.median(r_plain)
+
+
+def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monkeypatch):
+    """A batch shared among threads in chunks of pairs (here 3 threads, 2 pairs each; fixation offsets, so that the
+    intact rest's memo is filled beforehand, and a pair that fails) gives every pair the numbers it has alone: forces
+    to 1e-9 N, states to 1e-11 relative, the same failures; the chunks ran in three threads, each its kernels' calls in itself."""
+    import threading
+
+    from planner.graft import compliant_batch as cb
+    from planner.model import row_kernels as rk
+
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    rng = np.random.default_rng(5)
+    tt, ff = t + rng.uniform(-2e-3, 2e-3, (6, 3)), f + rng.uniform(-2e-3, 2e-3, (6, 3))
+    tt[4] = f  # the tibial insertion in the femur: no graft of positive slack length there
+    offsets = np.array([0.0, 1e-4, -1e-4, 0.02, 0.0, 0.03])
+    assert cb.chunk_bounds(6) == [0, 6] or rk.THREADS > 1
+    alone = [batch.solve(tt[i:i + 1], ff[i:i + 1], 171e3, 90.0, offsets[i:i + 1]) for i in range(6)]
+    monkeypatch.setattr(cb, "MIN_THREAD_PAIRS", 2)
+    monkeypatch.setattr(rk, "THREADS", 3)
+    assert cb.chunk_bounds(6) == [0, 2, 4, 6] and cb.chunk_bounds(5) == [0, 2, 5]
+    seen, real, real_columns = [], CompliantBatch._chunk, rk.RowKernel.columns
+
+    def chunk(self, *args):
+        seen.append(threading.current_thread().name)
+        return real(self, *args)
+
+    def columns(self, rows, groups):
+        assert getattr(rk._SERIAL, "on", False) == threading.current_thread().name.startswith("aclplan-chunk")
+        return real_columns(self, rows, groups)
+
+    monkeypatch.setattr(CompliantBatch, "_chunk", chunk)
+    monkeypatch.setattr(rk.RowKernel, "columns", columns)
+    res = batch.solve(tt, ff, 171e3, 90.0, offsets)
+    assert len(seen) == 3 and all(name.startswith("aclplan-chunk") for name in seen) and len(set(seen)) > 1
+    assert res.ok.tolist() == [a.ok[0] for a in alone] and not res.ok[4] and res.ok.sum() == 5
+    for i, a in enumerate(alone):
+        assert res.reason[i] == a.reason[0]
+        np.testing.assert_allclose(res.graft_force[i], a.graft_force[0], rtol=0, atol=1e-9)
+        if a.ok[0]:
+            np.testing.assert_allclose(res.states[i], a.states[0], rtol=1e-11, atol=1e-13)

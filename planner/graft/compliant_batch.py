@@ -40,6 +40,36 @@ CHUNK_PAIRS = 1000
 REFERENCE_STEP = 1e-5
 
 
+#: a batch of at least twice this many pairs is shared among the kernels' threads (row_kernels.THREADS), a chunk of
+#: pairs each (its march runs in the thread; the kernels it calls there keep to that thread): the Python and numpy
+#: work between the kernels' calls, most of a batch's time, then runs beside the other chunks' kernels
+MIN_THREAD_PAIRS = 32
+
+
+def chunk_bounds(n: int) -> list:
+    """Bounds of the chunks of n pairs: at most CHUNK_PAIRS each, and at least row_kernels.THREADS chunks where there
+    are MIN_THREAD_PAIRS pairs for each (fixed by n and THREADS alone: a pair's numbers do not depend on the
+    threads' timing)."""
+    from ..model.row_kernels import THREADS
+
+    k = max(-(-n // CHUNK_PAIRS), min(THREADS, n // MIN_THREAD_PAIRS), 1)
+    return [i * n // k for i in range(k + 1)]
+
+
+def in_threads(work, k: int) -> list:
+    """[work(0), ..., work(k - 1)], in threads where k > 1, each keeping its kernels' calls to itself
+    (:func:`planner.model.row_kernels.serial`)."""
+    from ..model import row_kernels
+
+    if k <= 1:
+        return [work(i) for i in range(k)]
+
+    def run(i):
+        with row_kernels.serial():
+            return work(i)
+    return list(row_kernels.chunk_pool().map(run, range(k)))
+
+
 @dataclass(frozen=True)
 class _Fixations:
     """The pairs' fixation angles [rad] and their passive poses' compression directions, positions, coordinates."""
@@ -279,10 +309,11 @@ class CompliantBatch:
                 memo[float(k)] = zk
         return np.array([memo[k][2:5] for k in keys])
 
-    def _chunk(self, t, f, stiffness, pretension, offsets, guesses=None):
+    def _chunk(self, t, f, stiffness, pretension, fix, guesses=None):
+        """One chunk of pairs, their fixations ``fix`` (:meth:`fixations`, made beforehand: the chunks may run in
+        threads and the intact rest's memo is the batch's)."""
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
         force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
-        fix = self.fixations(offsets)
         zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix, None if guesses is None else guesses[:, :nz + 1])
         l0 = zf[:, nz]
         code = self._codes(zf, conv, out_f, fix.passive_p)
@@ -348,10 +379,15 @@ class CompliantBatch:
         stiffness = np.broadcast_to(np.asarray(stiffness, float), (len(t),))
         pretension = np.broadcast_to(np.asarray(pretension, float), (len(t),))
         offsets = np.broadcast_to(np.asarray(fixation_offsets, float), (len(t),))
-        cut = range(0, len(t), CHUNK_PAIRS)
-        parts = [self._chunk(t[i:i + CHUNK_PAIRS], f[i:i + CHUNK_PAIRS], stiffness[i:i + CHUNK_PAIRS],
-                             pretension[i:i + CHUNK_PAIRS], offsets[i:i + CHUNK_PAIRS],
-                             None if guesses is None else guesses[i:i + CHUNK_PAIRS]) for i in cut]
+        fix = self.fixations(offsets)
+        cuts = chunk_bounds(len(t))
+
+        def chunk(i):
+            part = slice(cuts[i], cuts[i + 1])
+            return self._chunk(t[part], f[part], stiffness[part], pretension[part], _Fixations(*(
+                x[part] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates))),
+                None if guesses is None else guesses[part])
+        parts = in_threads(chunk, len(cuts) - 1)
         force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
         if guesses is not None and again and not np.all(ok):  # those pairs again by the march, from the intact knee
             bad = np.flatnonzero(~ok)

@@ -14,12 +14,14 @@ built)."""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
 import platform
 import re
 import subprocess
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +86,30 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None) -> str |
 
 
 _POOL = None
+_CHUNK_POOL = None
+_SERIAL = threading.local()
+
+
+@contextlib.contextmanager
+def serial():
+    """Within it, this thread's kernel calls run in this thread (a caller that shares its own work among threads)."""
+    before = getattr(_SERIAL, "on", False)
+    _SERIAL.on = True
+    try:
+        yield
+    finally:
+        _SERIAL.on = before
+
+
+def chunk_pool():
+    """The threads callers share their chunks of work among (made once; not the kernels' own, which those chunks'
+    kernel calls do not use: :func:`serial`)."""
+    global _CHUNK_POOL
+    if _CHUNK_POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _CHUNK_POOL = ThreadPoolExecutor(max(THREADS, 1), thread_name_prefix="aclplan-chunk")
+    return _CHUNK_POOL
 
 
 def _pool():
@@ -147,7 +173,8 @@ class RowKernel:
             return outs
         rows = [np.ascontiguousarray(x) for x in rows]
         groups = [np.ascontiguousarray(x) for x in groups]
-        chunks = max(1, min(THREADS, (n * nw) // self.rows_per_thread, nw if nw > 1 else n))
+        chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, (n * nw) // self.rows_per_thread,
+                                                                    nw if nw > 1 else n))
         if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
             self._fn(nw, n, nw * n, *(x.ctypes.data for x in rows), *(g.ctypes.data for g in groups),
                      *(o.ctypes.data for o in outs))

@@ -213,6 +213,30 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
 
 
 @needs_kernels
+def test_slack_bounds_change_no_term_only_slack_wrapped_lengths():
+    """kkt with slack_bounds (the batch's) at 2,000 random lenhart2015 states: the residual, KKT matrix, Hessian and
+    forces are those without; a strain differs only where a path over an ellipsoid is slack, there by a bound above
+    its exact length and still slack; a good part of the crossing paths are so bounded (the wrapped kernel skips
+    them)."""
+    from planner.model import compliant_kkt as kkt
+
+    knee, _, fixed, theta, q = _lenhart_states(2000, seed=11)
+    m, nc = len(q), len(knee.contacts)
+    rng = np.random.default_rng(2)
+    args = (theta, q, rng.uniform(0, 150, (m, nc)), rng.uniform(0, 150, m), rng.normal(size=(m, 3)), rng.normal(size=(m, 3)))
+    exact, bounded = kkt.kkt(fixed, *args), kkt.kkt(fixed, *args, slack_bounds=True)
+    for key in ("r", "J", "hessian", "fibre_forces", "gap", "gap_jacobian"):
+        np.testing.assert_allclose(bounded[key], exact[key], rtol=1e-12, atol=1e-13 * np.abs(exact[key]).max(), err_msg=key)
+    moved = np.abs(bounded["strain"] - exact["strain"]) > 1e-12  # (a kernel row's SIMD lane moves its numbers by ~1e-16)
+    assert np.all(exact["strain"][moved] < 0.0) and np.all(bounded["strain"][moved] < 0.0)
+    assert np.all(bounded["strain"][moved] > exact["strain"][moved])
+    el = fixed.ellipsoids
+    rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
+    n_cut = ek.chain_kernels()[0].grid([np.column_stack([rot.angles, q[:, 2:5]])], el.kernel_constants)[3].sum()
+    assert moved.sum() > 0.2 * n_cut, (moved.sum(), n_cut)
+
+
+@needs_kernels
 @pytest.mark.parametrize("name", ["lenhart2015", "sancisi2017"])
 def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
     """Every strand's length at 3,000 random states, through the grid kernels (straight, femoral cylinders, tibial

@@ -153,7 +153,7 @@ class CompliantBatch:
         def fun(z, idx):
             l0 = z[:, 5 + nc]
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx],
-                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0))
+                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0), slack_bounds=True)
             tt = taut[idx]
             eps, k = out["extra_length"] / l0 - 1.0, stiffness[idx] * l0
             fg, dfde = law.force(eps, k), law.stiffness(eps, k)
@@ -187,7 +187,7 @@ class CompliantBatch:
 
         def fun(z, idx):
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
-                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]))
+                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=True)
             return out["r"], out["J"], _extras(out)
         return fun
 
@@ -298,7 +298,8 @@ class CompliantBatch:
             comp = np.array([p.R[:, 1] for p in self.motion.poses(new)])
 
             def fun(z, idx):
-                out = kkt.kkt(fixed, new[idx], z[:, :5], z[:, 5:], 0.0, np.zeros((len(idx), 3)), comp[idx])
+                out = kkt.kkt(fixed, new[idx], z[:, :5], z[:, 5:], 0.0, np.zeros((len(idx), 3)), comp[idx],
+                              slack_bounds=True)
                 return out["r"], out["J"], _extras(out)
             z, conv, out = kkt.newton(fun, guess, kkt.residual_scale(5 + self.nc, self.nc))
             code = self._codes(z, conv, out)

@@ -225,12 +225,15 @@ def _laws(fixed: Fixed, extra, lam, m):
     return force, stiff, slack
 
 
-def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Extra | None = None) -> dict:
+def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Extra | None = None,
+        slack_bounds: bool = False) -> dict:
     """Residual r (M, 5 + nc) and KKT Jacobian J (M, 5 + nc, 5 + nc) of M states under the drawer
     force ``load`` (M,) along ``direction`` (M, 3), and what they are made of: the Lagrangian's
     Hessian in q, the gaps and their gradients, the load point and R, the fibre strains (the extra
     fibre first) and the extra fibre's length and gradient.  Everything but the wrapped paths by the
-    compiled kernels of :mod:`planner.model.kkt_kernel` where they build, else by numpy (:func:`_numpy_terms`)."""
+    compiled kernels of :mod:`planner.model.kkt_kernel` where they build, else by numpy (:func:`_numpy_terms`).
+    ``slack_bounds``: a slack path over an ellipsoid may have an upper bound of its length as its length (and
+    strain; its force and terms are zero either way: :func:`planner.model.wrap_terms.ellipsoid_terms`)."""
     m, nc = len(q), len(fixed.contacts)
     fd = np.broadcast_to(np.asarray(load, float).reshape(-1, 1) * direction, (m, 3))
     angles = np.column_stack([np.broadcast_to(-(np.asarray(theta, float) - fixed.theta_ref), (m,)), q[:, 0], q[:, 1]])
@@ -241,7 +244,7 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     else:
         rot = _LazyRotations(angles, theta, q, fixed.theta_ref)
     grad, hess, gap, jac_g, load_point, r, strain, extra_length, extra_grad = terms
-    wl = _wraps.all_terms(fixed, rot, q[:, 2:5], grad, hess)
+    wl = _wraps.all_terms(fixed, rot, q[:, 2:5], grad, hess, slack_bounds)
     big = np.zeros((m, 5 + nc, 5 + nc))
     big[:, :5, :5] = hess
     big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)

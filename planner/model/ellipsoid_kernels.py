@@ -100,18 +100,22 @@ def _chain(ca, ops, wrapped: bool, late: bool = False):
                               ew.LATE_KERNEL_STEPS if late else ew.TERMS_KERNEL_STEPS, psi0 if late else None)
         path = ca.Function("path", [a, b, semi, psi0], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi),
                                                         last, psi])
-    else:  # the straight line, and whether the segment crosses the ellipsoid
+    else:  # the straight line, whether the segment crosses the ellipsoid, and a bound over the wrapped length
         d = b - a
         length = ca.norm_2(d)
         u = d / length
+        cut = ew.crosses(ops, a.T, b.T, semi.T)
+        frame = ew._frame(ops, a.T / semi.T, b.T / semi.T)
+        bound = ca.if_else(cut, ew.planar_length(ops, a.T, b.T, semi.T, ew.plane_guess(ops, a.T, b.T, semi.T, frame),
+                                                 frame), length)
         path = ca.Function("path", [a, b, semi, psi0], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
-                                                        ew.crosses(ops, a.T, b.T, semi.T), 0.0 * psi0])
+                                                        cut, bound])
     length, gy, hy, last, psi = path(a, y, semi, psi0)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
     name = "ellipsoid_chain" + ("" if wrapped else "_straight") + ("_late" if late else "")
-    if not wrapped:
-        return ca.Function(name, [s, f, a, axes, centre, semi], [length, gq, hq, last], {"cse": True})
+    if not wrapped:  # psi: the bound
+        return ca.Function(name, [s, f, a, axes, centre, semi], [length, gq, hq, last, psi], {"cse": True})
     return ca.Function(name, [s, f, a, axes, centre, semi] + ([psi0] if late else []), [length, gq, hq, last, psi],
                        {"cse": True})
 
@@ -125,7 +129,9 @@ def chain_kernels():
     Hessian H_y in y, and the chain rule dL/dq = J' g_y, d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).
     Outputs: L, dL/dq (5), d2L/dq2 (25) and
 
-    - straight (a grid kernel: strand by state): the straight line's, and whether the segment crosses the ellipsoid;
+    - straight (a grid kernel: strand by state): the straight line's, whether the segment crosses the ellipsoid, and
+      an upper bound of the path's length (the length in the guess's plane where it crosses: the wrapped path is
+      the plane of least length; else the straight length);
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
       plane's last step, and the plane.  (:func:`late_kernel` continues from that plane.)"""

@@ -175,12 +175,16 @@ class Ellipsoids(_OverObjects):
         return [np.ascontiguousarray(c.T) for c in self.kernel_constants]
 
 
-def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
+def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
     the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines and the
     crossing test for every strand and state, the wrapped paths where they cross) where they build and the states'
     angles are known; the paths the wrapped kernel has not settled by the late kernel's more steps, the states with a
-    path that has not settled either by numpy (:func:`_ellipsoid_terms_numpy`)."""
+    path that has not settled either by numpy (:func:`_ellipsoid_terms_numpy`).
+
+    ``slack_bounds``: a crossing path whose length in the guess's plane (an upper bound of its length) is below its
+    slack length is slack, its terms zero whatever its exact length: that bound is its length here (for a caller
+    that needs the terms and the forces, not a slack strand's length), and the wrapped kernel skips it."""
     from .ellipsoid_kernels import chain_kernels, late_kernel
     from .ellipsoid_wrap import TERMS_SETTLED
 
@@ -190,8 +194,13 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess):
     nw = len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = el.kernel_constants
-    length, gq, hq, cut = kernels[0].grid([states], consts)  # (k, nw, M) each
-    w, s_idx = np.nonzero(cut[0])
+    length, gq, hq, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M) each
+    cut = cut[0] > 0.0
+    if slack_bounds:
+        slack = cut & (bound[0] < el.slack[:, None])
+        length[0][slack] = bound[0][slack]
+        cut &= ~slack
+    w, s_idx = np.nonzero(cut)
     late = np.zeros(0, int)
     if len(w):  # the crossing cells, column by column (the kernels' own layout: no transposes)
         cols, s_cols = el.kernel_columns, states.T
@@ -276,13 +285,14 @@ def groups_of(fixed) -> list:
     return [g for g in (fixed.wrapped, getattr(fixed, "ellipsoids", None)) if g is not None]
 
 
-def all_terms(fixed, rot, p, grad, hess) -> np.ndarray:
-    """Every wrapped fibre's energy terms added; their lengths (M, nw) in (cylinders, ellipsoids) order."""
+def all_terms(fixed, rot, p, grad, hess, slack_bounds=False) -> np.ndarray:
+    """Every wrapped fibre's energy terms added; their lengths (M, nw) in (cylinders, ellipsoids) order (with
+    ``slack_bounds``, :func:`ellipsoid_terms`')."""
     parts = [np.zeros((len(p), 0))]
     if fixed.wrapped is not None:
         parts.append(wrapped_terms(fixed.wrapped, rot, p, grad, hess))
     if fixed.ellipsoids is not None:
-        parts.append(ellipsoid_terms(fixed.ellipsoids, rot, p, grad, hess))
+        parts.append(ellipsoid_terms(fixed.ellipsoids, rot, p, grad, hess, slack_bounds))
     return np.hstack(parts)
 
 

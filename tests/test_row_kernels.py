@@ -188,7 +188,7 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
         straight, wrapped = ek.chain_kernels()
         states = np.column_stack([rot.angles, p])
         consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
-                  np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi]
+                  np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi, el.slack[:, None], el.k[:, None]]
         w, m = np.nonzero(straight.grid([states], consts)[3][0])
         assert len(w) > 0.2 * el.semi.shape[0] * len(p)  # many strands cross their ellipsoids
         out = wrapped(states[m], *(c[w] for c in consts))

@@ -58,13 +58,24 @@ def state_rotation(ca, s):
     return ca.mtimes([rz, rx, ry])
 
 
+def law_terms(ca, length, grad, hess, slack, k):
+    """A strand's energy terms from its path's length L and derivatives in q (CasADi): with f and f' Blankevoort's force and
+    stiffness at the strain L / L0 - 1, the gradient f dL/dq and the Hessian (f' / L0) dL/dq dL/dq' + f d2L/dq2."""
+    from . import fibres as law
+
+    eps = length / slack - 1.0
+    f, fs = law.force(eps, k, where=ca.if_else), law.stiffness(eps, k, where=ca.if_else) / slack
+    return f * grad, fs * ca.mtimes(grad, grad.T) + f * hess
+
+
 @functools.lru_cache(maxsize=None)
 def cylinder_chain_kernel():
     """The grid kernel of the batch's paths over femoral cylinders, strand by state: per state s (as
     :func:`chain_kernel`'s), per strand the insertions f (femur frame) and t (tibia frame), the cylinder's axes A
     (rows; z along its axis), centre c and radius.  y = A (p + R t - c), z = A (f - c) and the element model's
     :func:`planner.model.elements.cylinder_path`; its derivatives in q = (beta, gamma, p) by CasADi's automatic
-    differentiation (the closed form, both branches).  Outputs: L, dL/dq (5), d2L/dq2 (25)."""
+    differentiation (the closed form, both branches), and the strand's slack length L0 and stiffness k.  Outputs: L
+    and the strand's energy terms (:func:`law_terms`: gradient (5), Hessian (25))."""
     import casadi as ca
 
     from .backend import casadi_ops
@@ -73,21 +84,24 @@ def cylinder_chain_kernel():
 
     s, f, t, axes, centre, radius = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("t", 3), ca.SX.sym("A", 3, 3),
                                      ca.SX.sym("c", 3), ca.SX.sym("radius"))
+    slack, k = ca.SX.sym("L0"), ca.SX.sym("k")
     q = s[1:]
     y = ca.mtimes(axes, s[3:] + ca.mtimes(state_rotation(ca, s), t) - centre)
     z = ca.mtimes(axes, f - centre)
     length = cylinder_path(casadi_ops(), y.T, z.T, radius)[0]
     hess, grad = ca.hessian(length, q)
-    return row_kernel(ca.Function("cylinder_chain", [s, f, t, axes, centre, radius], [length, grad, hess],
-                                  {"cse": True}), per_row=1)
+    return row_kernel(ca.Function("cylinder_chain_terms", [s, f, t, axes, centre, radius, slack, k],
+                                  [length, *law_terms(ca, length, grad, hess, slack, k)], {"cse": True}), per_row=1)
 
 
 def _chain(ca, ops, wrapped: bool, late: bool = False):
-    """The chain kernel's Function: (s, f, a, A, c, semi) -> (L, dL/dq, d2L/dq2, excess or the crossing test[, psi]);
+    """The chain kernel's Function: (s, f, a, A, c, semi, L0, k) -> (L, the strand's energy terms (:func:`law_terms`:
+    gradient, Hessian), excess or the crossing test, psi or the bound);
     a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
-    output; a late one after LATE_KERNEL_STEPS from a given plane (a seventh input: the wrapped kernel's)."""
+    output; a late one after LATE_KERNEL_STEPS from a given plane (a ninth input: the wrapped kernel's)."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
                                    ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
+    slack, k = ca.SX.sym("L0"), ca.SX.sym("k")
     q, r = s[1:], state_rotation(ca, s)
     y = ca.mtimes(axes, ca.mtimes(r.T, f - s[3:]) - centre)
     weights = ca.SX.sym("g", 3)
@@ -113,21 +127,21 @@ def _chain(ca, ops, wrapped: bool, late: bool = False):
     length, gy, hy, last, psi = path(a, y, semi, psi0)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
-    name = "ellipsoid_chain" + ("" if wrapped else "_straight") + ("_late" if late else "")
-    if not wrapped:  # psi: the bound
-        return ca.Function(name, [s, f, a, axes, centre, semi], [length, gq, hq, last, psi], {"cse": True})
-    return ca.Function(name, [s, f, a, axes, centre, semi] + ([psi0] if late else []), [length, gq, hq, last, psi],
-                       {"cse": True})
+    name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "")
+    ins = [s, f, a, axes, centre, semi, slack, k]
+    outs = [length, *law_terms(ca, length, gq, hq, slack, k), last, psi]  # straight: psi is the bound
+    return ca.Function(name, ins + ([psi0] if late else []), outs, {"cse": True})
 
 
 @functools.lru_cache(maxsize=None)
 def chain_kernels():
     """The batch's paths over tibial ellipsoids: (straight, wrapped) kernels, or None where they cannot be compiled.
     Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
-    tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes.  The femoral end in
-    the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta, gamma, p); the path's length, gradient g_y and
-    Hessian H_y in y, and the chain rule dL/dq = J' g_y, d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).
-    Outputs: L, dL/dq (5), d2L/dq2 (25) and
+    tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes, the strand's slack
+    length L0 and stiffness k.  The femoral end in the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta,
+    gamma, p); the path's length, gradient g_y and Hessian H_y in y, and the chain rule dL/dq = J' g_y,
+    d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, the strand's energy terms from dL/dq and
+    d2L/dq2 (:func:`law_terms`: gradient (5), Hessian (25)) and
 
     - straight (a grid kernel: strand by state): the straight line's, whether the segment crosses the ellipsoid, and
       an upper bound of the path's length (the length in the guess's plane where it crosses: the wrapped path is

@@ -52,8 +52,9 @@ class Wrapped(_OverObjects):
 
     @functools.cached_property
     def kernel_constants(self) -> list:
-        """The chain kernel's per-strand inputs: f, t, A, c, the radius."""
-        return [self.femur, self.tibia, entries(self.axes), self.centre, self.radius[:, None]]
+        """The chain kernel's per-strand inputs: f, t, A, c, the radius, the slack length and the stiffness."""
+        return [self.femur, self.tibia, entries(self.axes), self.centre, self.radius[:, None], self.slack[:, None],
+                self.k[:, None]]
 
 
 def cylinder_path_terms(y, z, radius):
@@ -103,13 +104,24 @@ def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
     _add_columns(grad, hess, lengths.T, np.transpose(gq, (2, 1, 0)), np.transpose(hq.reshape(m, nw, 25), (2, 1, 0)), slack, k)
 
 
-def _add_columns(grad, hess, length, gq, hq, slack, k):
-    """Add the fibres' energy gradients f dL/dq and Hessians (dF/dL) dL/dq dL/dq' + f d2L/dq2 (Blankevoort's law), in
-    the kernels' layout: length (nw, M), gq (5, nw, M), hq (25, nw, M) (row by row)."""
+def law_columns(length, gq, hq, slack, k):
+    """The fibres' energy gradients f dL/dq (5, nw, M) and Hessians (dF/dL) dL/dq dL/dq' + f d2L/dq2 (25, nw, M)
+    (Blankevoort's law), in the kernels' layout: length (nw, M), gq (5, nw, M), hq (25, nw, M) (row by row); the
+    numpy form of the compiled kernels' own (:func:`planner.model.ellipsoid_kernels.law_terms`)."""
     eps = length / slack[:, None] - 1.0
     f, fs = law.force(eps, k[:, None]), law.stiffness(eps, k[:, None]) / slack[:, None]
-    grad += np.einsum("wm,kwm->mk", f, gq)
-    hess += np.einsum("kwm,lwm->mkl", gq * fs, gq) + np.einsum("wm,kwm->mk", f, hq).reshape(len(grad), 5, 5)
+    return gq * f, hq * f + (gq[:, None] * (gq * fs)[None]).reshape(hq.shape)
+
+
+def _add_terms(grad, hess, g, h):
+    """Add the fibres' energy terms in the kernels' layout (g (5, nw, M), h (25, nw, M)), summed over the fibres."""
+    grad += g.sum(axis=1).T
+    hess += h.sum(axis=1).T.reshape(len(grad), 5, 5)
+
+
+def _add_columns(grad, hess, length, gq, hq, slack, k):
+    """Add the fibres' energy terms (:func:`law_columns`) of the lengths and their derivatives in the kernels' layout."""
+    _add_terms(grad, hess, *law_columns(length, gq, hq, slack, k))
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -121,8 +133,8 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     kernel = cylinder_chain_kernel() if rot.angles is not None else None
     if kernel is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
-    length, gq, hq = kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants)
-    _add_columns(grad, hess, length[0], gq, hq, wr.slack, wr.k)
+    length, g, h = kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants)
+    _add_terms(grad, hess, g, h)
     return length[0].T
 
 
@@ -165,9 +177,10 @@ class Ellipsoids(_OverObjects):
 
     @functools.cached_property
     def kernel_constants(self) -> list:
-        """The chain kernels' per-strand inputs: f, the tibial end in the ellipsoid's frame, A, c, the semi-axes."""
+        """The chain kernels' per-strand inputs: f, the tibial end in the ellipsoid's frame, A, c, the semi-axes, the
+        slack length and the stiffness."""
         return [self.femur, np.einsum("wij,wj->wi", self.axes, self.tibia - self.centre), entries(self.axes), self.centre,
-                self.semi]
+                self.semi, self.slack[:, None], self.k[:, None]]
 
     @functools.cached_property
     def kernel_columns(self) -> list:
@@ -194,7 +207,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     nw = len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = el.kernel_constants
-    length, gq, hq, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M) each
+    length, g, h, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M) each; g, h the strands' energy terms
     cut = cut[0] > 0.0
     if slack_bounds:
         slack = cut & (bound[0] < el.slack[:, None])
@@ -205,22 +218,23 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     if len(w):  # the crossing cells, column by column (the kernels' own layout: no transposes)
         cols, s_cols = el.kernel_columns, states.T
         out = kernels[1].columns([s_cols[:, s_idx]] + [c[:, w] for c in cols], [])
-        length[0, w, s_idx], gq[:, w, s_idx], hq[:, w, s_idx] = out[0][0, 0], out[1][:, 0], out[2][:, 0]
+        length[0, w, s_idx], g[:, w, s_idx], h[:, w, s_idx] = out[0][0, 0], out[1][:, 0], out[2][:, 0]
         redo = np.flatnonzero(~(out[3][0, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
         more = late_kernel() if len(redo) else None
         if more is not None:
             wr, sr = w[redo], s_idx[redo]
             more = more.columns([s_cols[:, sr]] + [c[:, wr] for c in cols] + [out[4][:, 0, redo]], [])
-            length[0, wr, sr], gq[:, wr, sr], hq[:, wr, sr] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
+            length[0, wr, sr], g[:, wr, sr], h[:, wr, sr] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
             redo = redo[~(more[3][0, 0] <= TERMS_SETTLED)]
         late = np.unique(s_idx[redo])  # states with a path still not settled
     if len(late):
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
         ln, gl, hl = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)  # (k, nw, ...) rows
-        length[0][:, late], gq[:, :, late] = ln.T, np.transpose(gl, (2, 1, 0))
-        hq[:, :, late] = np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0))
-    _add_columns(grad, hess, length[0], gq, hq, el.slack, el.k)
+        length[0][:, late] = ln.T
+        g[:, :, late], h[:, :, late] = law_columns(ln.T, np.transpose(gl, (2, 1, 0)),
+                                                   np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0)), el.slack, el.k)
+    _add_terms(grad, hess, g, h)
     return length[0].T
 
 

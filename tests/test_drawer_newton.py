@@ -134,3 +134,25 @@ def test_the_rest_offset_is_the_unloaded_states_distance_and_rotation_from_the_p
         assert sim.rest_offset[i, 0] == pytest.approx(np.linalg.norm(q[2:5] - pose.p), abs=1e-15)
         assert sim.rest_offset[i, 1] == pytest.approx(max(abs(q[0] - pose.beta), abs(q[1] - pose.gamma)), abs=1e-15)
     assert np.all(sim.rest_offset[:, 1] > 0)
+
+
+def test_the_drawers_strains_are_every_paths_exact_length_by_the_element_models_casadi_form():
+    """The drawer's Newton takes a slack path's terms by a bound of its length (kkt's slack_bounds); the strains it
+    reports (the lengths of the --json) are still every strand's exact length: at lenhart2015's loaded states at 0,
+    45 and 90 deg (some paths over the tibial ellipsoids slack, some wrapped), the CasADi element model's strains (its
+    own plane iteration) to 1e-10."""
+    from planner.model.compliant import parameters
+
+    ck = CompliantKnee(load_quiet("lenhart2015"))
+    grid = np.radians([0.0, 45.0, 90.0])
+    sim = drawer(ck, grid, [110.0])
+    assert sim.ok.all()
+    knee = ck.knee
+    kinds = {name: w.kind for name, w in knee.wraps.items()}
+    slack_wrapped = 0
+    for i, theta in enumerate(grid):
+        p = parameters(knee, ck.fibres, theta, force=110.0, point=knee.compliance.load_point_tibia)
+        ref = np.array(ck.evaluate(q=sim.q[i, 0], p=p, lam=sim.contact_forces[i, 0])["strain"]).ravel()
+        np.testing.assert_allclose(sim.fibre_strains[i, 0], ref, rtol=0, atol=1e-10)
+        slack_wrapped += sum(1 for f, e in zip(ck.fibres, ref) if e < 0 and f.wrap and kinds[f.wrap] == "ellipsoid")
+    assert slack_wrapped > 0

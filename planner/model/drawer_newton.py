@@ -69,8 +69,8 @@ def _round(ck, fixed, closed, theta, z0, load, direction, comp_dir):
     ns = len(sub.contacts)
 
     def fun(z, idx):
-        out = kkt.kkt(sub, theta[idx], z[:, :5], z[:, 5:], load[idx], direction[idx], comp_dir[idx])
-        return out["r"], out["J"], {k: out[k] for k in _KEYS}
+        out = kkt.kkt(sub, theta[idx], z[:, :5], z[:, 5:], load[idx], direction[idx], comp_dir[idx], slack_bounds=True)
+        return out["r"], out["J"], {k: out[k] for k in _KEYS}  # (the strains reported are the full evaluation's)
 
     result, lam = [None] * len(theta), np.zeros((len(theta), nc))
     try:
@@ -83,8 +83,8 @@ def _round(ck, fixed, closed, theta, z0, load, direction, comp_dir):
     if not np.any(good):
         return result, np.where(conv[:, None], lam, np.nan)
     full = kkt.kkt(fixed, theta[good], q[good], lam[good], load[good], direction[good], comp_dir[good])
-    gaps = np.full((len(theta), nc), np.nan)
-    gaps[good] = full["gap"]
+    gaps, strains = np.full((len(theta), nc), np.nan), np.full(out["strain"].shape, np.nan)
+    gaps[good], strains[good] = full["gap"], full["strain"]  # every path's exact length (the Newton's: slack bounds)
     good &= np.all(np.where(closed, True, gaps >= GAP_TOL_OPEN), axis=1)  # an open contact must not penetrate
     eig = np.full(len(z), -np.inf)
     if np.any(good):
@@ -100,7 +100,7 @@ def _round(ck, fixed, closed, theta, z0, load, direction, comp_dir):
     k = np.array([f.stiffness for f in ck.fibres])
     l0 = np.array([f.slack_length for f in ck.fibres])
     for n, i in enumerate(idx):
-        eps, xp = out["strain"][i], out["load_point"][i]
+        eps, xp = strains[i], out["load_point"][i]
         energy = float(np.sum(law.energy(eps, k, l0)) - load[i] * direction[i] @ xp - fixed.compression * comp_dir[i] @ q[i, 2:5])
         result[i] = State(float(theta[i]), q[i].copy(), out["R"][i], True, status, float(np.max(np.abs(out["r"][i, :5]))),
                           float(eig[i]), True, forces[n], eps, lam[i].copy(), gaps[i], xp, float(mz[n]), energy)

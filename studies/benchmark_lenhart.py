@@ -235,6 +235,7 @@ def _batch(knee, figures, say, quick):
     insertions."""
     import os
 
+    from planner.graft import compliant_batch as cb
     from planner.model import kkt_kernel
 
     from .benchmark_compliant import time_batch
@@ -244,18 +245,28 @@ def _batch(knee, figures, say, quick):
         grid = np.radians(np.linspace(0.0, top, 19))
         figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
         base = ""
-        if top == 90.0:  # the baseline: the straight fibres, contacts and load by numpy (the wrapped paths compiled)
-            os.environ[kkt_kernel.NUMPY_ENV] = "1"
+        if top == 90.0:  # the baselines: the straight fibres, contacts and load by numpy (the wrapped paths compiled);
+            os.environ[kkt_kernel.NUMPY_ENV] = "1"  # every crossing path by the wrapped kernel, the pairs in one thread
             try:
                 _, figures[f"baseline_{key}_numpy_terms_pairs_per_s"], plain, _ = time_batch(knee, grid, n)
             finally:
                 del os.environ[kkt_kernel.NUMPY_ENV]
+            saved = cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS
+            cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = False, 10 ** 9
+            try:
+                _, figures[f"baseline_{key}_one_thread_no_bounds_pairs_per_s"], whole, _ = time_batch(knee, grid, n)
+            finally:
+                cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = saved
+            figures[f"{key}_vs_one_thread_no_bounds_max_diff_N"] = float(np.max(np.abs(
+                res.graft_force[res.ok] - whole.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, whole.ok) else np.inf
             both = res.ok & plain.ok
             figures[f"{key}_vs_numpy_terms_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - plain.graft_force[both]),
                                                                        initial=0.0)) if np.array_equal(res.ok, plain.ok) else np.inf
-            base = (f"   baseline, the terms but the wrapped paths' by numpy: "
+            base = (f"   baselines, the terms but the wrapped paths' by numpy: "
                     f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s (the same pairs held, graft forces "
-                    f"within {figures[f'{key}_vs_numpy_terms_max_diff_N']:.1e} N)")
+                    f"within {figures[f'{key}_vs_numpy_terms_max_diff_N']:.1e} N); the pairs in one thread, every "
+                    f"crossing path by the wrapped kernel: {figures[f'baseline_{key}_one_thread_no_bounds_pairs_per_s']:,.1f} "
+                    f"pairs/s (graft forces within {figures[f'{key}_vs_one_thread_no_bounds_max_diff_N']:.1e} N)")
         say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
             f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
             f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s" + base)

@@ -40,6 +40,8 @@ CHUNK_PAIRS = 1000
 REFERENCE_STEP = 1e-5
 
 
+#: the batch's kkt takes a slack path over an ellipsoid by its bound (kkt's slack_bounds; False: the baseline)
+SLACK_BOUNDS = True
 #: a batch of at least twice this many pairs is shared among the kernels' threads (row_kernels.THREADS), a chunk of
 #: pairs each (its march runs in the thread; the kernels it calls there keep to that thread): the Python and numpy
 #: work between the kernels' calls, most of a batch's time, then runs beside the other chunks' kernels
@@ -153,7 +155,7 @@ class CompliantBatch:
         def fun(z, idx):
             l0 = z[:, 5 + nc]
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx],
-                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0), slack_bounds=True)
+                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0), slack_bounds=SLACK_BOUNDS)
             tt = taut[idx]
             eps, k = out["extra_length"] / l0 - 1.0, stiffness[idx] * l0
             fg, dfde = law.force(eps, k), law.stiffness(eps, k)
@@ -187,7 +189,7 @@ class CompliantBatch:
 
         def fun(z, idx):
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
-                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=True)
+                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=SLACK_BOUNDS)
             return out["r"], out["J"], _extras(out)
         return fun
 
@@ -299,7 +301,7 @@ class CompliantBatch:
 
             def fun(z, idx):
                 out = kkt.kkt(fixed, new[idx], z[:, :5], z[:, 5:], 0.0, np.zeros((len(idx), 3)), comp[idx],
-                              slack_bounds=True)
+                              slack_bounds=SLACK_BOUNDS)
                 return out["r"], out["J"], _extras(out)
             z, conv, out = kkt.newton(fun, guess, kkt.residual_scale(5 + self.nc, self.nc))
             code = self._codes(z, conv, out)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 from . import ellipsoid_wrap as ew
 
 
@@ -21,12 +23,27 @@ def _symbols():
     return ca, ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T)
 
 
+@functools.lru_cache(maxsize=None)
+def _step_function(nodes: int):
+    """CasADi: (a, b, semi, psi, n0, m0) -> (step, slope) of :func:`planner.model.ellipsoid_wrap.newton_step` on the
+    Gauss rule of ``nodes`` nodes, made once: the unrolled iterations call it on their expressions (CasADi expands the
+    call in its own code, ~10x faster than making each step's expression again in Python; the same expression)."""
+    import casadi as ca
+
+    from .backend import casadi_ops
+
+    a, b, semi, n0, m0 = (ca.SX.sym(k, 3) for k in ("a", "b", "semi", "n0", "m0"))
+    psi = ca.SX.sym("psi")
+    step, slope = ew.newton_step(casadi_ops(), a.T, b.T, semi.T, psi, (n0.T, m0.T), np.polynomial.legendre.leggauss(nodes))
+    return ca.Function(f"plane_step_{nodes}", [a, b, semi, psi, n0, m0], [step, slope])
+
+
 def _unrolled(ops, a, b, semi, frame, quadratures, psi=None):
     """(psi, excess of its last step) after one safeguarded Newton step per quadrature, from ``psi`` (default the
     guess) (CasADi)."""
     psi, excess = ew.plane_guess(ops, a.T, b.T, semi.T, frame) if psi is None else psi, None
     for quadrature in quadratures:
-        step, slope = ew.newton_step(ops, a.T, b.T, semi.T, psi, frame, quadrature)
+        step, slope = _step_function(len(quadrature[0]))(a, b, semi, psi, frame[0].T, frame[1].T)
         psi, excess = psi + step, 0.5 * ops.fabs(slope * step)
     return psi, excess
 

@@ -27,7 +27,8 @@ def _symbols():
 def _step_function(nodes: int):
     """CasADi: (a, b, semi, psi, n0, m0) -> (step, slope) of :func:`planner.model.ellipsoid_wrap.newton_step` on the
     Gauss rule of ``nodes`` nodes, made once: the unrolled iterations call it on their expressions (CasADi expands the
-    call in its own code, ~10x faster than making each step's expression again in Python; the same expression)."""
+    call in its own code instead of the step's expression being made again in Python: the same expression, the late
+    kernel's made in 0.18 s instead of 0.34)."""
     import casadi as ca
 
     from .backend import casadi_ops

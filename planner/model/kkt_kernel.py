@@ -19,28 +19,22 @@ import os
 
 import numpy as np
 
-from . import fibres as law
 
 CONTACT_SIZES = {"sphere_on_plane": 10, "sphere_on_sphere": 7}
 #: set to 1 to keep the numpy form (a baseline for the benchmarks; the tests compare the two)
 NUMPY_ENV = "ACLPLAN_KKT_NUMPY"
 
 
-def _law(ca, eps, k, slack):
-    where = ca.if_else
-    return law.force(eps, k, where), law.stiffness(eps, k, where) / slack
-
-
 def _fibre(ca, s, f, t, slack, k):
     """(length, its gradient, strain, the energy's gradient F dL/dq, its Hessian dF/dL dL/dq dL/dq' + F d2L/dq2) of a
-    straight fibre from f (femur) to t (tibia) at state s, q = (beta, gamma, p)."""
-    from .ellipsoid_kernels import state_rotation
+    straight fibre from f (femur) to t (tibia) at state s, q = (beta, gamma, p): the wrapped paths' law
+    (:func:`planner.model.ellipsoid_kernels.law_terms`) on the straight line."""
+    from .ellipsoid_kernels import law_terms, state_rotation
 
     q = s[1:]
     length = ca.norm_2(s[3:] + ca.mtimes(state_rotation(ca, s), t) - f)
     h, g = ca.hessian(length, q)
-    force, stiff = _law(ca, length / slack - 1.0, k, slack)
-    return length, g, length / slack - 1.0, force * g, stiff * ca.mtimes(g, g.T) + force * h
+    return (length, g, length / slack - 1.0) + law_terms(ca, length, g, h, slack, k)
 
 
 def _rows(ca, m):

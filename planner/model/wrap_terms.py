@@ -99,9 +99,11 @@ def cylinder_path_terms(y, z, radius):
 
 
 def _add_fibres(grad, hess, lengths, gq, hq, slack, k):
-    """:func:`_add_columns` from the numpy forms' layout: lengths (M, nw), gq (M, nw, 5), hq (M, nw, 5, 5)."""
+    """Add the fibres' energy terms (:func:`law_columns`) from the numpy forms' layout: lengths (M, nw), gq (M, nw, 5),
+    hq (M, nw, 5, 5)."""
     m, nw = lengths.shape
-    _add_columns(grad, hess, lengths.T, np.transpose(gq, (2, 1, 0)), np.transpose(hq.reshape(m, nw, 25), (2, 1, 0)), slack, k)
+    _add_terms(grad, hess, *law_columns(lengths.T, np.transpose(gq, (2, 1, 0)),
+                                        np.transpose(hq.reshape(m, nw, 25), (2, 1, 0)), slack, k))
 
 
 def law_columns(length, gq, hq, slack, k):
@@ -117,11 +119,6 @@ def _add_terms(grad, hess, g, h):
     """Add the fibres' energy terms in the kernels' layout (g (5, nw, M), h (25, nw, M)), summed over the fibres."""
     grad += g.sum(axis=1).T
     hess += h.sum(axis=1).T.reshape(len(grad), 5, 5)
-
-
-def _add_columns(grad, hess, length, gq, hq, slack, k):
-    """Add the fibres' energy terms (:func:`law_columns`) of the lengths and their derivatives in the kernels' layout."""
-    _add_terms(grad, hess, *law_columns(length, gq, hq, slack, k))
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):

@@ -463,6 +463,7 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
     alone = [batch.solve(tt[i:i + 1], ff[i:i + 1], 171e3, 90.0, offsets[i:i + 1]) for i in range(6)]
     monkeypatch.setattr(cb, "MIN_THREAD_PAIRS", 2)
     monkeypatch.setattr(rk, "THREADS", 3)
+    monkeypatch.setenv("ACLPLAN_FORK", "0")  # threads (tests/test_workers.py: the forked workers)
     assert cb.chunk_bounds(6) == [0, 2, 4, 6] and cb.chunk_bounds(5) == [0, 2, 5]
     seen, real, real_columns = [], CompliantBatch._chunk, rk.RowKernel.columns
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..model import compliant_kkt as kkt
+from ..model import row_kernels, workers
 from ..model import fibres as law
 from ..model.compliant import CompliantKnee
 from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, held
@@ -42,34 +43,19 @@ REFERENCE_STEP = 1e-5
 
 #: the batch's kkt takes a slack path over an ellipsoid by its bound (kkt's slack_bounds; False: the baseline)
 SLACK_BOUNDS = True
-#: a batch of at least twice this many pairs is shared among the kernels' threads (row_kernels.THREADS), a chunk of
-#: pairs each (its march runs in the thread; the kernels it calls there keep to that thread): the Python and numpy
-#: work between the kernels' calls, most of a batch's time, then runs beside the other chunks' kernels
+#: a batch of at least twice this many pairs is shared among row_kernels.THREADS workers, a chunk of pairs each
+#: (:func:`planner.model.workers.share`: forked processes, else threads; a chunk's kernels keep to its worker): the
+#: Python and numpy work between the kernels' calls, about half a batch's time, then runs beside the other chunks'
+#: (in processes; threads take turns at it)
 MIN_THREAD_PAIRS = 32
 
 
 def chunk_bounds(n: int) -> list:
     """Bounds of the chunks of n pairs: at most CHUNK_PAIRS each, and at least row_kernels.THREADS chunks where there
     are MIN_THREAD_PAIRS pairs for each (fixed by n and THREADS alone: a pair's numbers do not depend on the
-    threads' timing)."""
-    from ..model.row_kernels import THREADS
-
-    k = max(-(-n // CHUNK_PAIRS), min(THREADS, n // MIN_THREAD_PAIRS), 1)
+    workers' timing)."""
+    k = max(-(-n // CHUNK_PAIRS), min(row_kernels.THREADS, n // MIN_THREAD_PAIRS), 1)
     return [i * n // k for i in range(k + 1)]
-
-
-def in_threads(work, k: int) -> list:
-    """[work(0), ..., work(k - 1)], in threads where k > 1, each keeping its kernels' calls to itself
-    (:func:`planner.model.row_kernels.serial`)."""
-    from ..model import row_kernels
-
-    if k <= 1:
-        return [work(i) for i in range(k)]
-
-    def run(i):
-        with row_kernels.serial():
-            return work(i)
-    return list(row_kernels.chunk_pool().map(run, range(k)))
 
 
 @dataclass(frozen=True)
@@ -266,6 +252,18 @@ class CompliantBatch:
         att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
         return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
 
+    def warm(self, t, f):
+        """Make every compiled kernel a chunk may call (one state of each stage with the graft (t, f) (1, 3) each, and
+        the late kernel), so that forked workers inherit them rather than each make its own."""
+        from ..model.ellipsoid_kernels import late_kernel
+
+        z, extra = self.rest_guess[-1:], kkt.Extra(f, t, np.ones(1), np.ones(1))
+        for load in (0.0, self.load):
+            kkt.kkt(self.fixed, [self.fixation], z[:, :5], z[:, 5:], load, self.comp_dir[-1:], self.comp_dir[-1:], extra,
+                    slack_bounds=SLACK_BOUNDS)
+        if self.fixed.ellipsoids is not None:
+            late_kernel()
+
     def fixations(self, offsets):
         """The pairs' fixation angles (the batch's plus ``offsets`` [rad], small: the guesses stay the batch's) with
         their passive poses' compression directions, positions and coordinates."""
@@ -390,7 +388,9 @@ class CompliantBatch:
             return self._chunk(t[part], f[part], stiffness[part], pretension[part], _Fixations(*(
                 x[part] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates))),
                 None if guesses is None else guesses[part])
-        parts = in_threads(chunk, len(cuts) - 1)
+        if len(cuts) > 2 and workers.available():
+            self.warm(t[:1], f[:1])  # the kernels made here: the forked workers share them
+        parts = workers.share(chunk, len(cuts) - 1, row_kernels.THREADS)
         force, att, l0, lfix, ok, code, states = (np.concatenate(x) for x in zip(*parts))
         if guesses is not None and again and not np.all(ok):  # those pairs again by the march, from the intact knee
             bad = np.flatnonzero(~ok)

@@ -18,7 +18,7 @@ exact path (IPOPT with unilateral contacts) to 1e-6 N.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import fields
 
 import numpy as np
 
@@ -28,11 +28,9 @@ from ..model import fibres as law
 from ..model.compliant import CompliantKnee
 from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, held
 from ..model.kinematics import KneeMotion
+from .batch_result import REASONS, CompliantBatchResult, Fixations  # noqa: F401 (REASONS: the batch's names)
 from .compliant_graft import CompliantGraftError, slack_from_tension
 
-#: why a pair failed (index = reason code; 0 = ok)
-REASONS = ("ok", "the equilibrium did not converge", "a contact would open (negative contact force)",
-           "an equilibrium is unstable", "the knee is not held at rest", "the slack length is not positive")
 #: a contact force below this is negative (an opening contact) [N]
 LAMBDA_TOL = -1e-9
 CHUNK_PAIRS = 1000
@@ -58,35 +56,9 @@ def chunk_bounds(n: int) -> list:
     return [i * n // k for i in range(k + 1)]
 
 
-@dataclass(frozen=True)
-class _Fixations:
-    """The pairs' fixation angles [rad] and their passive poses' compression directions, positions, coordinates."""
-
-    theta: np.ndarray  # (N,)
-    comp_dir: np.ndarray  # (N, 3)
-    passive_p: np.ndarray  # (N, 3)
-    coordinates: np.ndarray  # (N, 5)
-
-
 def _extras(out):
-    keys = ("hessian", "gap_jacobian", "fibre_forces", "R", "load_point", "extra_length")
+    keys = ("hessian", "gap_jacobian", "lengths", "R", "load_point", "extra_length")
     return {k: out[k] for k in keys if k in out}
-
-
-@dataclass(frozen=True)
-class CompliantBatchResult:
-    graft_force: np.ndarray  # (N, n) [N], NaN where the pair failed
-    att: np.ndarray  # (N, n) [m]
-    slack_length: np.ndarray  # (N,) [m]
-    fixation_length: np.ndarray  # (N,) [m]: the graft's length in the fixation state
-    ok: np.ndarray  # (N,) bool
-    reason: np.ndarray  # (N,) int, index into REASONS
-    states: np.ndarray  # (N, head + per n, compliant_functions.state_sizes): the unknowns of planner.graft.compliant_functions (a guess for its Newton)
-
-    def reasons(self) -> dict:
-        """{reason: number of pairs} of the failed pairs."""
-        codes, counts = np.unique(self.reason[~self.ok], return_counts=True)
-        return {REASONS[c]: int(k) for c, k in zip(codes, counts)}
 
 
 class CompliantBatch:
@@ -141,7 +113,7 @@ class CompliantBatch:
         def fun(z, idx):
             l0 = z[:, 5 + nc]
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:5 + nc], 0.0, np.zeros((len(idx), 3)), c[idx],
-                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0), slack_bounds=SLACK_BOUNDS)
+                          kkt.Extra(f[idx], t[idx], l0, stiffness[idx] * l0), slack_bounds=SLACK_BOUNDS, forces=False)
             tt = taut[idx]
             eps, k = out["extra_length"] / l0 - 1.0, stiffness[idx] * l0
             fg, dfde = law.force(eps, k), law.stiffness(eps, k)
@@ -159,13 +131,31 @@ class CompliantBatch:
         """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
         own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given."""
         fun, scale = self.fixation_system(t, f, stiffness, pretension, fix), np.append(kkt.residual_scale(5 + self.nc, self.nc), 1.0)
-        if z0 is not None:
-            return kkt.newton(fun, np.array(z0, float), scale)
-        guess = np.broadcast_to(self.rest_guess[-1], (len(t), 5 + self.nc))
+        if z0 is None:
+            z0 = self._fixation_guess(self.rest_guess[-1], t, f, stiffness, pretension, fix)
+            if len(t) > 1:  # a template: the pair nearest the middle, from the intact rest; the others from its state
+                mid = int(np.argmin(np.sum((t - np.median(t, axis=0)) ** 2 + (f - np.median(f, axis=0)) ** 2, axis=1)))
+                one = slice(mid, mid + 1)
+                sub = Fixations(*(x[one] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates)))
+                zt, ct, _ = kkt.newton(self.fixation_system(t[one], f[one], stiffness[one], pretension[one], sub), z0[one], scale)
+                if ct[0]:
+                    z0 = self._fixation_guess(zt[0, :5 + self.nc], t, f, stiffness, pretension, fix)
+        z, conv, out = kkt.newton(fun, np.array(z0, float), scale)
+        return z, conv, self._forces(out, z[:, 5 + self.nc] * stiffness)
+
+    def _fixation_guess(self, state, t, f, stiffness, pretension, fix):
+        """The fixation states' guess from a state (q, lambda) of the knee: that state, L0 that makes the graft's force
+        the pretension there."""
+        guess = np.broadcast_to(state, (len(t), 5 + self.nc))
         r = kkt.Rotations.of(fix.theta[:1], guess[:1, :5], self.knee.reference_flexion).r[0]
         lengths = np.linalg.norm(f - guess[:, 2:5] - t @ r.T, axis=1)
         l0 = np.array([slack_from_tension(L, T, s) if T > 0 else L for L, T, s in zip(lengths, pretension, stiffness)])
-        return kkt.newton(fun, np.hstack([guess, l0[:, None]]), scale)
+        return np.hstack([guess, l0[:, None]])
+
+    def _forces(self, out, kg):
+        """The Newton's final extras with the fibres' forces (its kkt evaluations leave them: ``forces`` False), the
+        graft's (its k = stiffness x slack length ``kg``) first."""
+        return {**out, **kkt.fibre_outputs(self.fixed, kkt.Extra(None, None, None, kg), out["lengths"])}
 
     def state_system(self, ang, t, f, l0, kg, load, direction):
         """fun(z, idx) -> (r, J, extras) of the states z = (q, lambda) at the grid angles ``ang`` (one per row) with a
@@ -175,13 +165,15 @@ class CompliantBatch:
 
         def fun(z, idx):
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
-                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=SLACK_BOUNDS)
+                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=SLACK_BOUNDS, forces=False)
             return out["r"], out["J"], _extras(out)
         return fun
 
     def _states(self, z0, ang, t, f, l0, kg, load, direction):
         """(z, converged, final kkt evaluation) of the states at the grid angles ``ang``."""
-        return kkt.newton(self.state_system(ang, t, f, l0, kg, load, direction), z0, kkt.residual_scale(5 + self.nc, self.nc))
+        z, conv, out = kkt.newton(self.state_system(ang, t, f, l0, kg, load, direction), z0,
+                                  kkt.residual_scale(5 + self.nc, self.nc))
+        return z, conv, self._forces(out, kg)
 
     def _codes(self, z, conv, out, passive_p=None) -> np.ndarray:
         """Reason codes of the states (0 = ok); with passive_p also the drawer's 'held at rest' test."""
@@ -201,12 +193,13 @@ class CompliantBatch:
 
     def _march_order(self):
         """(angle index, parent) in the order the grid is solved: outwards from the fixation angle, each
-        angle from the nearest one already solved (parent -1: the fixation state)."""
+        angle from the nearest one already solved, or from the fixation state (parent -1) where that is nearer (a tie
+        goes to the solved angle: its loaded state also guesses the graft's effect on the load's)."""
         order, done = np.argsort(np.abs(self.flexion - self.fixation), kind="stable"), []
         out = []
         for j in order:
             near = min(done, key=lambda i: abs(self.flexion[i] - self.flexion[j]), default=None)
-            use = near is not None and abs(self.flexion[near] - self.flexion[j]) < abs(self.fixation - self.flexion[j])
+            use = near is not None and abs(self.flexion[near] - self.flexion[j]) <= abs(self.fixation - self.flexion[j])
             out.append((int(j), int(near) if use else -1))
             done.append(j)
         return out
@@ -270,12 +263,12 @@ class CompliantBatch:
         theta = self.fixation + offsets
         if not np.any(offsets):
             n = len(offsets)
-            return _Fixations(theta, np.broadcast_to(self.comp_dir[-1], (n, 3)), np.broadcast_to(self.passive_p[-1], (n, 3)),
+            return Fixations(theta, np.broadcast_to(self.comp_dir[-1], (n, 3)), np.broadcast_to(self.passive_p[-1], (n, 3)),
                               np.broadcast_to(self.fix_coordinates, (n, 5)))
         values, inverse = np.unique(theta, return_inverse=True)
         poses = self.motion.poses(values)
         ref = self._intact_rest(values) if self.intact_reference else np.array([p.p for p in poses])
-        return _Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], ref[inverse],
+        return Fixations(theta, np.array([p.R[:, 1] for p in poses])[inverse], ref[inverse],
                           np.array([p.coordinates for p in poses])[inverse])
 
     def _intact_rest(self, theta) -> np.ndarray:
@@ -299,7 +292,7 @@ class CompliantBatch:
 
             def fun(z, idx):
                 out = kkt.kkt(fixed, new[idx], z[:, :5], z[:, 5:], 0.0, np.zeros((len(idx), 3)), comp[idx],
-                              slack_bounds=SLACK_BOUNDS)
+                              slack_bounds=SLACK_BOUNDS, forces=False)
                 return out["r"], out["J"], _extras(out)
             z, conv, out = kkt.newton(fun, guess, kkt.residual_scale(5 + self.nc, self.nc))
             code = self._codes(z, conv, out)
@@ -385,7 +378,7 @@ class CompliantBatch:
 
         def chunk(i):
             part = slice(cuts[i], cuts[i + 1])
-            return self._chunk(t[part], f[part], stiffness[part], pretension[part], _Fixations(*(
+            return self._chunk(t[part], f[part], stiffness[part], pretension[part], Fixations(*(
                 x[part] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates))),
                 None if guesses is None else guesses[part])
         if len(cuts) > 2 and workers.available():

@@ -226,14 +226,16 @@ def _laws(fixed: Fixed, extra, lam, m):
 
 
 def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Extra | None = None,
-        slack_bounds: bool = False) -> dict:
+        slack_bounds: bool = False, forces: bool = True) -> dict:
     """Residual r (M, 5 + nc) and KKT Jacobian J (M, 5 + nc, 5 + nc) of M states under the drawer
     force ``load`` (M,) along ``direction`` (M, 3), and what they are made of: the Lagrangian's
     Hessian in q, the gaps and their gradients, the load point and R, the fibre strains (the extra
     fibre first) and the extra fibre's length and gradient.  Everything but the wrapped paths by the
     compiled kernels of :mod:`planner.model.kkt_kernel` where they build, else by numpy (:func:`_numpy_terms`).
     ``slack_bounds``: a slack path over an ellipsoid may have an upper bound of its length as its length (and
-    strain; its force and terms are zero either way: :func:`planner.model.wrap_terms.ellipsoid_terms`)."""
+    strain; its force and terms are zero either way: :func:`planner.model.wrap_terms.ellipsoid_terms`).  ``forces``
+    False: the fibres' strains and forces left to the caller (:func:`fibre_outputs` of the outputs "lengths": the
+    straight fibres' strains and the wrapped paths' lengths; a Newton needs them at its last states only)."""
     m, nc = len(q), len(fixed.contacts)
     fd = np.broadcast_to(np.asarray(load, float).reshape(-1, 1) * direction, (m, 3))
     angles = np.column_stack([np.broadcast_to(-(np.asarray(theta, float) - fixed.theta_ref), (m,)), q[:, 0], q[:, 1]])
@@ -250,7 +252,8 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
     big[:, 5:, :5] = jac_g
     out = dict(r=np.concatenate([grad, gap], axis=1), J=big, hessian=hess, gap=gap, gap_jacobian=jac_g,
-               load_point=load_point, R=r, **_fibre_outputs(fixed, extra, strain, wl))
+               load_point=load_point, R=r, **(fibre_outputs(fixed, extra, strain, wl) if forces else
+                                              {"lengths": np.hstack([strain, wl])}))
     if extra is not None:
         out["extra_length"], out["extra_grad"] = extra_length, extra_grad
     return out
@@ -299,8 +302,12 @@ def _numpy_terms(fixed: Fixed, rot, q, lam, fd, comp_direction, extra):
     return (grad, hess, gap, jac_g, p + rp[0], rot.r, length[:, :nfib] / slack - 1.0) + ex
 
 
-def _fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths) -> dict:
-    """Strains and forces of the fibres in the knee's order (the extra fibre first)."""
+def fibre_outputs(fixed: Fixed, extra, strain, wrapped_lengths=None) -> dict:
+    """Strains and forces of the fibres in the knee's order (the extra fibre first), from the straight fibres' strains
+    (the extra fibre first) and the wrapped paths' lengths (default: kkt's "lengths", both side by side, as ``strain``)."""
+    if wrapped_lengths is None:
+        nw = sum(len(g.slack) for g in _wraps.groups_of(fixed))
+        strain, wrapped_lengths = strain[:, :strain.shape[1] - nw], strain[:, strain.shape[1] - nw:]
     forces = law.force(strain, np.concatenate([extra.k[:, None], np.broadcast_to(fixed.k, (len(strain), len(fixed.k)))],
                                               axis=1) if extra is not None else fixed.k[None, :])
     groups = _wraps.groups_of(fixed)

@@ -316,3 +316,17 @@ def test_the_first_compilation_is_announced_once_on_a_terminal_only(monkeypatch,
     assert not comp.note_first_build(tmp_path, tty)
     lines = tty.getvalue().splitlines()
     assert len(lines) == 1 and "compiling" in lines[0] and str(tmp_path) in lines[0]
+
+
+def test_an_arrays_address_is_its_first_entrys_whether_writable_or_not():
+    """row_kernels.address: the address numpy gives (x.ctypes.data) for writable, read-only, sliced and empty arrays;
+    a kernel reads what a read-only input holds."""
+    from planner.model.row_kernels import address
+
+    x = np.arange(12.0).reshape(3, 4)
+    ro = np.arange(6.0)
+    ro.flags.writeable = False
+    for a in (x, x[1:], np.ascontiguousarray(x[:, 1:]), ro, np.broadcast_to(np.ones(3), (3,)).copy(), np.zeros(0)):
+        assert address(a) == a.ctypes.data
+    import ctypes
+    assert ctypes.c_double.from_address(address(ro[2:])).value == 2.0

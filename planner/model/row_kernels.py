@@ -127,6 +127,16 @@ def entries(mats) -> np.ndarray:
     return np.swapaxes(np.asarray(mats, float), 1, 2).reshape(len(mats), 9)
 
 
+def address(x: np.ndarray) -> int:
+    """The address of a C-contiguous array's first entry: by a ctypes view of its buffer (~0.5 us; ``x.ctypes.data``
+    makes an object, ~2.5 us, which a batch's thousands of kernel calls with a dozen arrays each feel), or
+    ``x.ctypes.data`` where the buffer is read-only."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(x))
+    except (TypeError, ValueError, BufferError):
+        return x.ctypes.data
+
+
 def _cpu_flags() -> str:
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -176,8 +186,7 @@ class RowKernel:
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, (n * nw) // self.rows_per_thread,
                                                                     nw if nw > 1 else n))
         if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
-            self._fn(nw, n, nw * n, *(x.ctypes.data for x in rows), *(g.ctypes.data for g in groups),
-                     *(o.ctypes.data for o in outs))
+            self._fn(nw, n, nw * n, *map(address, rows), *map(address, groups), *map(address, outs))
             return outs
         total = nw if nw > 1 else n
         cuts = [i * total // chunks for i in range(chunks + 1)]
@@ -186,13 +195,12 @@ class RowKernel:
             lo, hi = int(cuts[i]), int(cuts[i + 1])
             if nw > 1:  # a slice of the groups: their constants and their block of every output
                 gs = [np.ascontiguousarray(g[:, lo:hi]) for g in groups]
-                self._fn(hi - lo, n, nw * n, *(x.ctypes.data for x in rows), *(g.ctypes.data for g in gs),
-                         *(o.ctypes.data + o.itemsize * lo * n for o in outs))
+                self._fn(hi - lo, n, nw * n, *map(address, rows), *map(address, gs),
+                         *(address(o) + o.itemsize * lo * n for o in outs))
             else:  # a slice of the rows
                 rs = [np.ascontiguousarray(x[:, lo:hi]) for x in rows]
                 part = [np.empty((k, 1, hi - lo)) for k in self.sizes_out]
-                self._fn(1, hi - lo, hi - lo, *(x.ctypes.data for x in rs), *(g.ctypes.data for g in groups),
-                         *(o.ctypes.data for o in part))
+                self._fn(1, hi - lo, hi - lo, *map(address, rs), *map(address, groups), *map(address, part))
                 for o, q in zip(outs, part):
                     o[:, :, lo:hi] = q
 

@@ -485,3 +485,40 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
         np.testing.assert_allclose(res.graft_force[i], a.graft_force[0], rtol=0, atol=1e-9)
         if a.ok[0]:
             np.testing.assert_allclose(res.states[i], a.states[0], rtol=1e-11, atol=1e-13)
+
+
+def test_the_pipelined_march_takes_one_newton_a_level_and_drops_a_pair_where_it_fails():
+    """The march solves a level's unloaded states beside the level before's loaded ones: one Newton call a level (and
+    one for the last level's loaded states), each with both kinds of rows after the first.  A pair that fails has its
+    states exactly at the levels up to the one it failed at (unloaded and loaded alike), NaN beyond: not at the next
+    level's unloaded states, solved beside the failing loaded ones."""
+    knee = load_quiet("sancisi2017")
+    batch = CompliantBatch(knee, np.radians(np.arange(0.0, 91.0, 10.0)), math.radians(30.0))
+    t0, f0 = native_insertions(knee)
+    rng = np.random.default_rng(4)
+    t, f = t0 + rng.uniform(-0.02, 0.02, (40, 3)), f0 + rng.uniform(-0.02, 0.02, (40, 3))
+    calls, real = [], batch._states
+
+    def counted(z0, ang, t_, f_, l0, kg, load, direction):
+        calls.append(np.asarray(np.broadcast_to(load, (len(ang),))).copy())
+        return real(z0, ang, t_, f_, l0, kg, load, direction)
+
+    batch._states = counted
+    res = batch.solve(t, f, 171e3, 90.0)
+    levels = batch._levels()
+    assert len(calls) == len(levels) + 1
+    assert np.all(calls[0] == 0.0) and np.all(calls[-1] == 110.0)
+    assert all(np.any(c == 0.0) and np.any(c == 110.0) for c in calls[1:-1])
+    failed = np.flatnonzero(~res.ok)
+    assert 3 <= len(failed) < 40 and len(set(res.reason[failed])) >= 2  # failures of more than one kind
+    head = 11 + batch.nc
+    level_of = {j: i for i, lv in enumerate(levels) for j, _ in lv}
+    for i in range(40):
+        states = res.states[i, head:].reshape(len(batch.flexion), 2, -1)
+        has = ~np.isnan(states[:, :, 0])
+        assert np.array_equal(has[:, 0], has[:, 1])  # a level's unloaded and loaded states alike
+        deepest = max((level_of[j] for j in np.flatnonzero(has[:, 0])), default=-1)
+        assert all(has[j, 0] == (level_of[j] <= deepest) for j in range(len(batch.flexion)))  # a prefix of the levels
+        if res.ok[i]:
+            assert has.all()
+    assert any(not has_all for has_all in (~np.isnan(res.states[failed, head:])).all(axis=1))

@@ -28,6 +28,7 @@ from ..model import fibres as law
 from ..model.compliant import CompliantKnee
 from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, held
 from ..model.kinematics import KneeMotion
+from .batch_march import march
 from .batch_result import REASONS, CompliantBatchResult, Fixations  # noqa: F401 (REASONS: the batch's names)
 from .compliant_graft import CompliantGraftError, slack_from_tension
 
@@ -159,9 +160,10 @@ class CompliantBatch:
 
     def state_system(self, ang, t, f, l0, kg, load, direction):
         """fun(z, idx) -> (r, J, extras) of the states z = (q, lambda) at the grid angles ``ang`` (one per row) with a
-        graft (rows of t, f, its slack length l0 and k = stiffness x l0) under the dead ``load`` along ``direction``."""
+        graft (rows of t, f, its slack length l0 and k = stiffness x l0) under the dead ``load`` (a scalar or one per
+        row) along ``direction``."""
         theta, c = self.flexion[ang], self.comp_dir[ang]
-        loads = np.full(len(ang), load)
+        loads = np.broadcast_to(np.asarray(load, float), (len(ang),))
 
         def fun(z, idx):
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
@@ -212,38 +214,6 @@ class CompliantBatch:
             depth[j] = depth[parent] + 1
             levels.setdefault(depth[j], []).append((j, parent))
         return [levels[d] for d in sorted(levels)]
-
-    def _effects(self, at, rows, z_rest, z_load):
-        """The graft's effect on the unloaded states and on their response to the load, at angles ``at`` (index -1:
-        the fixation state, which has no loaded one) of the pairs ``rows``: the differences from the intact knee's."""
-        rest = z_rest[at, rows] - self.rest_guess[at]
-        return rest, (z_load[at, rows] - z_rest[at, rows]) - (self.load_guess[at] - self.rest_guess[at])
-
-    def _angle(self, js, parents, grands, rows, t, f, l0, kg, z_rest, z_load):
-        """Unloaded and loaded states of the pairs ``rows`` at grid angles ``js`` (one per row), guessed from the
-        parent angles' states (the graft's effect there added to the intact knee's states here), the effect
-        extrapolated linearly in flexion from the parent's parent (``grands``; -2: none) where there is one."""
-        nc, k = self.nc, len(rows)
-        rest_effect, load_effect = self._effects(parents, rows, z_rest, z_load)
-        has = grands > -2
-        if np.any(has):
-            angle = np.append(self.flexion, self.fixation)
-            g, span = grands[has], angle[parents[has]] - angle[grands[has]]
-            s = (angle[js[has]] - angle[parents[has]]) / np.where(np.abs(span) > 1e-9, span, np.inf)  # 0 where no span
-            s = np.where(np.abs(s) <= 2.0, s, 0.0)[:, None]
-            rest_g, load_g = self._effects(g, rows[has], z_rest, z_load)
-            rest_effect[has] += s * (rest_effect[has] - rest_g)
-            load_effect[has] += np.where((g >= 0)[:, None], s * (load_effect[has] - load_g), 0.0)  # -1: no loaded state
-        delta = self.load_guess[js] - self.rest_guess[js]
-        delta = delta + np.where((parents >= 0)[:, None], load_effect, 0.0)
-        args = (js, t[rows], f[rows], l0[rows], kg[rows])
-        z0, c0, o0 = self._states(self.rest_guess[js] + rest_effect, *args, 0.0, np.zeros((k, 3)))
-        d = o0["R"][:, :, 0]
-        z1, c1, o1 = self._states(z0 + delta, *args, self.load, d)
-        code = self._codes(z0, c0, o0, self.passive_p[js])
-        code = np.where(code > 0, code, self._codes(z1, c1, o1))
-        att = np.einsum("mi,mi->m", d, o1["load_point"] - o0["load_point"])
-        return z0[:, :5 + nc], z1[:, :5 + nc], code, o1["fibre_forces"][:, 0], att
 
     def warm(self, t, f):
         """Make every compiled kernel a chunk may call (one state of each stage with the graft (t, f) (1, 3) each, and
@@ -317,20 +287,7 @@ class CompliantBatch:
         if guesses is not None:
             self._from_guesses(guesses, t, f, l0, stiffness * l0, code, z_rest, z_load, force, att)
             return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)
-        parent_of = {-1: -2}
-        for level in self._levels():
-            alive = np.flatnonzero(code == 0)
-            if not len(alive):
-                break
-            parent_of.update(level)
-            js = np.repeat([j for j, _ in level], len(alive))
-            rows = np.tile(alive, len(level))
-            grands = [parent_of[p] if self.extrapolate else -2 for _, p in level]
-            z_rest[js, rows], z_load[js, rows], c, force[rows, js], att[rows, js] = self._angle(
-                js, np.repeat([p for _, p in level], len(alive)), np.repeat(grands, len(alive)), rows, t, f, l0,
-                stiffness * l0, z_rest, z_load)
-            for c_angle in c.reshape(len(level), len(alive)):  # a pair's code: its first failure in march order
-                code[alive] = np.where(code[alive] == 0, c_angle, code[alive])
+        march(self, t, f, l0, stiffness * l0, code, z_rest, z_load, force, att)
         return self._assembled(zf, fix, z_rest, z_load, force, att, l0, out_f, code)
 
     def _from_guesses(self, guesses, t, f, l0, kg, code, z_rest, z_load, force, att):

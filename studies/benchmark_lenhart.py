@@ -236,11 +236,11 @@ def _batch(knee, figures, say, quick):
     import os
 
     from planner.graft import compliant_batch as cb
-    from planner.model import kkt_kernel
+    from planner.model import kkt_kernel, workers
 
     from .benchmark_compliant import time_batch
 
-    n = 50 if quick else 400
+    n = 64 if quick else 400  # quick: two chunks of 32, so that the workers are forked there too
     for key, top in (("compliant_graft_lenhart_0_90", 90.0), ("compliant_graft_lenhart", 50.0)):
         grid = np.radians(np.linspace(0.0, top, 19))
         figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
@@ -257,12 +257,21 @@ def _batch(knee, figures, say, quick):
                 _, figures[f"baseline_{key}_one_thread_no_bounds_pairs_per_s"], whole, _ = time_batch(knee, grid, n)
             finally:
                 cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = saved
+            os.environ[workers.FORK_ENV] = "0"  # the chunks in threads, not forked processes
+            try:
+                _, figures[f"baseline_{key}_threads_pairs_per_s"], threads, _ = time_batch(knee, grid, n)
+            finally:
+                del os.environ[workers.FORK_ENV]
+            figures[f"{key}_vs_threads_max_diff_N"] = float(np.max(np.abs(
+                res.graft_force[res.ok] - threads.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, threads.ok) else np.inf
             figures[f"{key}_vs_one_thread_no_bounds_max_diff_N"] = float(np.max(np.abs(
                 res.graft_force[res.ok] - whole.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, whole.ok) else np.inf
             both = res.ok & plain.ok
             figures[f"{key}_vs_numpy_terms_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - plain.graft_force[both]),
                                                                        initial=0.0)) if np.array_equal(res.ok, plain.ok) else np.inf
-            base = (f"   baselines, the terms but the wrapped paths' by numpy: "
+            base = (f"   baselines, the chunks in threads (ACLPLAN_FORK=0): "
+                    f"{figures[f'baseline_{key}_threads_pairs_per_s']:,.1f} pairs/s (graft forces within "
+                    f"{figures[f'{key}_vs_threads_max_diff_N']:.1e} N); the terms but the wrapped paths' by numpy: "
                     f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s (the same pairs held, graft forces "
                     f"within {figures[f'{key}_vs_numpy_terms_max_diff_N']:.1e} N); the pairs in one thread, every "
                     f"crossing path by the wrapped kernel: {figures[f'baseline_{key}_one_thread_no_bounds_pairs_per_s']:,.1f} "

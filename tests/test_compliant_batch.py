@@ -318,7 +318,7 @@ def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by
     real_chunk, marched = CompliantBatch._chunk, []
 
     def chunk(self, t, f, *args):
-        if args[-1] is None:  # no guesses: a march
+        if args[3] is None:  # no guesses (args: stiffness, pretension, fix, guesses, origin): a march
             marched.append((round(self.fixation, 12), len(t)))
         return real_chunk(self, t, f, *args)
 
@@ -446,8 +446,11 @@ def test_the_march_extrapolates_the_grafts_effect_from_two_parent_angles(monkeyp
 
 def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monkeypatch):
     """A batch shared among threads in chunks of pairs (here 3 threads, 2 pairs each; fixation offsets, so that the
-    intact rest's memo is filled beforehand, and a pair that fails) gives every pair the numbers it has alone: forces
-    to 1e-9 N, states to 1e-11 relative, the same failures; the chunks ran in three threads, each its kernels' calls in itself."""
+    intact rest's memo is filled beforehand, and a pair that fails) gives every pair the numbers the same batch gives
+    in one chunk: forces to 1e-9 N, states to 1e-11 relative (the chunks differ in their SIMD lanes only), the same
+    failures; and those a pair has alone to the Newton's own accuracy, 1e-7 N (alone, its fixation starts from the
+    intact rest, in a batch from the batch's template: two paths to one root).  The chunks ran in three threads,
+    each its kernels' calls in itself."""
     import threading
 
     from planner.graft import compliant_batch as cb
@@ -459,8 +462,10 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
     tt, ff = t + rng.uniform(-2e-3, 2e-3, (6, 3)), f + rng.uniform(-2e-3, 2e-3, (6, 3))
     tt[4] = f  # the tibial insertion in the femur: no graft of positive slack length there
     offsets = np.array([0.0, 1e-4, -1e-4, 0.02, 0.0, 0.03])
-    assert cb.chunk_bounds(6) == [0, 6] or rk.THREADS > 1
     alone = [batch.solve(tt[i:i + 1], ff[i:i + 1], 171e3, 90.0, offsets[i:i + 1]) for i in range(6)]
+    monkeypatch.setattr(cb, "MIN_THREAD_PAIRS", 10 ** 6)
+    assert cb.chunk_bounds(6) == [0, 6]
+    one = batch.solve(tt, ff, 171e3, 90.0, offsets)
     monkeypatch.setattr(cb, "MIN_THREAD_PAIRS", 2)
     monkeypatch.setattr(rk, "THREADS", 3)
     monkeypatch.setenv("ACLPLAN_FORK", "0")  # threads (tests/test_workers.py: the forked workers)
@@ -479,12 +484,12 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
     monkeypatch.setattr(rk.RowKernel, "columns", columns)
     res = batch.solve(tt, ff, 171e3, 90.0, offsets)
     assert len(seen) == 3 and all(name.startswith("aclplan-chunk") for name in seen) and len(set(seen)) > 1
-    assert res.ok.tolist() == [a.ok[0] for a in alone] and not res.ok[4] and res.ok.sum() == 5
+    assert res.ok.tolist() == one.ok.tolist() == [a.ok[0] for a in alone] and not res.ok[4] and res.ok.sum() == 5
+    assert res.reason.tolist() == one.reason.tolist() == [a.reason[0] for a in alone]
+    np.testing.assert_allclose(res.graft_force, one.graft_force, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.states[res.ok], one.states[res.ok], rtol=1e-11, atol=1e-13)
     for i, a in enumerate(alone):
-        assert res.reason[i] == a.reason[0]
-        np.testing.assert_allclose(res.graft_force[i], a.graft_force[0], rtol=0, atol=1e-9)
-        if a.ok[0]:
-            np.testing.assert_allclose(res.states[i], a.states[0], rtol=1e-11, atol=1e-13)
+        np.testing.assert_allclose(res.graft_force[i], a.graft_force[0], rtol=0, atol=1e-7)
 
 
 def test_the_pipelined_march_takes_one_newton_a_level_and_drops_a_pair_where_it_fails():

@@ -51,7 +51,8 @@ def test_benchmark_quick_smoke():
     assert figures["native_vs_baseline_max_diff_N"] < 1e-8
     assert figures["reconstructed_vs_baseline_max_diff_N"] < 1e-8
     assert figures["compliant_graft_lenhart_0_90_vs_numpy_terms_max_diff_N"] < 1e-6  # compiled kkt terms vs numpy's
-    assert figures["compliant_graft_lenhart_0_90_vs_one_thread_no_bounds_max_diff_N"] < 1e-6  # threads, slack bounds
+    assert figures["compliant_graft_lenhart_0_90_vs_one_thread_no_bounds_max_diff_N"] < 1e-6  # workers, slack bounds
+    assert figures["compliant_graft_lenhart_0_90_vs_threads_max_diff_N"] < 1e-6  # forked workers against threads
 
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):

@@ -128,21 +128,27 @@ class CompliantBatch:
             return np.hstack([out["r"], last[:, None]]), jac, _extras(out)
         return fun
 
-    def _fixation(self, t, f, stiffness, pretension, fix, z0=None):
+    def _fixation(self, t, f, stiffness, pretension, fix, z0=None, origin=None):
         """(z (N, 6 + nc): q, lambda, L0; converged; the final kkt evaluation) of the fixation states (at the pairs'
-        own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given."""
+        own fixation angles ``fix``, each with its passive pose's compression direction), from ``z0`` where given, else
+        from the state ``origin`` (q, lambda; default the intact rest) with the pretension's slack lengths there."""
         fun, scale = self.fixation_system(t, f, stiffness, pretension, fix), np.append(kkt.residual_scale(5 + self.nc, self.nc), 1.0)
         if z0 is None:
-            z0 = self._fixation_guess(self.rest_guess[-1], t, f, stiffness, pretension, fix)
-            if len(t) > 1:  # a template: the pair nearest the middle, from the intact rest; the others from its state
-                mid = int(np.argmin(np.sum((t - np.median(t, axis=0)) ** 2 + (f - np.median(f, axis=0)) ** 2, axis=1)))
-                one = slice(mid, mid + 1)
-                sub = Fixations(*(x[one] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates)))
-                zt, ct, _ = kkt.newton(self.fixation_system(t[one], f[one], stiffness[one], pretension[one], sub), z0[one], scale)
-                if ct[0]:
-                    z0 = self._fixation_guess(zt[0, :5 + self.nc], t, f, stiffness, pretension, fix)
+            z0 = self._fixation_guess(self.rest_guess[-1] if origin is None else origin, t, f, stiffness, pretension, fix)
         z, conv, out = kkt.newton(fun, np.array(z0, float), scale)
         return z, conv, self._forces(out, z[:, 5 + self.nc] * stiffness)
+
+    def _template(self, t, f, stiffness, pretension, fix):
+        """The batch's fixation states' origin (:meth:`_fixation`): the fixation state of the pair nearest the pairs'
+        middle, solved from the intact rest (the others then start near theirs: ~5 evaluations a pair instead of
+        ~14); the intact rest where there is one pair or that one fails.  Made once for the batch, before its chunks,
+        so that a pair's numbers do not depend on the chunk it is solved in."""
+        if len(t) < 2:
+            return None
+        one = slice(mid := int(np.argmin(np.sum((t - np.median(t, axis=0)) ** 2 + (f - np.median(f, axis=0)) ** 2, axis=1))), mid + 1)
+        sub = Fixations(*(x[one] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates)))
+        zt, ct, _ = self._fixation(t[one], f[one], stiffness[one], pretension[one], sub)
+        return zt[0, :5 + self.nc] if ct[0] else None
 
     def _fixation_guess(self, state, t, f, stiffness, pretension, fix):
         """The fixation states' guess from a state (q, lambda) of the knee: that state, L0 that makes the graft's force
@@ -273,12 +279,13 @@ class CompliantBatch:
                 memo[float(k)] = zk
         return np.array([memo[k][2:5] for k in keys])
 
-    def _chunk(self, t, f, stiffness, pretension, fix, guesses=None):
+    def _chunk(self, t, f, stiffness, pretension, fix, guesses=None, origin=None):
         """One chunk of pairs, their fixations ``fix`` (:meth:`fixations`, made beforehand: the chunks may run in
-        threads and the intact rest's memo is the batch's)."""
+        workers and the intact rest's memo is the batch's), from the batch's ``guesses`` or fixation ``origin``."""
         n_pairs, n, nz = len(t), len(self.flexion), 5 + self.nc
         force, att = np.full((n_pairs, n), np.nan), np.full((n_pairs, n), np.nan)
-        zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix, None if guesses is None else guesses[:, :nz + 1])
+        zf, conv, out_f = self._fixation(t, f, stiffness, pretension, fix, None if guesses is None else guesses[:, :nz + 1],
+                                         origin)
         l0 = zf[:, nz]
         code = self._codes(zf, conv, out_f, fix.passive_p)
         code = np.where((code == 0) & ~(l0 > 0), 5, code)
@@ -332,12 +339,13 @@ class CompliantBatch:
         offsets = np.broadcast_to(np.asarray(fixation_offsets, float), (len(t),))
         fix = self.fixations(offsets)
         cuts = chunk_bounds(len(t))
+        origin = self._template(t, f, stiffness, pretension, fix) if guesses is None else None
 
         def chunk(i):
             part = slice(cuts[i], cuts[i + 1])
             return self._chunk(t[part], f[part], stiffness[part], pretension[part], Fixations(*(
                 x[part] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates))),
-                None if guesses is None else guesses[part])
+                None if guesses is None else guesses[part], origin)
         if len(cuts) > 2 and workers.available():
             self.warm(t[:1], f[:1])  # the kernels made here: the forked workers share them
         parts = workers.share(chunk, len(cuts) - 1, row_kernels.THREADS)

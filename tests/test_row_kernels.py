@@ -61,6 +61,26 @@ def test_a_row_kernel_gives_the_virtual_machines_numbers_at_every_row(cache, mon
 
 
 @needs_compiler
+@pytest.mark.parametrize("threads, n", [(1, 5), (1, 9_000), (2, 9_000), (3, 9_001)])
+def test_a_grid_kernels_summed_outputs_are_the_sums_over_its_groups(cache, monkeypatch, threads, n):
+    """A grid kernel (rows x groups) with outputs summed over the groups in the kernel: the per-cell outputs as without,
+    the summed ones the sums of the virtual machine's over the groups, in one call and with the rows shared among
+    threads (the groups are not: threads summing into the same rows would race)."""
+    monkeypatch.setattr(rk, "THREADS", threads)
+    f = _function("rows_sum")
+    plain, summed = rk.row_kernel(f, per_row=1), rk.row_kernel(f, per_row=1, summed=(1,))
+    summed.rows_per_thread = plain.rows_per_thread = 1000
+    x, _ = _rows(n)
+    groups = np.random.default_rng(3).uniform(-2, 2, (7, 2))
+    each, total = plain.grid([x], [groups]), summed.grid([x], [groups])
+    assert total[0].shape == (1, 7, n) and total[1].shape == (3, 1, n)
+    np.testing.assert_array_equal(total[0], each[0])
+    want = np.stack([_vm(f, x, np.broadcast_to(g, (n, 2)))[1].T for g in groups], axis=1)  # (3, 7, n)
+    np.testing.assert_allclose(total[1][:, 0], want.sum(axis=1), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(total[1][:, 0], each[1].sum(axis=1), rtol=1e-13, atol=1e-13)
+
+
+@needs_compiler
 def test_where_the_vector_build_fails_the_scalar_loop_gives_the_same_numbers(cache, monkeypatch):
     monkeypatch.setattr(rk, "VECTOR_FLAGS", rk.VECTOR_FLAGS + ("-fno-such-flag-anywhere",))
     f = _function("rows_scalar")

@@ -109,7 +109,8 @@ def cylinder_chain_kernel():
     length = cylinder_path(casadi_ops(), y.T, z.T, radius)[0]
     hess, grad = ca.hessian(length, q)
     return row_kernel(ca.Function("cylinder_chain_terms", [s, f, t, axes, centre, radius, slack, k],
-                                  [length, *law_terms(ca, length, grad, hess, slack, k)], {"cse": True}), per_row=1)
+                                  [length, *law_terms(ca, length, grad, hess, slack, k)], {"cse": True}), per_row=1,
+                      summed=(1, 2))  # the strands' terms summed in the kernel
 
 
 def _chain(ca, ops, wrapped: bool, late: bool = False):
@@ -147,7 +148,10 @@ def _chain(ca, ops, wrapped: bool, late: bool = False):
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
     name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "")
     ins = [s, f, a, axes, centre, semi, slack, k]
-    outs = [length, *law_terms(ca, length, gq, hq, slack, k), last, psi]  # straight: psi is the bound
+    terms = law_terms(ca, length, gq, hq, slack, k)
+    if not wrapped:  # the straight line's terms where it does not cross (the wrapped kernel gives the others')
+        terms = [ca.if_else(last, ca.SX.zeros(v.shape), v) for v in terms]
+    outs = [length, *terms, last, psi]  # straight: psi is the bound
     return ca.Function(name, ins + ([psi0] if late else []), outs, {"cse": True})
 
 
@@ -161,7 +165,8 @@ def chain_kernels():
     d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, the strand's energy terms from dL/dq and
     d2L/dq2 (:func:`law_terms`: gradient (5), Hessian (25)) and
 
-    - straight (a grid kernel: strand by state): the straight line's, whether the segment crosses the ellipsoid, and
+    - straight (a grid kernel: strand by state): the straight line's (its energy terms where it does not cross the
+      ellipsoid, summed over the strands in the kernel: (k, 1, M)), whether the segment crosses the ellipsoid, and
       an upper bound of the path's length (the length in the guess's plane where it crosses: the wrapped path is
       the plane of least length; else the straight length);
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
@@ -170,7 +175,7 @@ def chain_kernels():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True))
+    kernels = row_kernel(_chain(ca, ops, False), per_row=1, summed=(1, 2)), row_kernel(_chain(ca, ops, True))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD

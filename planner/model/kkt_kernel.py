@@ -97,7 +97,7 @@ def fibre_kernel():
     """:func:`fibre_function` compiled to a grid (fibre by state), or None."""
     from .row_kernels import row_kernel
 
-    return row_kernel(fibre_function(), per_row=1)
+    return row_kernel(fibre_function(), per_row=1, summed=(1, 2))  # the fibres' terms summed in the kernel
 
 
 @functools.lru_cache(maxsize=None)
@@ -142,7 +142,7 @@ def terms(fixed, angles, q, lam, fd, comp_direction, extra=None):
     strain = np.zeros((m, 0))
     if len(fixed.slack):
         eps, fg, fh = fib.grid([state], [fixed.femur, fixed.tibia, fixed.slack[:, None], fixed.k[:, None]])
-        grad, hess, strain = grad + fg.sum(axis=1).T, hess + fh.sum(axis=1).T, eps[0].T
+        grad, hess, strain = grad + fg[:, 0].T, hess + fh[:, 0].T, eps[0].T
     if extra is not None:
         strain = np.hstack([out[6], strain])
     return (grad, hess.reshape(m, 5, 5), gap, gjac.reshape(m, nc, 5), point, r.reshape(m, 3, 3), strain,

@@ -52,12 +52,13 @@ _ARG = re.compile(r"arg\[(\d+)\]\s*\?\s*arg\[\1\]\[(\d+)\]\s*:\s*0")
 _RES = re.compile(r"if\s*\(res\[(\d+)\]\s*!=\s*0\)\s*res\[\1\]\[(\d+)\]\s*=")
 
 
-def loop_source(f, name: str, vector: bool, per_row: int | None = None) -> str | None:
+def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: tuple = ()) -> str | None:
     """C for ``void name(long nw, long n, long stride, const double* in0, ..., double* out0, ...)``: f on a grid of
     nw groups x n rows.  The first ``per_row`` inputs (default all) vary by row (entry k of row r at ``[k * n + r]``),
     the others by group (entry k of group w at ``[k * nw + w]``, the strands' constants); entry k of output j at row
-    r of group w is at ``[k * stride + w * n + r]``.  None where f's generated code is not straight-line code in local
-    variables with only the helpers known here."""
+    r of group w is at ``[k * stride + w * n + r]``, or, for the outputs ``summed``, the sum over the groups is added
+    to entry ``[k * n + r]`` (the groups in order; the caller zeroes it).  None where f's generated code is not
+    straight-line code in local variables with only the helpers known here."""
     body = _BODY.search(comp.source(f))
     if body is None:
         return None
@@ -67,7 +68,11 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None) -> str |
         i, k = int(m.group(1)), m.group(2)
         return f"in{i}[{k} * n + r]" if i < per_row else f"in{i}[{k} * nw + w]"
 
-    body = _RES.sub(r"out\1[\2 * stride + w * n + r] =", _ARG.sub(arg, body.group(1)))
+    def res(m):
+        j, k = int(m.group(1)), m.group(2)
+        return f"out{j}[{k} * n + r] +=" if j in summed else f"out{j}[{k} * stride + w * n + r] ="
+
+    body = _RES.sub(res, _ARG.sub(arg, body.group(1)))
     if re.search(r"\b(arg|res|iw|w)\[", body) or re.search(r"casadi_f\d", body):
         return None
     used = set(re.findall(r"\bcasadi_[a-z0-9_]+(?=\()", body))
@@ -150,8 +155,8 @@ class RowKernel:
     """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays.
     With ``per_row`` inputs, :meth:`grid` evaluates f at every (group, row) pair instead."""
 
-    def __init__(self, f, lib, name: str, vector: bool, per_row: int):
-        self.n_in, self.n_out, self.per_row = f.n_in(), f.n_out(), per_row
+    def __init__(self, f, lib, name: str, vector: bool, per_row: int, summed: tuple = ()):
+        self.n_in, self.n_out, self.per_row, self.summed = f.n_in(), f.n_out(), per_row, tuple(summed)
         self.sizes_in = [f.nnz_in(i) for i in range(self.n_in)]
         self.sizes_out = [f.nnz_out(j) for j in range(self.n_out)]
         self.vector = vector
@@ -178,29 +183,31 @@ class RowKernel:
         or the rows where there is one group, are shared among threads."""
         n = rows[0].shape[1]
         nw = groups[0].shape[1] if groups else 1
-        outs = [np.empty((k, nw, n)) for k in self.sizes_out]
+        outs = [np.zeros((k, 1, n)) if j in self.summed else np.empty((k, nw, n)) for j, k in enumerate(self.sizes_out)]
         if n == 0 or nw == 0:
             return outs
         rows = [np.ascontiguousarray(x) for x in rows]
         groups = [np.ascontiguousarray(x) for x in groups]
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, (n * nw) // self.rows_per_thread,
-                                                                    nw if nw > 1 else n))
+                                                                    nw if nw > 1 and not self.summed else n))
         if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
             self._fn(nw, n, nw * n, *map(address, rows), *map(address, groups), *map(address, outs))
             return outs
-        total = nw if nw > 1 else n
+        by_groups = nw > 1 and not self.summed  # threads summing into the same rows would race: rows then
+        total = nw if by_groups else n
         cuts = [i * total // chunks for i in range(chunks + 1)]
 
         def run(i):
             lo, hi = int(cuts[i]), int(cuts[i + 1])
-            if nw > 1:  # a slice of the groups: their constants and their block of every output
+            if by_groups:  # a slice of the groups: their constants and their block of every output
                 gs = [np.ascontiguousarray(g[:, lo:hi]) for g in groups]
                 self._fn(hi - lo, n, nw * n, *map(address, rows), *map(address, gs),
                          *(address(o) + o.itemsize * lo * n for o in outs))
-            else:  # a slice of the rows
+            else:  # a slice of the rows (every group)
                 rs = [np.ascontiguousarray(x[:, lo:hi]) for x in rows]
-                part = [np.empty((k, 1, hi - lo)) for k in self.sizes_out]
-                self._fn(1, hi - lo, hi - lo, *map(address, rs), *map(address, groups), *map(address, part))
+                part = [np.zeros((k, 1, hi - lo)) if j in self.summed else np.empty((k, nw, hi - lo))
+                        for j, k in enumerate(self.sizes_out)]
+                self._fn(nw, hi - lo, nw * (hi - lo), *map(address, rs), *map(address, groups), *map(address, part))
                 for o, q in zip(outs, part):
                     o[:, :, lo:hi] = q
 
@@ -208,10 +215,10 @@ class RowKernel:
         return outs
 
 
-def row_kernel(f, per_row: int | None = None) -> RowKernel | None:
+def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel | None:
     """f (a CasADi SX Function of dense inputs) compiled to a loop over rows (over groups and rows where only the
-    first ``per_row`` inputs vary by row), vectorised where the build allows; None where it cannot be compiled (the
-    caller keeps its numpy path)."""
+    first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n)), vectorised where
+    the build allows; None where it cannot be compiled (the caller keeps its numpy path)."""
     import casadi as ca
 
     cc = comp.compiler()
@@ -219,7 +226,7 @@ def row_kernel(f, per_row: int | None = None) -> RowKernel | None:
         return None
     name = re.sub(r"\W", "_", f.name()) + "_rows"
     for vector, flags, libs in ((True, VECTOR_FLAGS, VECTOR_LIBS), (False, SCALAR_FLAGS, SCALAR_LIBS)):
-        code = loop_source(f, name, vector, per_row)
+        code = loop_source(f, name, vector, per_row, summed)
         if code is None:
             return None
         key = hashlib.sha256("\n".join([code, cc, " ".join(flags + libs), ca.__version__, platform.machine(),
@@ -228,7 +235,7 @@ def row_kernel(f, per_row: int | None = None) -> RowKernel | None:
             target = comp.cache_dir() / f"{name}-{key}.so"
             if not target.exists():
                 comp.build(cc, code, target, flags, libs)
-            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row)
+            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row, summed)
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None

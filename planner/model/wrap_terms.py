@@ -204,33 +204,37 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     nw = len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = el.kernel_constants
-    length, g, h, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M) each; g, h the strands' energy terms
+    length, g, h, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M); g, h (k, 1, M): the straight ones' sums
     cut = cut[0] > 0.0
     if slack_bounds:
         slack = cut & (bound[0] < el.slack[:, None])
         length[0][slack] = bound[0][slack]
         cut &= ~slack
-    w, s_idx = np.nonzero(cut)
+    s_idx, w = np.nonzero(cut.T)  # the crossing cells, state by state
     late = np.zeros(0, int)
-    if len(w):  # the crossing cells, column by column (the kernels' own layout: no transposes)
+    if len(w):  # column by column (the kernels' own layout: no transposes)
         cols, s_cols = el.kernel_columns, states.T
         out = kernels[1].columns([s_cols[:, s_idx]] + [c[:, w] for c in cols], [])
-        length[0, w, s_idx], g[:, w, s_idx], h[:, w, s_idx] = out[0][0, 0], out[1][:, 0], out[2][:, 0]
+        length[0, w, s_idx], gc, hc = out[0][0, 0], out[1][:, 0], out[2][:, 0]
         redo = np.flatnonzero(~(out[3][0, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
         more = late_kernel() if len(redo) else None
         if more is not None:
             wr, sr = w[redo], s_idx[redo]
             more = more.columns([s_cols[:, sr]] + [c[:, wr] for c in cols] + [out[4][:, 0, redo]], [])
-            length[0, wr, sr], g[:, wr, sr], h[:, wr, sr] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
+            length[0, wr, sr], gc[:, redo], hc[:, redo] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
             redo = redo[~(more[3][0, 0] <= TERMS_SETTLED)]
         late = np.unique(s_idx[redo])  # states with a path still not settled
-    if len(late):
+        starts = np.flatnonzero(np.r_[True, s_idx[1:] != s_idx[:-1]])  # each state's cells, summed
+        g[:, 0, s_idx[starts]] += np.add.reduceat(gc, starts, axis=1)
+        h[:, 0, s_idx[starts]] += np.add.reduceat(hc, starts, axis=1)
+    if len(late):  # every strand of those states by numpy
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
         ln, gl, hl = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)  # (k, nw, ...) rows
         length[0][:, late] = ln.T
-        g[:, :, late], h[:, :, late] = law_columns(ln.T, np.transpose(gl, (2, 1, 0)),
-                                                   np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0)), el.slack, el.k)
+        gn, hn = law_columns(ln.T, np.transpose(gl, (2, 1, 0)), np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0)),
+                             el.slack, el.k)
+        g[:, 0, late], h[:, 0, late] = gn.sum(axis=1), hn.sum(axis=1)
     _add_terms(grad, hess, g, h)
     return length[0].T
 

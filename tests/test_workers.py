@@ -22,11 +22,17 @@ def _no_children_left():
 @forks
 def test_chunks_in_processes_come_back_in_order_from_other_processes():
     """7 chunks dealt to 3 processes: each chunk's value in its place; chunks 0, 3, 6 here, the others in two
-    children (one each turn), every child reaped; a child's kernels' calls keep to it (serial)."""
-    def work(i):
-        return i, os.getpid(), getattr(row_kernels._SERIAL, "on", False), np.arange(i + 1.0)
+    children (one each turn), every child reaped; a child's kernels' calls keep to it (serial), and it collects no
+    garbage (the parent's objects frozen for the fork, then back)."""
+    import gc
 
+    def work(i):
+        return i, os.getpid(), getattr(row_kernels._SERIAL, "on", False), np.arange(i + 1.0), gc.isenabled()
+
+    assert gc.isenabled()
     out = workers.in_processes(work, 7, 3)
+    assert [o[4] for o in out] == [i % 3 == 0 for i in range(7)]  # a child collects nothing; this process as before
+    assert gc.isenabled() and gc.get_freeze_count() == 0  # its objects back in the collector's reach
     assert [o[0] for o in out] == list(range(7))
     pids = [o[1] for o in out]
     assert {pids[i] for i in (0, 3, 6)} == {os.getpid()}

@@ -2,10 +2,12 @@
 
 Threads share one interpreter lock: the numpy and Python work between the compiled kernels' calls, about half of a
 large batch's time, runs one thread at a time, so that two threads run a batch only ~1.45x faster than one.  Forked
-processes run it side by side.  :func:`run` forks a child for every process but the first, which runs in the caller;
-each child computes its chunks, sends them back pickled through a pipe and exits (``os._exit``: nothing of the parent's
-is flushed or torn down twice).  A child inherits the parent's memory as it was at the fork (copy on write): the
-compiled kernels the caller has loaded beforehand, the knee, the batch's memos.  Its own changes to them stay in it.
+processes run it side by side.  :func:`in_processes` forks a child for every process but the first, which runs in the
+caller; each child computes its chunks, sends them back pickled through a pipe and exits (``os._exit``: nothing of the
+parent's is flushed or torn down twice).  A child inherits the parent's memory as it was at the fork (copy on write):
+the compiled kernels the caller has loaded beforehand, the knee, the batch's memos.  Its own changes to them stay in
+it.  The parent's objects are frozen out of the garbage collector's reach for the fork and the child collects nothing
+(a collection would touch, and so copy, every page of a large process's objects).
 
 Forks are used where the platform has them, in the main thread only (a fork copies only the forking thread: a lock
 another thread holds at that moment stays held in the child for ever) and unless ``ACLPLAN_FORK=0``; elsewhere the
@@ -13,6 +15,7 @@ chunks run in threads (:func:`in_threads`).  A chunk's numbers do not depend on 
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import signal
@@ -96,6 +99,7 @@ def in_processes(work, k: int, processes: int) -> list:
     processes = max(1, min(processes, k))
     turns = [list(range(p, k, processes)) for p in range(processes)]
     children, results, failure = [], {}, None
+    gc.freeze()  # the parent's objects out of the collector's reach: a child's collections do not copy their pages
     try:
         for p in range(1, processes):
             rfd, wfd = os.pipe()
@@ -103,14 +107,17 @@ def in_processes(work, k: int, processes: int) -> list:
                 warnings.simplefilter("ignore", DeprecationWarning)
                 pid = os.fork()
             if pid == 0:
+                gc.disable()  # a child lives for its chunks: no collection touches (and so copies) the parent's pages
                 os.close(rfd)
                 with serial():
                     _child(work, turns[p], wfd)
             os.close(wfd)
             children.append((p, pid, rfd))
+        gc.unfreeze()
         with serial():
             results[0] = [work(i) for i in turns[0]]
     finally:
+        gc.unfreeze()  # (again, where a fork failed before it)
         for p, pid, rfd in children:  # every child collected, even when this process's own chunks failed
             try:
                 results[p] = _collect(pid, rfd)

@@ -145,7 +145,8 @@ class CompliantBatch:
         so that a pair's numbers do not depend on the chunk it is solved in."""
         if len(t) < 2:
             return None
-        one = slice(mid := int(np.argmin(np.sum((t - np.median(t, axis=0)) ** 2 + (f - np.median(f, axis=0)) ** 2, axis=1))), mid + 1)
+        mid = int(np.argmin(np.sum((t - np.median(t, axis=0)) ** 2 + (f - np.median(f, axis=0)) ** 2, axis=1)))
+        one = slice(mid, mid + 1)
         sub = Fixations(*(x[one] for x in (fix.theta, fix.comp_dir, fix.passive_p, fix.coordinates)))
         zt, ct, _ = self._fixation(t[one], f[one], stiffness[one], pretension[one], sub)
         return zt[0, :5 + self.nc] if ct[0] else None

@@ -179,8 +179,9 @@ class RowKernel:
                             [np.asarray(x, float).reshape(nw, -1).T for x in groups])
 
     def columns(self, rows, groups):
-        """Outputs (k_j, nw, n) from column-major inputs: per-row (k, n) and per-group (k, nw) arrays.  The groups,
-        or the rows where there is one group, are shared among threads."""
+        """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) and per-group
+        (k, nw) arrays.  The groups, or the rows where there is one group or the kernel sums over its groups, are
+        shared among threads."""
         n = rows[0].shape[1]
         nw = groups[0].shape[1] if groups else 1
         outs = [np.zeros((k, 1, n)) if j in self.summed else np.empty((k, nw, n)) for j, k in enumerate(self.sizes_out)]

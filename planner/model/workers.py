@@ -31,7 +31,8 @@ class WorkerError(RuntimeError):
 
 
 def available() -> bool:
-    """Whether :func:`run` may fork here: the platform forks, this is the main thread and ``ACLPLAN_FORK`` is not 0."""
+    """Whether :func:`in_processes` may fork here: the platform forks, this is the main thread and ``ACLPLAN_FORK`` is
+    not 0."""
     return (hasattr(os, "fork") and os.environ.get(FORK_ENV, "1").strip() != "0"
             and threading.current_thread() is threading.main_thread())
 
@@ -106,11 +107,14 @@ def in_processes(work, k: int, processes: int) -> list:
             with warnings.catch_warnings():  # Python >= 3.12 warns of forks beside threads: the child uses none of them
                 warnings.simplefilter("ignore", DeprecationWarning)
                 pid = os.fork()
-            if pid == 0:
-                gc.disable()  # a child lives for its chunks: no collection touches (and so copies) the parent's pages
-                os.close(rfd)
-                with serial():
-                    _child(work, turns[p], wfd)
+            if pid == 0:  # the child: never back into the caller's code, whatever happens here
+                try:
+                    gc.disable()  # it lives for its chunks: no collection touches (and so copies) the parent's pages
+                    os.close(rfd)
+                    with serial():
+                        _child(work, turns[p], wfd)
+                finally:
+                    os._exit(1)
             os.close(wfd)
             children.append((p, pid, rfd))
         gc.unfreeze()

@@ -3,6 +3,7 @@ their order; a worker's failure is raised in the caller, named; forks only where
 
 import os
 import signal
+import sys
 import threading
 
 import numpy as np
@@ -12,6 +13,7 @@ from planner.graft.exact import native_insertions
 from planner.model import row_kernels, workers
 
 forks = pytest.mark.skipif(not hasattr(os, "fork"), reason="this platform does not fork")
+linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the batch forks its workers on Linux only")
 
 
 def _no_children_left():
@@ -92,7 +94,7 @@ def test_a_child_killed_is_a_named_failure_and_this_processs_own_failure_wins():
 def test_forks_only_in_the_main_thread_and_unless_switched_off(monkeypatch):
     seen = {}
     monkeypatch.delenv(workers.FORK_ENV, raising=False)
-    assert workers.available() == hasattr(os, "fork")
+    assert workers.available() == (hasattr(os, "fork") and sys.platform.startswith("linux"))
     t = threading.Thread(target=lambda: seen.setdefault("thread", workers.available()))
     t.start()
     t.join()
@@ -104,7 +106,7 @@ def test_forks_only_in_the_main_thread_and_unless_switched_off(monkeypatch):
     assert workers.share(lambda i: i * i, 3, 2) == [0, 1, 4] and not calls  # threads
 
 
-@forks
+@linux
 def test_a_batch_in_forked_workers_equals_the_batch_in_threads(sancisi, monkeypatch):
     """The same pairs (one of which fails) in 3 forked workers and in 3 threads: the same numbers to the last bit, the
     same failures; the forked run did fork, after making the kernels its workers share."""

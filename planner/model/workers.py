@@ -9,8 +9,8 @@ the compiled kernels the caller has loaded beforehand, the knee, the batch's mem
 it.  The parent's objects are frozen out of the garbage collector's reach for the fork and the child collects nothing
 (a collection would touch, and so copy, every page of a large process's objects).
 
-Forks are used where the platform has them, in the main thread only (a fork copies only the forking thread: a lock
-another thread holds at that moment stays held in the child for ever) and unless ``ACLPLAN_FORK=0``; elsewhere the
+Forks are used on Linux, in the main thread only (a fork copies only the forking thread: a lock another thread holds
+at that moment stays held in the child for ever) and unless ``ACLPLAN_FORK=0``; elsewhere the
 chunks run in threads (:func:`in_threads`).  A chunk's numbers do not depend on where it ran.  :func:`share` chooses."""
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import gc
 import os
 import pickle
 import signal
+import sys
 import threading
 import warnings
 
@@ -31,9 +32,9 @@ class WorkerError(RuntimeError):
 
 
 def available() -> bool:
-    """Whether :func:`in_processes` may fork here: the platform forks, this is the main thread and ``ACLPLAN_FORK`` is
-    not 0."""
-    return (hasattr(os, "fork") and os.environ.get(FORK_ENV, "1").strip() != "0"
+    """Whether :func:`in_processes` may fork here: Linux (elsewhere the system's libraries are not all safe to use in a
+    forked child: macOS's Accelerate, say), this is the main thread and ``ACLPLAN_FORK`` is not 0."""
+    return (hasattr(os, "fork") and sys.platform.startswith("linux") and os.environ.get(FORK_ENV, "1").strip() != "0"
             and threading.current_thread() is threading.main_thread())
 
 

@@ -527,3 +527,46 @@ def test_the_pipelined_march_takes_one_newton_a_level_and_drops_a_pair_where_it_
         if res.ok[i]:
             assert has.all()
     assert any(not has_all for has_all in (~np.isnan(res.states[failed, head:])).all(axis=1))
+
+
+def test_the_fixation_template_saves_evaluations_and_where_it_fails_the_pairs_start_from_the_intact_rest(monkeypatch):
+    """The batch's fixation states start from its template pair's (solved first): the same answers as from the intact
+    rest (1e-9 relative, the Newton's accuracy: two paths to one root), in well under the fixation evaluations (lenhart2015: ~5 a pair against ~14);
+    where the template's own solve fails, every pair starts from the intact rest, as with no template."""
+    knee = load_quiet("lenhart2015")
+    batch = CompliantBatch(knee, np.radians([0.0, 30.0, 60.0]), math.radians(30.0))
+    t0, f0 = native_insertions(knee)
+    rng = np.random.default_rng(8)
+    t, f = t0 + rng.uniform(-2e-3, 2e-3, (8, 3)), f0 + rng.uniform(-2e-3, 2e-3, (8, 3))
+    rows, real = [], CompliantBatch.fixation_system
+
+    def counted(self, *args):
+        fun = real(self, *args)
+
+        def counting(z, idx):
+            rows.append(len(idx))
+            return fun(z, idx)
+        return counting
+
+    monkeypatch.setattr(CompliantBatch, "fixation_system", counted)
+    with_template = batch.solve(t, f, 171e3, 90.0)
+    n_template = sum(rows)
+    rows.clear()
+    monkeypatch.setattr(CompliantBatch, "_template", lambda self, *a: None)
+    from_rest = batch.solve(t, f, 171e3, 90.0)
+    n_rest = sum(rows)
+    assert with_template.ok.all() and from_rest.ok.all()
+    np.testing.assert_allclose(with_template.graft_force, from_rest.graft_force, rtol=1e-9, atol=1e-7)
+    np.testing.assert_allclose(with_template.slack_length, from_rest.slack_length, rtol=1e-9, atol=0)
+    assert n_template < 0.7 * n_rest
+    monkeypatch.undo()
+    real_fixation = CompliantBatch._fixation
+
+    def failing_template(self, t_, *args, **kw):
+        z, conv, out = real_fixation(self, t_, *args, **kw)
+        return z, conv & (len(t_) > 1), out  # the template's one-pair solve "fails"
+
+    monkeypatch.setattr(CompliantBatch, "_fixation", failing_template)
+    fell_back = batch.solve(t, f, 171e3, 90.0)
+    for name in ("graft_force", "att", "slack_length", "states"):
+        np.testing.assert_array_equal(getattr(fell_back, name), getattr(from_rest, name))

@@ -468,6 +468,7 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
     one = batch.solve(tt, ff, 171e3, 90.0, offsets)
     monkeypatch.setattr(cb, "MIN_THREAD_PAIRS", 2)
     monkeypatch.setattr(rk, "THREADS", 3)
+    monkeypatch.setattr(rk, "_CHUNK_POOL", None)  # a pool of 3 (one an earlier test made keeps its own size)
     monkeypatch.setenv("ACLPLAN_FORK", "0")  # threads (tests/test_workers.py: the forked workers)
     assert cb.chunk_bounds(6) == [0, 2, 4, 6] and cb.chunk_bounds(5) == [0, 2, 5]
     seen, real, real_columns = [], CompliantBatch._chunk, rk.RowKernel.columns

@@ -16,13 +16,31 @@ forks = pytest.mark.skipif(not hasattr(os, "fork"), reason="this platform does n
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the batch forks its workers on Linux only")
 
 
-def _no_children_left():
-    with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)
+@pytest.fixture
+def fork_pids(monkeypatch):
+    """The pids the test's forks make (other tests' children may still run beside them: only these are checked)."""
+    pids, real = [], os.fork
+
+    def fork():
+        pid = real()
+        if pid:
+            pids.append(pid)
+        return pid
+    monkeypatch.setattr(os, "fork", fork)
+    return pids
+
+
+def _reaped(pids, n):
+    """n children were forked since the last check, and every one of them has been reaped."""
+    assert len(pids) == n
+    for pid in pids:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)
+    pids.clear()
 
 
 @forks
-def test_chunks_in_processes_come_back_in_order_from_other_processes():
+def test_chunks_in_processes_come_back_in_order_from_other_processes(fork_pids):
     """7 chunks dealt to 3 processes: each chunk's value in its place; chunks 0, 3, 6 here, the others in two
     children (one each turn), every child reaped; a child's kernels' calls keep to it (serial), and it collects no
     garbage (the parent's objects frozen for the fork, then back)."""
@@ -42,11 +60,12 @@ def test_chunks_in_processes_come_back_in_order_from_other_processes():
     assert all(o[2] for o in out)
     for i, o in enumerate(out):
         np.testing.assert_array_equal(o[3], np.arange(i + 1.0))
-    _no_children_left()
+    assert set(fork_pids) == {pids[1], pids[2]}
+    _reaped(fork_pids, 2)
 
 
 @forks
-def test_a_childs_failure_is_raised_here_by_its_type_and_message():
+def test_a_childs_failure_is_raised_here_by_its_type_and_message(fork_pids):
     def work(i):
         if i == 2:
             raise ValueError(f"chunk {i} failed")
@@ -54,7 +73,7 @@ def test_a_childs_failure_is_raised_here_by_its_type_and_message():
 
     with pytest.raises(ValueError, match="chunk 2 failed"):
         workers.in_processes(work, 4, 2)
-    _no_children_left()
+    _reaped(fork_pids, 1)
 
     class Odd(Exception):
         def __reduce__(self):
@@ -67,11 +86,11 @@ def test_a_childs_failure_is_raised_here_by_its_type_and_message():
 
     with pytest.raises(workers.WorkerError, match="Odd: an odd failure"):
         workers.in_processes(odd, 2, 2)
-    _no_children_left()
+    _reaped(fork_pids, 1)
 
 
 @forks
-def test_a_child_killed_is_a_named_failure_and_this_processs_own_failure_wins():
+def test_a_child_killed_is_a_named_failure_and_this_processs_own_failure_wins(fork_pids):
     def work(i):
         if i == 1:
             os.kill(os.getpid(), signal.SIGKILL)
@@ -79,7 +98,7 @@ def test_a_child_killed_is_a_named_failure_and_this_processs_own_failure_wins():
 
     with pytest.raises(workers.WorkerError, match="killed by signal SIGKILL"):
         workers.in_processes(work, 2, 2)
-    _no_children_left()
+    _reaped(fork_pids, 1)
 
     def mine(i):
         if i == 0:
@@ -88,7 +107,7 @@ def test_a_child_killed_is_a_named_failure_and_this_processs_own_failure_wins():
 
     with pytest.raises(KeyError, match="here"):
         workers.in_processes(mine, 3, 3)
-    _no_children_left()
+    _reaped(fork_pids, 2)
 
 
 def test_forks_only_in_the_main_thread_and_unless_switched_off(monkeypatch):
@@ -107,7 +126,7 @@ def test_forks_only_in_the_main_thread_and_unless_switched_off(monkeypatch):
 
 
 @linux
-def test_a_batch_in_forked_workers_equals_the_batch_in_threads(sancisi, monkeypatch):
+def test_a_batch_in_forked_workers_equals_the_batch_in_threads(sancisi, monkeypatch, fork_pids):
     """The same pairs (one of which fails) in 3 forked workers and in 3 threads: the same numbers to the last bit, the
     same failures; the forked run did fork, after making the kernels its workers share."""
     from planner.graft import compliant_batch as cb
@@ -132,4 +151,4 @@ def test_a_batch_in_forked_workers_equals_the_batch_in_threads(sancisi, monkeypa
     assert forked.ok.tolist() == threads.ok.tolist() and not forked.ok[3] and forked.ok.sum() == 6
     for name in ("graft_force", "att", "slack_length", "fixation_length", "reason", "states"):
         np.testing.assert_array_equal(getattr(forked, name), getattr(threads, name))
-    _no_children_left()
+    _reaped(fork_pids, 2)

@@ -201,7 +201,6 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     kernels = chain_kernels() if rot.angles is not None else None
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
-    nw = len(el.slack)
     states = np.column_stack([rot.angles, p])
     consts = el.kernel_constants
     length, g, h, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M); g, h (k, 1, M): the straight ones' sums
@@ -230,18 +229,14 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
     if len(late):  # every strand of those states by numpy
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
-        ln, gl, hl = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5, chain=True)  # (k, nw, ...) rows
-        length[0][:, late] = ln.T
-        gn, hn = law_columns(ln.T, np.transpose(gl, (2, 1, 0)), np.transpose(hl.reshape(len(late), nw, 25), (2, 1, 0)),
-                             el.slack, el.k)
-        g[:, 0, late], h[:, 0, late] = gn.sum(axis=1), hn.sum(axis=1)
+        length[0][:, late] = _ellipsoid_terms_numpy(el, sub, p[late], g5, h5).T  # their terms summed into g5, h5
+        g[:, 0, late], h[:, 0, late] = g5.T, h5.reshape(len(late), 25).T
     _add_terms(grad, hess, g, h)
     return length[0].T
 
 
-def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess, chain=False):
-    """The numpy form of :func:`ellipsoid_terms` (with ``chain``: the lengths and their own derivatives in q,
-    nothing added).  The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
+def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess):
+    """The numpy form of :func:`ellipsoid_terms`.  The path's derivatives in the femoral insertion's ellipsoid coordinates y come from
     :func:`planner.model.ellipsoid_wrap.path_terms`; y's own derivatives in q = (beta, gamma, p) by hand:
     y_i = (R a_i) . w - a_i . c with w = f - p (a_i the ellipsoid's axis rows, tibia frame), every strand and
     state at once (arrays (M, nw, ...))."""
@@ -270,8 +265,6 @@ def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess, chain=False):
     hq[:, :, 2:5, 0] -= gb
     hq[:, :, 1, 2:5] -= gg
     hq[:, :, 2:5, 1] -= gg
-    if chain:  # the lengths' own derivatives in q, for the caller to add
-        return lengths, gq, hq
     _add_fibres(grad, hess, lengths, gq, hq, el.slack, el.k)
     return lengths
 

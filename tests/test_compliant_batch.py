@@ -505,9 +505,9 @@ def test_the_pipelined_march_takes_one_newton_a_level_and_drops_a_pair_where_it_
     t, f = t0 + rng.uniform(-0.02, 0.02, (40, 3)), f0 + rng.uniform(-0.02, 0.02, (40, 3))
     calls, real = [], batch._states
 
-    def counted(z0, ang, t_, f_, l0, kg, load, direction):
+    def counted(z0, ang, t_, f_, l0, kg, load, direction, planes=None):
         calls.append(np.asarray(np.broadcast_to(load, (len(ang),))).copy())
-        return real(z0, ang, t_, f_, l0, kg, load, direction)
+        return real(z0, ang, t_, f_, l0, kg, load, direction, planes)
 
     batch._states = counted
     res = batch.solve(t, f, 171e3, 90.0)

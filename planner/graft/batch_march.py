@@ -42,24 +42,53 @@ def extrapolated(batch, effect, part, z_rest, z_load):
     return out
 
 
-def _level(batch, level, parent_of, pairs, z_rest, z_load) -> dict:
-    """A level's unloaded rows (angle-major: each angle's pairs), their parents and guesses."""
+_KEPT = ("planes_psi", "planes_moves", "planes_s")
+
+
+def _kept_planes(batch, n, n_pairs):
+    """The unloaded states' planes of the paths over ellipsoids by (angle, pair), index -1 the fixation's (none: its
+    Newton does not carry them), where the batch's Newtons carry them (else None)."""
+    el = batch.fixed.ellipsoids
+    if el is None or not _carried(batch):
+        return None
+    nw = len(el.slack)
+    return dict(planes_psi=np.full((n + 1, n_pairs, nw), np.nan), planes_moves=np.zeros((n + 1, n_pairs, nw, 6)),
+                planes_s=np.zeros((n + 1, n_pairs, 6)))
+
+
+def _carried(batch) -> bool:
+    from .compliant_batch import CARRY_PLANES
+
+    return CARRY_PLANES
+
+
+def _level(batch, level, parent_of, pairs, z_rest, z_load, kept=None) -> dict:
+    """A level's unloaded rows (angle-major: each angle's pairs), their parents and guesses (and the parents'
+    planes, ``kept``: :func:`_kept_planes`)."""
     parent_of.update(level)
     part = dict(js=np.repeat([j for j, _ in level], len(pairs)), rows=np.tile(pairs, len(level)), k=len(level),
                 parents=np.repeat([p for _, p in level], len(pairs)), pairs=pairs,
                 grands=np.repeat([parent_of[p] if batch.extrapolate else -2 for _, p in level], len(pairs)))
     part["z"] = batch.rest_guess[part["js"]] + extrapolated(batch, _rest_effect, part, z_rest, z_load)
+    if kept is not None:
+        part["planes"] = [kept[key][part["parents"], part["rows"]] for key in _KEPT]
     return part
 
 
 def _solve(batch, parts, t, f, l0, kg):
     """One batched Newton over the parts' rows (the unloaded ones without load, the loaded ones under the batch's load
-    along their unloaded states' anterior axes); [(z, converged, final evaluation)] per part."""
+    along their unloaded states' anterior axes), their planes carried in from the parts' "planes" where they have
+    them; [(z, converged, final evaluation)] per part."""
+    from ..model.planes import Planes
+
     js, rows = (np.concatenate([p[key] for p in parts]) for key in ("js", "rows"))
     loads = np.concatenate([np.full(len(p["js"]), batch.load if "d" in p else 0.0) for p in parts])
     dirs = np.concatenate([p["d"] if "d" in p else np.zeros((len(p["js"]), 3)) for p in parts])
+    planes = None
+    if all("planes" in p for p in parts):
+        planes = Planes.seeded(*(np.concatenate([p["planes"][i] for p in parts]) for i in range(len(_KEPT))))
     z, conv, out = batch._states(np.concatenate([p["z"] for p in parts]), js, t[rows], f[rows], l0[rows], kg[rows],
-                                 loads, dirs)
+                                 loads, dirs, planes)
     cuts = np.cumsum([0] + [len(p["js"]) for p in parts])
     return [(z[a:b], conv[a:b], {key: v[a:b] for key, v in out.items()}) for a, b in zip(cuts[:-1], cuts[1:])]
 
@@ -79,12 +108,17 @@ def _loaded_done(batch, part, solved, code, z_load, force, att):
         code[pairs] = np.where(code[pairs] == 0, c_angle, code[pairs])
 
 
-def _unloaded_done(batch, part, solved, code, z_rest) -> dict:
+def _unloaded_done(batch, part, solved, code, z_rest, kept=None) -> dict:
     """A level's unloaded states in (after the level before's loaded ones: a pair that failed there is dropped):
-    the part made the level's loaded rows, its pairs that go on to the next level in "next"."""
+    the part made the level's loaded rows (their planes carried in from these states'), its pairs that go on to the
+    next level in "next"."""
     z, conv, out = solved
     part["drop"] = code[part["rows"]] != 0
     z_rest[part["js"], part["rows"]] = np.where(part["drop"][:, None], np.nan, z[:, :5 + batch.nc])
+    if kept is not None:
+        part["planes"] = [out[key] for key in _KEPT]
+        for key in _KEPT:
+            kept[key][part["js"], part["rows"]] = out[key]
     part.update(z0=z, d=out["R"][:, :, 0], point=out["load_point"],
                 code=batch._codes(z, conv, out, batch.passive_p[part["js"]]))
     failed = np.any(part["code"].reshape(part["k"], -1) > 0, axis=0) | (code[part["pairs"]] != 0)
@@ -97,9 +131,10 @@ def march(batch, t, f, l0, kg, code, z_rest, z_load, force, att) -> None:
     ``z_rest[-1]``), each level from its parents' (:meth:`CompliantBatch._levels`), pipelined; ``code``, the states,
     graft forces and ATT filled in place."""
     parent_of, prev = {-1: -2}, None
+    kept = _kept_planes(batch, len(batch.flexion), len(code))
     for level in batch._levels() + [None]:
         pairs = np.flatnonzero(code == 0) if prev is None else prev["next"]
-        cur = _level(batch, level, parent_of, pairs, z_rest, z_load) if level is not None and len(pairs) else None
+        cur = _level(batch, level, parent_of, pairs, z_rest, z_load, kept) if level is not None and len(pairs) else None
         if cur is None and prev is None:
             break
         if prev is not None:  # the loaded guesses: the unloaded state, the intact knee's response, the graft's effect
@@ -110,4 +145,4 @@ def march(batch, t, f, l0, kg, code, z_rest, z_load, force, att) -> None:
         solved = _solve(batch, [p for p in (cur, prev) if p is not None], t, f, l0, kg)
         if prev is not None:
             _loaded_done(batch, prev, solved[-1], code, z_load, force, att)
-        prev = _unloaded_done(batch, cur, solved[0], code, z_rest) if cur is not None else None
+        prev = _unloaded_done(batch, cur, solved[0], code, z_rest, kept) if cur is not None else None

@@ -28,6 +28,7 @@ from ..model import fibres as law
 from ..model.compliant import CompliantKnee
 from ..model.drawer import GRAFT_HOLD_DISTANCE, drawer, held
 from ..model.kinematics import KneeMotion
+from ..model.planes import Planes
 from .batch_march import march
 from .batch_result import REASONS, CompliantBatchResult, Fixations  # noqa: F401 (REASONS: the batch's names)
 from .compliant_graft import CompliantGraftError, slack_from_tension
@@ -42,6 +43,9 @@ REFERENCE_STEP = 1e-5
 
 #: the batch's kkt takes a slack path over an ellipsoid by its bound (kkt's slack_bounds; False: the baseline)
 SLACK_BOUNDS = True
+#: the batch's Newton carries the planes of the paths over ellipsoids from one evaluation of a state to the next
+#: (:mod:`planner.model.planes`; False: every evaluation makes them afresh, the baseline)
+CARRY_PLANES = True
 #: a batch of at least twice this many pairs is shared among row_kernels.THREADS workers, a chunk of pairs each
 #: (:func:`planner.model.workers.share`: forked processes, else threads; a chunk's kernels keep to its worker): the
 #: Python and numpy work between the kernels' calls, about half a batch's time, then runs beside the other chunks'
@@ -58,7 +62,7 @@ def chunk_bounds(n: int) -> list:
 
 
 def _extras(out):
-    keys = ("hessian", "gap_jacobian", "lengths", "R", "load_point", "extra_length")
+    keys = ("hessian", "gap_jacobian", "lengths", "R", "load_point", "extra_length", "unsettled")
     return {k: out[k] for k in keys if k in out}
 
 
@@ -165,24 +169,30 @@ class CompliantBatch:
         graft's (its k = stiffness x slack length ``kg``) first."""
         return {**out, **kkt.fibre_outputs(self.fixed, kkt.Extra(None, None, None, kg), out["lengths"])}
 
-    def state_system(self, ang, t, f, l0, kg, load, direction):
+    def state_system(self, ang, t, f, l0, kg, load, direction, planes=None):
         """fun(z, idx) -> (r, J, extras) of the states z = (q, lambda) at the grid angles ``ang`` (one per row) with a
         graft (rows of t, f, its slack length l0 and k = stiffness x l0) under the dead ``load`` (a scalar or one per
-        row) along ``direction``."""
+        row) along ``direction``; the planes of the paths over ellipsoids carried from a row's evaluation to its next
+        (:mod:`planner.model.planes`, CARRY_PLANES), from ``planes`` (a :class:`Planes`, its rows') where given."""
         theta, c = self.flexion[ang], self.comp_dir[ang]
         loads = np.broadcast_to(np.asarray(load, float), (len(ang),))
+        el = self.fixed.ellipsoids
+        memo = None if not CARRY_PLANES or el is None else Planes(len(ang), len(el.slack)) if planes is None else planes
 
         def fun(z, idx):
             out = kkt.kkt(self.fixed, theta[idx], z[:, :5], z[:, 5:], loads[idx], direction[idx], c[idx],
-                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=SLACK_BOUNDS, forces=False)
+                          kkt.Extra(f[idx], t[idx], l0[idx], kg[idx]), slack_bounds=SLACK_BOUNDS, forces=False,
+                          planes=None if memo is None else memo.rows(idx))
             return out["r"], out["J"], _extras(out)
+        fun.planes = memo
         return fun
 
-    def _states(self, z0, ang, t, f, l0, kg, load, direction):
-        """(z, converged, final kkt evaluation) of the states at the grid angles ``ang``."""
-        z, conv, out = kkt.newton(self.state_system(ang, t, f, l0, kg, load, direction), z0,
-                                  kkt.residual_scale(5 + self.nc, self.nc))
-        return z, conv, self._forces(out, kg)
+    def _states(self, z0, ang, t, f, l0, kg, load, direction, planes=None):
+        """(z, converged, final kkt evaluation) of the states at the grid angles ``ang`` (with their planes at the last
+        evaluation, :meth:`Planes.kept`, where carried; from ``planes`` where given)."""
+        system = self.state_system(ang, t, f, l0, kg, load, direction, planes)
+        z, conv, out = kkt.newton(system, z0, kkt.residual_scale(5 + self.nc, self.nc))
+        return z, conv, {**self._forces(out, kg), **({} if system.planes is None else system.planes.kept())}
 
     def _codes(self, z, conv, out, passive_p=None) -> np.ndarray:
         """Reason codes of the states (0 = ok); with passive_p also the drawer's 'held at rest' test."""

@@ -59,10 +59,11 @@ FEW_STATES = 32
 TRIALS_AT_ONCE = 4
 
 
-def _backtrack(fun, z, active, dz, r, jac, m0, scale, store):
+def _backtrack(fun, z, active, dz, r, jac, m0, scale, store, taken=None):
     """Take each state's Newton step dz, halved until its scaled residual drops (Armijo; the smallest step taken
     anyway: the next iteration may recover): z, r, jac and the extras updated in place.  The full steps in one call,
-    then the halvings, several at once where few states are left."""
+    then the halvings, several at once where few states are left.  The states ``taken`` take their step (zero: an
+    evaluation again) whatever their residual."""
     pending, k = np.arange(len(active)), 0
     while len(pending) and k < LINE_SEARCH_STEPS:
         ks = np.arange(k, min(k + (TRIALS_AT_ONCE if k and len(pending) <= FEW_STATES else 1), LINE_SEARCH_STEPS))
@@ -70,6 +71,8 @@ def _backtrack(fun, z, active, dz, r, jac, m0, scale, store):
         trial = z[active[rows]] + alpha[:, None] * dz[rows]
         rt, jt, ext = fun(trial, active[rows])
         ok = (_merit(rt, scale) <= (1.0 - 1e-4 * alpha) * m0[rows]) | np.tile(ks == LINE_SEARCH_STEPS - 1, len(pending))
+        if taken is not None:
+            ok |= taken[rows]
         ok = ok.reshape(len(pending), len(ks))
         has = ok.any(axis=1)
         pick, took = np.flatnonzero(has) * len(ks) + np.argmax(ok[has], axis=1), pending[has]
@@ -81,7 +84,9 @@ def _backtrack(fun, z, active, dz, r, jac, m0, scale, store):
 def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
     """Damped Newton on many independent systems: fun(z (k, nz), idx (k,)) -> (r (k, nz), J (k, nz, nz),
     extras: dict of (k, ...) arrays) for the states idx.  Backtracking on the scaled residual norm.
-    Returns (z, converged (M,), the extras at the returned z)."""
+    Returns (z, converged (M,), the extras at the returned z).  An evaluation whose extras mark a state
+    "unsettled" (an inexact evaluation: :mod:`planner.model.planes`) never makes it converged: where its residual
+    is small enough, the state is evaluated again where it is (its planes a step further)."""
     z = np.array(z0, dtype=float)
     done = np.zeros(len(z), bool)
     active = np.arange(len(z))
@@ -89,15 +94,18 @@ def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
     store = {"size": len(z)}
     _keep(store, active, extras, slice(None))
     for _ in range(max_iter):
-        conv = np.all(np.abs(r * scale) < tol, axis=1)
-        done[active[conv]] = True
-        active, r, jac = active[~conv], r[~conv], jac[~conv]
+        small = np.all(np.abs(r * scale) < tol, axis=1)
+        again = small & (store["unsettled"][active] > 0) if "unsettled" in store else np.zeros(len(active), bool)
+        done[active[small & ~again]] = True
+        go = ~small | again
+        active, r, jac, again = active[go], r[go], jac[go], again[go]
         if not len(active):
             break
-        dz = _solve_steps(jac, r)
+        dz = np.zeros(r.shape)  # the unsettled states' step: none, evaluated again where they are
+        dz[~again] = _solve_steps(jac[~again], r[~again])
         alive = np.all(np.isfinite(dz), axis=1)
-        active, r, jac, dz = active[alive], r[alive], jac[alive], dz[alive]
-        _backtrack(fun, z, active, dz, r, jac, _merit(r, scale), scale, store)
+        active, r, jac, dz, again = active[alive], r[alive], jac[alive], dz[alive], again[alive]
+        _backtrack(fun, z, active, dz, r, jac, _merit(r, scale), scale, store, again)
     del store["size"]
     return z, done, store
 

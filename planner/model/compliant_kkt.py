@@ -226,7 +226,7 @@ def _laws(fixed: Fixed, extra, lam, m):
 
 
 def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Extra | None = None,
-        slack_bounds: bool = False, forces: bool = True) -> dict:
+        slack_bounds: bool = False, forces: bool = True, planes=None) -> dict:
     """Residual r (M, 5 + nc) and KKT Jacobian J (M, 5 + nc, 5 + nc) of M states under the drawer
     force ``load`` (M,) along ``direction`` (M, 3), and what they are made of: the Lagrangian's
     Hessian in q, the gaps and their gradients, the load point and R, the fibre strains (the extra
@@ -235,7 +235,10 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     ``slack_bounds``: a slack path over an ellipsoid may have an upper bound of its length as its length (and
     strain; its force and terms are zero either way: :func:`planner.model.wrap_terms.ellipsoid_terms`).  ``forces``
     False: the fibres' strains and forces left to the caller (:func:`fibre_outputs` of the outputs "lengths": the
-    straight fibres' strains and the wrapped paths' lengths; a Newton needs them at its last states only)."""
+    straight fibres' strains and the wrapped paths' lengths; a Newton needs them at its last states only).
+    ``planes``: the planes of the paths over ellipsoids carried from the states' last evaluations
+    (:meth:`planner.model.planes.Planes.rows`); the output "unsettled" marks the states whose carried planes are not
+    settled yet (never converged states: :func:`planner.model.batch_newton.newton`)."""
     m, nc = len(q), len(fixed.contacts)
     fd = np.broadcast_to(np.asarray(load, float).reshape(-1, 1) * direction, (m, 3))
     angles = np.column_stack([np.broadcast_to(-(np.asarray(theta, float) - fixed.theta_ref), (m,)), q[:, 0], q[:, 1]])
@@ -246,7 +249,7 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
     else:
         rot = _LazyRotations(angles, theta, q, fixed.theta_ref)
     grad, hess, gap, jac_g, load_point, r, strain, extra_length, extra_grad = terms
-    wl = _wraps.all_terms(fixed, rot, q[:, 2:5], grad, hess, slack_bounds)
+    wl = _wraps.all_terms(fixed, rot, q[:, 2:5], grad, hess, slack_bounds, planes)
     big = np.zeros((m, 5 + nc, 5 + nc))
     big[:, :5, :5] = hess
     big[:, :5, 5:] = -np.swapaxes(jac_g, 1, 2)
@@ -256,6 +259,8 @@ def kkt(fixed: Fixed, theta, q, lam, load, direction, comp_direction, extra: Ext
                                               {"lengths": np.hstack([strain, wl])}))
     if extra is not None:
         out["extra_length"], out["extra_grad"] = extra_length, extra_grad
+    if planes is not None:
+        out["unsettled"] = planes.unsettled
     return out
 
 

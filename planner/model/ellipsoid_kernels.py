@@ -113,11 +113,14 @@ def cylinder_chain_kernel():
                       summed=(1, 2))  # the strands' terms summed in the kernel
 
 
-def _chain(ca, ops, wrapped: bool, late: bool = False):
+def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
     """The chain kernel's Function: (s, f, a, A, c, semi, L0, k) -> (L, the strand's energy terms (:func:`law_terms`:
-    gradient, Hessian), excess or the crossing test, psi or the bound);
+    gradient, Hessian), excess or the crossing test, psi or the bound[, dpsi/ds]);
     a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
-    output; a late one after LATE_KERNEL_STEPS from a given plane (a ninth input: the wrapped kernel's)."""
+    output, the plane's derivative in the state s (6: the flexion's angle too) a sixth; a late one after LATE_KERNEL_STEPS from a given plane (a ninth input:
+    the wrapped kernel's); a carried one at the given plane itself, no step: its excess is what its plane's exact
+    Newton step (the derivatives' own L_psi, L_psipsi) would shorten the path by, its fifth output the plane after
+    that step (:func:`carried_kernel`)."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),
                                    ca.SX.sym("c", 3), ca.SX.sym("semi", 3))
     slack, k = ca.SX.sym("L0"), ca.SX.sym("k")
@@ -128,11 +131,16 @@ def _chain(ca, ops, wrapped: bool, late: bool = False):
     curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
     b = ca.SX.sym("b", 3)  # the path's femoral end
     psi0 = ca.SX.sym("psi0")
-    if wrapped:  # at the plane settled by the unrolled steps
-        psi, last = _unrolled(ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T),
-                              ew.LATE_KERNEL_STEPS if late else ew.TERMS_KERNEL_STEPS, psi0 if late else None)
-        path = ca.Function("path", [a, b, semi, psi0], [*ew._derivative_function(True, compile_it=False)(a, b, semi, psi),
-                                                        last, psi])
+    if wrapped:  # at the plane settled by the unrolled steps (carried: at the given plane)
+        psi, last = (psi0, None) if carried else _unrolled(
+            ops, a, b, semi, ew._frame(ops, a.T / semi.T, b.T / semi.T),
+            ew.LATE_KERNEL_STEPS if late else ew.TERMS_KERNEL_STEPS, psi0 if late else None)
+        length, gy, hy, slope, lpp, moves = ew._derivative_function(True, compile_it=False, plane=True)(a, b, semi, psi)
+        if carried:  # the exact Newton step on the plane, bounded; the excess by the curvature itself (an estimate of
+            # the path's excess over the least, never below it for lack of curvature: huge where it is not positive)
+            step = ca.fmin(ca.fmax(-slope / ca.fmax(lpp, ew.CARRIED_MIN_CURVATURE), -ew.MAX_STEP), ew.MAX_STEP)
+            last, psi = 0.5 * slope * slope / ca.fmax(lpp, ew.TINY), psi + step
+        path = ca.Function("path", [a, b, semi, psi0], [length, gy, hy, last, psi, moves])
     else:  # the straight line, whether the segment crosses the ellipsoid, and a bound over the wrapped length
         d = b - a
         length = ca.norm_2(d)
@@ -143,16 +151,17 @@ def _chain(ca, ops, wrapped: bool, late: bool = False):
                                                  frame), length)
         path = ca.Function("path", [a, b, semi, psi0], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
                                                         cut, bound])
-    length, gy, hy, last, psi = path(a, y, semi, psi0)
+    length, gy, hy, last, psi, *moves = path(a, y, semi, psi0)
     gq = ca.mtimes(jac.T, gy)
     hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
-    name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "")
+    name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "") + \
+        ("_carried" if carried else "")
     ins = [s, f, a, axes, centre, semi, slack, k]
     terms = law_terms(ca, length, gq, hq, slack, k)
     if not wrapped:  # the straight line's terms where it does not cross (the wrapped kernel gives the others')
         terms = [ca.if_else(last, ca.SX.zeros(v.shape), v) for v in terms]
-    outs = [length, *terms, last, psi]  # straight: psi is the bound
-    return ca.Function(name, ins + ([psi0] if late else []), outs, {"cse": True})
+    outs = [length, *terms, last, psi] + [ca.mtimes(ca.jacobian(y, s).T, m) for m in moves]  # straight: psi the bound
+    return ca.Function(name, ins + ([psi0] if late or carried else []), outs, {"cse": True})
 
 
 @functools.lru_cache(maxsize=None)
@@ -192,3 +201,18 @@ def late_kernel():
 
     ca, ops, _, _, _, _ = _symbols()
     return row_kernel(_chain(ca, ops, True, late=True))
+
+
+@functools.lru_cache(maxsize=None)
+def carried_kernel():
+    """The row kernel for the crossing paths whose plane is carried from the state's last evaluation (moved with the
+    state by that evaluation's dpsi/ds: :class:`planner.model.planes.Planes`): the wrapped kernel's inputs and
+    the plane, no unrolled step, the derivatives at that plane, the excess of the exact Newton step from it, the plane
+    after that step and dpsi/ds (~0.45x the wrapped kernel's time a row); None where it cannot be compiled."""
+    from .row_kernels import row_kernel
+
+    ca, ops, _, _, _, _ = _symbols()
+    kernel = row_kernel(_chain(ca, ops, True, carried=True))
+    if kernel is not None:
+        kernel.rows_per_thread = WRAPPED_ROWS_PER_THREAD
+    return kernel

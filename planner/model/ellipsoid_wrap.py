@@ -44,6 +44,10 @@ NEWTON_STEPS = 5  # unrolled in CasADi expressions (at the knee's 3,200 sampled 
 NUMERIC_STEPS = 12  # in numbers
 MAX_STEP = 0.3  # rad per Newton step
 MIN_CURVATURE = 1e-7  # m / rad^2: below it a Newton step is a bounded gradient step
+#: the floor under the curvature of the exact Newton step from a carried plane (:mod:`planner.model.planes`: near the
+#: settled plane, where the curvature is positive; on the paths whose length is flat in the plane, with a curvature
+#: below MIN_CURVATURE, MIN_CURVATURE's gradient steps converge only linearly)
+CARRIED_MIN_CURVATURE = 1e-12
 SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
 LENGTHS_SETTLED = 1e-14  # m: the lengths' plane is settled once a step shortens the path by less (the next: ~0)
 TINY = 1e-30
@@ -275,12 +279,15 @@ def _lengths_kernel():
 
 
 @functools.lru_cache(maxsize=None)
-def _derivative_function(hessian: bool, compile_it: bool = True):
+def _derivative_function(hessian: bool, compile_it: bool = True, plane: bool = False):
     """CasADi: (a, b, semi, psi) (3, 3, 3, 1) -> (length, d/db (3), [d2/db2 (3, 3)]) of a path that crosses the
     ellipsoid, at the settled plane psi, by the implicit function theorem: psi(b) keeps dL/dpsi = 0, so
     dL/db = L_b - L_psi L_psib / L_psipsi and d2L/db2 = L_bb - L_bpsi L_psib^T / L_psipsi (the terms in L_psi, which
     is zero at the settled plane to SETTLED, kept in the gradient, dropped from the Hessian).  One planar length in
-    the expression instead of a Newton iteration's dozen."""
+    the expression instead of a Newton iteration's dozen.  With ``plane`` (and ``hessian``) also L_psi, L_psipsi
+    and the plane's derivative dpsi/db = -L_psib / L_psipsi (3, L_psipsi floored at MIN_CURVATURE): an unrolled caller's
+    Newton step on the plane and its move with b, from the same expressions.  The gradient's error at a plane
+    dpsi off the settled one is of second order in dpsi (the L_psi term cancels the first), the Hessian's of first."""
     import casadi as ca
 
     from .backend import casadi_ops
@@ -294,7 +301,10 @@ def _derivative_function(hessian: bool, compile_it: bool = True):
     curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
     grad = g[:3] - g[3] * h[:3, 3] / curvature
     outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])
-    f = ca.Function("ellipsoid_path" + ("_hessian" if hessian else ""), [a, b, semi, psi], outs)
+    if plane:
+        outs += [g[3], h[3, 3], -h[:3, 3] / curvature]
+    f = ca.Function("ellipsoid_path" + ("_hessian" if hessian else "") + ("_plane" if plane else ""), [a, b, semi, psi],
+                    outs)
     return compiled(f) if compile_it else f
 
 

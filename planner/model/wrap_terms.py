@@ -185,7 +185,7 @@ class Ellipsoids(_OverObjects):
         return [np.ascontiguousarray(c.T) for c in self.kernel_constants]
 
 
-def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
+def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, planes=None):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
     the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines and the
     crossing test for every strand and state, the wrapped paths where they cross) where they build and the states'
@@ -194,16 +194,16 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
 
     ``slack_bounds``: a crossing path whose length in the guess's plane (an upper bound of its length) is below its
     slack length is slack, its terms zero whatever its exact length: that bound is its length here (for a caller
-    that needs the terms and the forces, not a slack strand's length), and the wrapped kernel skips it."""
-    from .ellipsoid_kernels import chain_kernels, late_kernel
-    from .ellipsoid_wrap import TERMS_SETTLED
+    that needs the terms and the forces, not a slack strand's length), and the wrapped kernel skips it.
+    ``planes`` (:meth:`planner.model.planes.Planes.rows`, a Newton's): the crossing paths with a carried plane by
+    the carried kernel from it, the planes left for the states' next evaluation, its unsettled states marked."""
+    from .ellipsoid_kernels import chain_kernels
 
     kernels = chain_kernels() if rot.angles is not None else None
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
-    consts = el.kernel_constants
-    length, g, h, cut, bound = kernels[0].grid([states], consts)  # (k, nw, M); g, h (k, 1, M): the straight ones' sums
+    length, g, h, cut, bound = kernels[0].grid([states], el.kernel_constants)  # (k, nw, M); g, h (k, 1, M): sums
     cut = cut[0] > 0.0
     if slack_bounds:
         slack = cut & (bound[0] < el.slack[:, None])
@@ -211,21 +211,14 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
         cut &= ~slack
     s_idx, w = np.nonzero(cut.T)  # the crossing cells, state by state
     late = np.zeros(0, int)
-    if len(w):  # column by column (the kernels' own layout: no transposes)
-        cols, s_cols = el.kernel_columns, states.T
-        out = kernels[1].columns([s_cols[:, s_idx]] + [c[:, w] for c in cols], [])
-        length[0, w, s_idx], gc, hc = out[0][0, 0], out[1][:, 0], out[2][:, 0]
-        redo = np.flatnonzero(~(out[3][0, 0] <= TERMS_SETTLED))  # paths not settled: the late kernel's more steps
-        more = late_kernel() if len(redo) else None
-        if more is not None:
-            wr, sr = w[redo], s_idx[redo]
-            more = more.columns([s_cols[:, sr]] + [c[:, wr] for c in cols] + [out[4][:, 0, redo]], [])
-            length[0, wr, sr], gc[:, redo], hc[:, redo] = more[0][0, 0], more[1][:, 0], more[2][:, 0]
-            redo = redo[~(more[3][0, 0] <= TERMS_SETTLED)]
-        late = np.unique(s_idx[redo])  # states with a path still not settled
+    if len(w):
+        lc, gc, hc, late = _crossing_cells(el, states.T, s_idx, w, planes)
+        length[0, w, s_idx] = lc
         starts = np.flatnonzero(np.r_[True, s_idx[1:] != s_idx[:-1]])  # each state's cells, summed
         g[:, 0, s_idx[starts]] += np.add.reduceat(gc, starts, axis=1)
         h[:, 0, s_idx[starts]] += np.add.reduceat(hc, starts, axis=1)
+    elif planes is not None:
+        planes.leave(s_idx, w, np.zeros(0), np.zeros((0, 6)), states)
     if len(late):  # every strand of those states by numpy
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
@@ -233,6 +226,50 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False):
         g[:, 0, late], h[:, 0, late] = g5.T, h5.reshape(len(late), 25).T
     _add_terms(grad, hess, g, h)
     return length[0].T
+
+
+def _crossing_cells(el, s_cols, s_idx, w, planes):
+    """(lengths (n,), energy gradients (5, n), Hessians (25, n), states to redo by numpy) of the n crossing cells
+    (states ``s_idx``, strands ``w``; the states' columns ``s_cols``): by the carried kernel where ``planes`` carries
+    a plane close enough (:data:`planner.model.planes.LOOSE`), the others by the wrapped kernel from the guess, the late
+    kernel where that has not settled; numpy's states where neither has."""
+    from .ellipsoid_kernels import carried_kernel, chain_kernels, late_kernel
+    from .ellipsoid_wrap import TERMS_SETTLED
+    from .planes import CARRIED_SETTLED, LOOSE
+
+    cols, n = el.kernel_columns, len(w)
+    res = [np.empty(n), np.empty((5, n)), np.empty((25, n)), np.empty(n), np.empty(n), np.empty((6, n))]
+
+    def run(kernel, cells, extra=()):
+        every = len(cells) == n  # (then no copies: the outputs are the results)
+        out = kernel.columns([s_cols[:, s_idx if every else s_idx[cells]]] + [c[:, w if every else w[cells]] for c in cols]
+                             + list(extra), [])
+        for i, got in enumerate((out[0][0, 0], out[1][:, 0], out[2][:, 0], out[3][0, 0], out[4][0, 0], out[5][:, 0])):
+            if every:
+                res[i] = got
+            else:
+                res[i][..., cells] = got
+        return out[3][0, 0]
+
+    fresh = np.arange(n)
+    kernel = carried_kernel() if planes is not None else None
+    if kernel is not None:
+        start = planes.starts(s_idx, w, s_cols.T)
+        carried = np.flatnonzero(np.isfinite(start))
+        if len(carried):
+            excess = run(kernel, carried, [start[None, carried]])
+            near = excess <= LOOSE
+            planes.unsettled[np.unique(s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]])] = True
+            fresh = np.concatenate([np.flatnonzero(~np.isfinite(start)), carried[~near]])
+    redo = np.zeros(0, int)
+    if len(fresh):
+        redo = fresh[~(run(chain_kernels()[1], fresh) <= TERMS_SETTLED)]  # not settled: the late kernel's more steps
+        more = late_kernel() if len(redo) else None
+        if more is not None:
+            redo = redo[~(run(more, redo, [res[4][None, redo]]) <= TERMS_SETTLED)]
+    if planes is not None:
+        planes.leave(s_idx, w, res[4], res[5].T, s_cols.T)
+    return res[0], res[1], res[2], np.unique(s_idx[redo])  # the states with a path still not settled
 
 
 def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess):
@@ -293,14 +330,14 @@ def groups_of(fixed) -> list:
     return [g for g in (fixed.wrapped, getattr(fixed, "ellipsoids", None)) if g is not None]
 
 
-def all_terms(fixed, rot, p, grad, hess, slack_bounds=False) -> np.ndarray:
+def all_terms(fixed, rot, p, grad, hess, slack_bounds=False, planes=None) -> np.ndarray:
     """Every wrapped fibre's energy terms added; their lengths (M, nw) in (cylinders, ellipsoids) order (with
-    ``slack_bounds``, :func:`ellipsoid_terms`')."""
+    ``slack_bounds`` and ``planes``, :func:`ellipsoid_terms`')."""
     parts = [np.zeros((len(p), 0))]
     if fixed.wrapped is not None:
         parts.append(wrapped_terms(fixed.wrapped, rot, p, grad, hess))
     if fixed.ellipsoids is not None:
-        parts.append(ellipsoid_terms(fixed.ellipsoids, rot, p, grad, hess, slack_bounds))
+        parts.append(ellipsoid_terms(fixed.ellipsoids, rot, p, grad, hess, slack_bounds, planes))
     return np.hstack(parts)
 
 

@@ -181,3 +181,33 @@ def test_a_plane_that_does_not_settle_is_an_error_or_nan_never_a_length():
         np.testing.assert_allclose(g[0], r[0], rtol=1e-12, atol=1e-12 * np.abs(r[0]).max())
         assert np.all(np.isnan(g[1]))
     assert ref[0][0] > np.linalg.norm(good_b - good_a) + 1e-6  # the good row does wrap
+
+
+def test_the_paths_second_derivatives_on_fewer_nodes_are_the_ten_node_ones():
+    """path_terms' Hessian (the arc's second derivatives on HESSIAN_QUADRATURE's 6 nodes) against CasADi's Hessian of
+    the 10-node planar length at the same settled plane, reduced by the implicit function theorem here: within 1e-6 of
+    its largest entry on the gentle and deep wraps of the cases (2.5e-7 measured); the length and gradient exactly
+    the 10-node ones (1e-15 m, 1e-13)."""
+    import casadi as ca
+
+    from planner.model.backend import casadi_ops
+
+    assert len(ew.HESSIAN_QUADRATURE[0]) == 6
+    ops = casadi_ops()
+    a_, b_, s_, psi_ = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("s", 3), ca.SX.sym("psi")
+    length = ew.planar_length(ops, a_.T, b_.T, s_.T, psi_, ew._frame(ops, a_.T / s_.T, b_.T / s_.T))
+    x = ca.vertcat(b_, psi_)
+    h, g = ca.hessian(length, x)
+    ten = ca.Function("ten", [a_, b_, s_, psi_], [length, g, h])
+    worst = 0.0
+    for a, b, s in _cases():
+        got_l, got_g, got_h = ew.path_terms(a, b, s, hessian=True)
+        psi = ew.settled_planes(a, b, s)
+        l10, g10, h10 = (np.array(v) for v in ten(a, b, s, psi[0]))
+        reduced = h10[:3, :3] - np.outer(h10[:3, 3], h10[3, :3]) / h10[3, 3]
+        grad = g10[:3, 0] - g10[3, 0] * h10[:3, 3] / h10[3, 3]
+        assert got_l[0] == pytest.approx(l10.item(), abs=1e-15)
+        np.testing.assert_allclose(got_g[0], grad, rtol=0, atol=1e-13)
+        err = np.abs(got_h[0] - reduced).max() / np.abs(reduced).max()
+        worst = max(worst, err)
+    assert 1e-12 < worst < 1e-6, worst  # (not the 10-node Hessian itself: the fewer nodes are used)

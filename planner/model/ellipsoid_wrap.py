@@ -39,6 +39,11 @@ GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(10)
 #: small offset from the 10-node one changes it to second order only (lenhart2015, 5,000 random poses: 1.4e-16 m
 #: from the strict settle of the derivatives; tests/test_wrapping.py holds the two to 1e-15 m)
 SETTLE_QUADRATURE = np.polynomial.legendre.leggauss(5)
+#: the paths' second derivatives in (b, psi) (the Newton's Jacobian, the stability test, the plane's exact step and its
+#: derivative in the state) from the arc on 6 nodes, the length and gradient (the residual) on 10: within 1e-13 of
+#: the 10-node Hessian's largest entry at lenhart2015's drawer states, 2.5e-7 on the tests' wraps up to 5 mm deep (4
+#: nodes: 4e-10 and 1e-4); the carried kernel ~17 % faster
+HESSIAN_QUADRATURE = np.polynomial.legendre.leggauss(6)
 FD_STEP = 1e-3  # rad: the central differences in psi
 NEWTON_STEPS = 5  # unrolled in CasADi expressions (at the knee's 3,200 sampled wraps: 1e-14 mm from 14 steps)
 NUMERIC_STEPS = 12  # in numbers
@@ -287,7 +292,9 @@ def _derivative_function(hessian: bool, compile_it: bool = True, plane: bool = F
     the expression instead of a Newton iteration's dozen.  With ``plane`` (and ``hessian``) also L_psi, L_psipsi
     and the plane's derivative dpsi/db = -L_psib / L_psipsi (3, L_psipsi floored at MIN_CURVATURE): an unrolled caller's
     Newton step on the plane and its move with b, from the same expressions.  The gradient's error at a plane
-    dpsi off the settled one is of second order in dpsi (the L_psi term cancels the first), the Hessian's of first."""
+    dpsi off the settled one is of second order in dpsi (the L_psi term cancels the first), the Hessian's of first.
+    The second derivatives are those of the arc on HESSIAN_QUADRATURE's nodes, the length and its gradient on
+    10."""
     import casadi as ca
 
     from .backend import casadi_ops
@@ -295,9 +302,11 @@ def _derivative_function(hessian: bool, compile_it: bool = True, plane: bool = F
 
     ops = casadi_ops()
     a, b, semi, psi = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("semi", 3), ca.SX.sym("psi")
-    length = planar_length(ops, a.T, b.T, semi.T, psi, _frame(ops, a.T / semi.T, b.T / semi.T))
+    frame = _frame(ops, a.T / semi.T, b.T / semi.T)
+    length = planar_length(ops, a.T, b.T, semi.T, psi, frame)
     x = ca.vertcat(b, psi)
-    h, g = ca.hessian(length, x)
+    g = ca.gradient(length, x)
+    h, _ = ca.hessian(planar_length(ops, a.T, b.T, semi.T, psi, frame, HESSIAN_QUADRATURE), x)
     curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
     grad = g[:3] - g[3] * h[:3, 3] / curvature
     outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])

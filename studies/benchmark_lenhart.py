@@ -243,6 +243,7 @@ def _batch(knee, figures, say, quick):
     n = 64 if quick else 400  # quick: two chunks of 32, so that the workers are forked there too
     for key, top in (("compliant_graft_lenhart_0_90", 90.0), ("compliant_graft_lenhart", 50.0)):
         grid = np.radians(np.linspace(0.0, top, 19))
+        time_batch(knee, grid, 64)  # a warm-up: the process's kernels loaded (or built) and first used before timing
         figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
         base = ""
         if top == 90.0:  # the baselines: the straight fibres, contacts and load by numpy (the wrapped paths compiled);
@@ -257,6 +258,15 @@ def _batch(knee, figures, say, quick):
                 _, figures[f"baseline_{key}_one_thread_no_bounds_pairs_per_s"], whole, _ = time_batch(knee, grid, n)
             finally:
                 cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = saved
+            cb.CARRY_PLANES = False  # every evaluation's planes made afresh (the wrapped kernel's unrolled steps)
+            try:
+                _, figures[f"baseline_{key}_fresh_planes_pairs_per_s"], fresh, _ = time_batch(knee, grid, n)
+            finally:
+                cb.CARRY_PLANES = True
+            figures[f"{key}_vs_fresh_planes_max_diff_N"] = float(np.max(np.abs(
+                res.graft_force[res.ok] - fresh.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, fresh.ok) else np.inf
+            if not quick:  # a bigger batch: the Newton calls' fixed costs (~0.5 ms each, per chunk) spread thinner
+                _, figures[f"{key}_2000_pairs_per_s"], _, _ = time_batch(knee, grid, 2000)
             os.environ[workers.FORK_ENV] = "0"  # the chunks in threads, not forked processes
             try:
                 _, figures[f"baseline_{key}_threads_pairs_per_s"], threads, _ = time_batch(knee, grid, n)
@@ -269,7 +279,11 @@ def _batch(knee, figures, say, quick):
             both = res.ok & plain.ok
             figures[f"{key}_vs_numpy_terms_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - plain.graft_force[both]),
                                                                        initial=0.0)) if np.array_equal(res.ok, plain.ok) else np.inf
-            base = (f"   baselines, the chunks in threads (ACLPLAN_FORK=0): "
+            base = (f"   baselines, the planes made afresh at every evaluation (CARRY_PLANES off): "
+                    f"{figures[f'baseline_{key}_fresh_planes_pairs_per_s']:,.1f} pairs/s (graft forces within "
+                    f"{figures[f'{key}_vs_fresh_planes_max_diff_N']:.1e} N); "
+                    + (f"(a batch of 2,000: {figures[f'{key}_2000_pairs_per_s']:,.1f} pairs/s) " if not quick else "")
+                    + f"the chunks in threads (ACLPLAN_FORK=0): "
                     f"{figures[f'baseline_{key}_threads_pairs_per_s']:,.1f} pairs/s (graft forces within "
                     f"{figures[f'{key}_vs_threads_max_diff_N']:.1e} N); the terms but the wrapped paths' by numpy: "
                     f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s (the same pairs held, graft forces "

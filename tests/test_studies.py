@@ -53,6 +53,7 @@ def test_benchmark_quick_smoke():
     assert figures["compliant_graft_lenhart_0_90_vs_numpy_terms_max_diff_N"] < 1e-6  # compiled kkt terms vs numpy's
     assert figures["compliant_graft_lenhart_0_90_vs_one_thread_no_bounds_max_diff_N"] < 1e-6  # workers, slack bounds
     assert figures["compliant_graft_lenhart_0_90_vs_threads_max_diff_N"] < 1e-6  # forked workers against threads
+    assert figures["compliant_graft_lenhart_0_90_vs_fresh_planes_max_diff_N"] < 1e-6  # carried planes against fresh
 
 
 def test_insertion_map_smoke_and_the_plan_beats_the_dense_grid(tmp_path):

@@ -68,14 +68,18 @@ class PlaneRows:
     def starts(self, s_idx, w, s) -> np.ndarray:
         """The start planes of the crossing cells (the evaluation's states ``s_idx``, strands ``w``) at the states
         s (M, 6): the carried plane moved by its derivative; NaN where none is carried."""
-        pl, rows = self.planes, self.idx[s_idx]
-        return pl.psi[rows, w] + np.einsum("ck,ck->c", pl.moves[rows, w], s[s_idx] - pl.s[rows])
+        pl, nw = self.planes, self.planes.psi.shape[1]
+        cells = self.idx[s_idx] * nw + w  # (flat indices and take: the fancy indexings' cost a fraction)
+        moved = np.take(s - np.take(pl.s, self.idx, axis=0), s_idx, axis=0)
+        return np.take(pl.psi.reshape(-1), cells) + np.einsum("ck,ck->c", np.take(pl.moves.reshape(-1, 6), cells, axis=0),
+                                                              moved)
 
     def leave(self, s_idx, w, psi, moves, s) -> None:
         """Keep the evaluation's planes (psi (n,), moves (n, 6) of the crossing cells) for the states' next
         evaluation; the paths that did not cross forget theirs."""
-        pl, rows = self.planes, self.idx
+        pl, rows, nw = self.planes, self.idx, self.planes.psi.shape[1]
         pl.psi[rows] = np.nan
-        pl.psi[rows[s_idx], w] = psi
-        pl.moves[rows[s_idx], w] = moves
+        cells = rows[s_idx] * nw + w
+        pl.psi.reshape(-1)[cells] = psi
+        pl.moves.reshape(-1, 6)[cells] = moves
         pl.s[rows] = s

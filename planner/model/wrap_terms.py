@@ -180,9 +180,12 @@ class Ellipsoids(_OverObjects):
                 self.semi, self.slack[:, None], self.k[:, None]]
 
     @functools.cached_property
-    def kernel_columns(self) -> list:
-        """:attr:`kernel_constants` column by column ((k, nw) each), for the row kernels' column calls."""
-        return [np.ascontiguousarray(c.T) for c in self.kernel_constants]
+    def kernel_columns(self) -> tuple:
+        """:attr:`kernel_constants` column by column, stacked ((23, nw)), and each input's rows in it: a cell's
+        constants gathered in one indexing, the row kernels' inputs its row blocks (contiguous)."""
+        cols = [np.ascontiguousarray(c.T) for c in self.kernel_constants]
+        cuts = np.cumsum([0] + [len(c) for c in cols])
+        return np.vstack(cols), [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, planes=None):
@@ -237,13 +240,14 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
     from .ellipsoid_wrap import TERMS_SETTLED
     from .planes import CARRIED_SETTLED, LOOSE
 
-    cols, n = el.kernel_columns, len(w)
+    (stacked, blocks), n = el.kernel_columns, len(w)
     res = [np.empty(n), np.empty((5, n)), np.empty((25, n)), np.empty(n), np.empty(n), np.empty((6, n))]
 
     def run(kernel, cells, extra=()):
         every = len(cells) == n  # (then no copies: the outputs are the results)
-        out = kernel.columns([s_cols[:, s_idx if every else s_idx[cells]]] + [c[:, w if every else w[cells]] for c in cols]
-                             + list(extra), [])
+        consts = np.take(stacked, w if every else w[cells], axis=1)  # (take: ~8x faster than 7 fancy indexings)
+        states = np.take(s_cols, s_idx if every else s_idx[cells], axis=1)
+        out = kernel.columns([states] + [consts[b] for b in blocks] + list(extra), [])
         for i, got in enumerate((out[0][0, 0], out[1][:, 0], out[2][:, 0], out[3][0, 0], out[4][0, 0], out[5][:, 0])):
             if every:
                 res[i] = got
@@ -259,7 +263,7 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
         if len(carried):
             excess = run(kernel, carried, [start[None, carried]])
             near = excess <= LOOSE
-            planes.unsettled[np.unique(s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]])] = True
+            planes.unsettled[s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]]] = True
             fresh = np.concatenate([np.flatnonzero(~np.isfinite(start)), carried[~near]])
     redo = np.zeros(0, int)
     if len(fresh):

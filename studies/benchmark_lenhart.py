@@ -229,15 +229,56 @@ def _graft_function(knee, figures, say, quick):
         "rootfinder unknowns)" + base)
 
 
-def _batch(knee, figures, say, quick):
-    """The 55-strand compliant batch over 19 angles 0-90 deg by 5 (the compliant demo's grid), and over 19 angles
-    0-50 deg (the grid of record from before the knee was held at rest at 55-65 deg), pairs spread around the native
-    insertions."""
+def _baseline(knee, grid, n, figures, key, name, res, setting):
+    """Time the batch under ``setting`` (a context manager) as ``baseline_<key>_<name>_pairs_per_s`` and record its
+    largest graft-force difference from ``res`` (``<key>_vs_<name>_max_diff_N``: inf where other pairs are held)."""
+    from .benchmark_compliant import time_batch
+
+    with setting():
+        _, figures[f"baseline_{key}_{name}_pairs_per_s"], other, _ = time_batch(knee, grid, n)
+    both = res.ok & other.ok
+    figures[f"{key}_vs_{name}_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - other.graft_force[both]),
+                                                          initial=0.0)) if np.array_equal(res.ok, other.ok) else np.inf
+
+
+def _settings():
+    """The baselines' settings: the straight fibres, contacts and load by numpy (the wrapped paths compiled); the pairs
+    in one thread, every crossing path by the wrapped kernel (no slack bounds); every evaluation's planes made afresh
+    (the wrapped kernel's unrolled steps); the chunks in threads, not forked processes."""
+    import contextlib
     import os
 
     from planner.graft import compliant_batch as cb
     from planner.model import kkt_kernel, workers
 
+    @contextlib.contextmanager
+    def env(name, value):
+        os.environ[name] = value
+        try:
+            yield
+        finally:
+            del os.environ[name]
+
+    @contextlib.contextmanager
+    def attrs(**values):
+        saved = {k: getattr(cb, k) for k in values}
+        for k, v in values.items():
+            setattr(cb, k, v)
+        try:
+            yield
+        finally:
+            for k, v in saved.items():
+                setattr(cb, k, v)
+
+    return {"numpy_terms": lambda: env(kkt_kernel.NUMPY_ENV, "1"),
+            "one_thread_no_bounds": lambda: attrs(SLACK_BOUNDS=False, MIN_THREAD_PAIRS=10 ** 9),
+            "fresh_planes": lambda: attrs(CARRY_PLANES=False), "threads": lambda: env(workers.FORK_ENV, "0")}
+
+
+def _batch(knee, figures, say, quick):
+    """The 55-strand compliant batch over 19 angles 0-90 deg by 5 (the compliant demo's grid), and over 19 angles
+    0-50 deg (the grid of record from before the knee was held at rest at 55-65 deg), pairs spread around the native
+    insertions; at 0-90, next to its baselines (:func:`_settings`)."""
     from .benchmark_compliant import time_batch
 
     n = 64 if quick else 400  # quick: two chunks of 32, so that the workers are forked there too
@@ -246,50 +287,21 @@ def _batch(knee, figures, say, quick):
         time_batch(knee, grid, 64)  # a warm-up: the process's kernels loaded (or built) and first used before timing
         figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
         base = ""
-        if top == 90.0:  # the baselines: the straight fibres, contacts and load by numpy (the wrapped paths compiled);
-            os.environ[kkt_kernel.NUMPY_ENV] = "1"  # every crossing path by the wrapped kernel, the pairs in one thread
-            try:
-                _, figures[f"baseline_{key}_numpy_terms_pairs_per_s"], plain, _ = time_batch(knee, grid, n)
-            finally:
-                del os.environ[kkt_kernel.NUMPY_ENV]
-            saved = cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS
-            cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = False, 10 ** 9
-            try:
-                _, figures[f"baseline_{key}_one_thread_no_bounds_pairs_per_s"], whole, _ = time_batch(knee, grid, n)
-            finally:
-                cb.SLACK_BOUNDS, cb.MIN_THREAD_PAIRS = saved
-            cb.CARRY_PLANES = False  # every evaluation's planes made afresh (the wrapped kernel's unrolled steps)
-            try:
-                _, figures[f"baseline_{key}_fresh_planes_pairs_per_s"], fresh, _ = time_batch(knee, grid, n)
-            finally:
-                cb.CARRY_PLANES = True
-            figures[f"{key}_vs_fresh_planes_max_diff_N"] = float(np.max(np.abs(
-                res.graft_force[res.ok] - fresh.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, fresh.ok) else np.inf
+        if top == 90.0:
+            for name, setting in _settings().items():
+                _baseline(knee, grid, n, figures, key, name, res, setting)
             if not quick:  # a bigger batch: the Newton calls' fixed costs (~0.5 ms each, per chunk) spread thinner
                 _, figures[f"{key}_2000_pairs_per_s"], _, _ = time_batch(knee, grid, 2000)
-            os.environ[workers.FORK_ENV] = "0"  # the chunks in threads, not forked processes
-            try:
-                _, figures[f"baseline_{key}_threads_pairs_per_s"], threads, _ = time_batch(knee, grid, n)
-            finally:
-                del os.environ[workers.FORK_ENV]
-            figures[f"{key}_vs_threads_max_diff_N"] = float(np.max(np.abs(
-                res.graft_force[res.ok] - threads.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, threads.ok) else np.inf
-            figures[f"{key}_vs_one_thread_no_bounds_max_diff_N"] = float(np.max(np.abs(
-                res.graft_force[res.ok] - whole.graft_force[res.ok]), initial=0.0)) if np.array_equal(res.ok, whole.ok) else np.inf
-            both = res.ok & plain.ok
-            figures[f"{key}_vs_numpy_terms_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - plain.graft_force[both]),
-                                                                       initial=0.0)) if np.array_equal(res.ok, plain.ok) else np.inf
-            base = (f"   baselines, the planes made afresh at every evaluation (CARRY_PLANES off): "
-                    f"{figures[f'baseline_{key}_fresh_planes_pairs_per_s']:,.1f} pairs/s (graft forces within "
-                    f"{figures[f'{key}_vs_fresh_planes_max_diff_N']:.1e} N); "
-                    + (f"(a batch of 2,000: {figures[f'{key}_2000_pairs_per_s']:,.1f} pairs/s) " if not quick else "")
-                    + f"the chunks in threads (ACLPLAN_FORK=0): "
-                    f"{figures[f'baseline_{key}_threads_pairs_per_s']:,.1f} pairs/s (graft forces within "
-                    f"{figures[f'{key}_vs_threads_max_diff_N']:.1e} N); the terms but the wrapped paths' by numpy: "
-                    f"{figures[f'baseline_{key}_numpy_terms_pairs_per_s']:,.1f} pairs/s (the same pairs held, graft forces "
-                    f"within {figures[f'{key}_vs_numpy_terms_max_diff_N']:.1e} N); the pairs in one thread, every "
-                    f"crossing path by the wrapped kernel: {figures[f'baseline_{key}_one_thread_no_bounds_pairs_per_s']:,.1f} "
-                    f"pairs/s (graft forces within {figures[f'{key}_vs_one_thread_no_bounds_max_diff_N']:.1e} N)")
+
+            def fig(name, what):
+                return (f"{what}: {figures[f'baseline_{key}_{name}_pairs_per_s']:,.1f} pairs/s (graft forces within "
+                        f"{figures[f'{key}_vs_{name}_max_diff_N']:.1e} N)")
+            base = ("   baselines, " + "; ".join([
+                fig("fresh_planes", "the planes made afresh at every evaluation (CARRY_PLANES off)"),
+                fig("threads", "the chunks in threads (ACLPLAN_FORK=0)"),
+                fig("numpy_terms", "the terms but the wrapped paths' by numpy"),
+                fig("one_thread_no_bounds", "the pairs in one thread, every crossing path by the wrapped kernel")])
+                + (f"; a batch of 2,000: {figures[f'{key}_2000_pairs_per_s']:,.1f} pairs/s" if not quick else ""))
         say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
             f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
             f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s" + base)

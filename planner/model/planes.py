@@ -5,9 +5,11 @@ A path over an ellipsoid lies in the plane of least length among those through i
 :mod:`planner.model.ellipsoid_wrap`).  Made afresh at every evaluation, the plane costs the wrapped kernel its
 unrolled Newton steps from a guess, more than half its time.  A Newton's states move less and less from one
 evaluation to the next, and the plane with them: each evaluation leaves, per crossing path, the plane after one
-more exact Newton step on it and the plane's derivative in the state's coordinates q (the implicit function theorem,
-from the derivatives the kernel computes anyway), and the next evaluation of that state starts from that plane moved
-by the derivative times the state's move.  Its error there is of second order in the move.
+more exact Newton step on it and the plane's derivative in the state s (the flexion's angle and q; the implicit
+function theorem, from the derivatives the kernel computes anyway), and the next evaluation of that state starts from
+that plane moved by the derivative times the state's move.  Its error there is of second order in the move.  A march
+state's first evaluation starts from its parent angle's planes so moved, a loaded state's from its unloaded one's
+(:mod:`planner.graft.batch_march`).
 
 A path's derivatives at a plane off the settled one by dpsi are off by O(dpsi^2) (gradient) and O(dpsi) (Hessian),
 its length by exactly what the plane's next Newton step would shorten it by, the excess.  An evaluation whose
@@ -45,8 +47,8 @@ class Planes:
     def seeded(cls, psi, moves, s) -> "Planes":
         """Planes carried in from other states' Newtons (a march's parent angle, a loaded state's unloaded one): their
         :meth:`kept` arrays, moved to the new states by their derivatives at the first evaluation."""
-        out = cls.__new__(cls)
-        out.psi, out.moves, out.s = np.array(psi, float), np.array(moves, float), np.array(s, float)
+        out = cls.__new__(cls)  # (C-contiguous copies: PlaneRows writes through flat views of them)
+        out.psi, out.moves, out.s = (np.array(x, dtype=float, order="C") for x in (psi, moves, s))
         return out
 
     def kept(self) -> dict:

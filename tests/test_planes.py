@@ -285,7 +285,12 @@ def test_the_march_carries_each_states_planes_in_from_its_parent_and_a_loaded_st
     ended = {}  # (angle, pair) -> the planes an unloaded state ended with
     checked = {"fixation": 0, "parent": 0, "unloaded": 0}
     for ang, pair, load, planes, out in calls:
-        assert planes is not None
+        if planes is None:  # the first level's Newton: from the fixation state, which carries none
+            assert all(parent[j] < 0 for j in ang) and not np.any(load)
+            checked["fixation"] += len(ang)
+            for i, (j, k) in enumerate(zip(ang, pair)):
+                ended[(j, k)] = [out[key][i] for key in ("planes_psi", "planes_moves", "planes_s")]
+            continue
         for i, (j, k) in enumerate(zip(ang, pair)):
             given = [x[i] for x in planes]
             if load[i] > 0:

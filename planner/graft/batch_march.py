@@ -45,32 +45,15 @@ def extrapolated(batch, effect, part, z_rest, z_load):
 _KEPT = ("planes_psi", "planes_moves", "planes_s")
 
 
-def _kept_planes(batch, n, n_pairs):
-    """The unloaded states' planes of the paths over ellipsoids by (angle, pair), index -1 the fixation's (none: its
-    Newton does not carry them), where the batch's Newtons carry them (else None)."""
-    el = batch.fixed.ellipsoids
-    if el is None or not _carried(batch):
-        return None
-    nw = len(el.slack)
-    return dict(planes_psi=np.full((n + 1, n_pairs, nw), np.nan), planes_moves=np.zeros((n + 1, n_pairs, nw, 6)),
-                planes_s=np.zeros((n + 1, n_pairs, 6)))
-
-
-def _carried(batch) -> bool:
-    from .compliant_batch import CARRY_PLANES
-
-    return CARRY_PLANES
-
-
-def _level(batch, level, parent_of, pairs, z_rest, z_load, kept=None) -> dict:
-    """A level's unloaded rows (angle-major: each angle's pairs), their parents and guesses (and the parents'
-    planes, ``kept``: :func:`_kept_planes`)."""
+def _level(batch, level, parent_of, pairs, z_rest, z_load, kept) -> dict:
+    """A level's unloaded rows (angle-major: each angle's pairs), their parents and guesses (and the parents' planes
+    where ``kept`` has them: :func:`_unloaded_done`)."""
     parent_of.update(level)
     part = dict(js=np.repeat([j for j, _ in level], len(pairs)), rows=np.tile(pairs, len(level)), k=len(level),
                 parents=np.repeat([p for _, p in level], len(pairs)), pairs=pairs,
                 grands=np.repeat([parent_of[p] if batch.extrapolate else -2 for _, p in level], len(pairs)))
     part["z"] = batch.rest_guess[part["js"]] + extrapolated(batch, _rest_effect, part, z_rest, z_load)
-    if kept is not None:
+    if kept:
         part["planes"] = [kept[key][part["parents"], part["rows"]] for key in _KEPT]
     return part
 
@@ -108,16 +91,19 @@ def _loaded_done(batch, part, solved, code, z_load, force, att):
         code[pairs] = np.where(code[pairs] == 0, c_angle, code[pairs])
 
 
-def _unloaded_done(batch, part, solved, code, z_rest, kept=None) -> dict:
+def _unloaded_done(batch, part, solved, code, z_rest, kept) -> dict:
     """A level's unloaded states in (after the level before's loaded ones: a pair that failed there is dropped):
-    the part made the level's loaded rows (their planes carried in from these states'), its pairs that go on to the
-    next level in "next"."""
+    the part made the level's loaded rows (their planes carried in from these states' where their Newton carried
+    planes, also kept in ``kept`` by (angle, pair) for the next levels: index -1, the fixation's, has none), its pairs
+    that go on to the next level in "next"."""
     z, conv, out = solved
     part["drop"] = code[part["rows"]] != 0
     z_rest[part["js"], part["rows"]] = np.where(part["drop"][:, None], np.nan, z[:, :5 + batch.nc])
-    if kept is not None:
+    if _KEPT[0] in out:
         part["planes"] = [out[key] for key in _KEPT]
         for key in _KEPT:
+            if key not in kept:
+                kept[key] = np.full((len(batch.flexion) + 1, len(code)) + out[key].shape[1:], np.nan)
             kept[key][part["js"], part["rows"]] = out[key]
     part.update(z0=z, d=out["R"][:, :, 0], point=out["load_point"],
                 code=batch._codes(z, conv, out, batch.passive_p[part["js"]]))
@@ -131,7 +117,7 @@ def march(batch, t, f, l0, kg, code, z_rest, z_load, force, att) -> None:
     ``z_rest[-1]``), each level from its parents' (:meth:`CompliantBatch._levels`), pipelined; ``code``, the states,
     graft forces and ATT filled in place."""
     parent_of, prev = {-1: -2}, None
-    kept = _kept_planes(batch, len(batch.flexion), len(code))
+    kept = {}  # the unloaded states' planes (:func:`_unloaded_done`)
     for level in batch._levels() + [None]:
         pairs = np.flatnonzero(code == 0) if prev is None else prev["next"]
         cur = _level(batch, level, parent_of, pairs, z_rest, z_load, kept) if level is not None and len(pairs) else None

@@ -127,7 +127,8 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
     q, r = s[1:], state_rotation(ca, s)
     y = ca.mtimes(axes, ca.mtimes(r.T, f - s[3:]) - centre)
     weights = ca.SX.sym("g", 3)
-    jac = ca.jacobian(y, q)
+    jac_s = ca.jacobian(y, s)  # (the plane's derivative in the whole state; q's columns the chain rule's)
+    jac = jac_s[:, 1:]
     curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
     b = ca.SX.sym("b", 3)  # the path's femoral end
     psi0 = ca.SX.sym("psi0")
@@ -160,7 +161,7 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
     terms = law_terms(ca, length, gq, hq, slack, k)
     if not wrapped:  # the straight line's terms where it does not cross (the wrapped kernel gives the others')
         terms = [ca.if_else(last, ca.SX.zeros(v.shape), v) for v in terms]
-    outs = [length, *terms, last, psi] + [ca.mtimes(ca.jacobian(y, s).T, m) for m in moves]  # straight: psi the bound
+    outs = [length, *terms, last, psi] + [ca.mtimes(jac_s.T, m) for m in moves]  # straight: psi the bound
     return ca.Function(name, ins + ([psi0] if late or carried else []), outs, {"cse": True})
 
 

@@ -117,8 +117,8 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
     """The chain kernel's Function: (s, f, a, A, c, semi, L0, k) -> (L, the strand's energy terms (:func:`law_terms`:
     gradient, Hessian), excess or the crossing test, psi or the bound[, dpsi/ds]);
     a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
-    output, the plane's derivative in the state s (6: the flexion's angle too) a sixth; a late one after LATE_KERNEL_STEPS from a given plane (a ninth input:
-    the wrapped kernel's); a carried one at the given plane itself, no step: its excess is what its plane's exact
+    output, the plane's derivative in the state s (6: the flexion's angle too) a sixth; a late one after
+    LATE_KERNEL_STEPS from a given plane (a ninth input: the wrapped kernel's); a carried one at the given plane itself, no step: its excess is what its plane's exact
     Newton step (the derivatives' own L_psi, L_psipsi) would shorten the path by, its fifth output the plane after
     that step (:func:`carried_kernel`)."""
     s, f, a, axes, centre, semi = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("a", 3), ca.SX.sym("A", 3, 3),

@@ -73,8 +73,8 @@ class PlaneRows:
         pl, nw = self.planes, self.planes.psi.shape[1]
         cells = self.idx[s_idx] * nw + w  # (flat indices and take: the fancy indexings' cost a fraction)
         moved = np.take(s - np.take(pl.s, self.idx, axis=0), s_idx, axis=0)
-        return np.take(pl.psi.reshape(-1), cells) + np.einsum("ck,ck->c", np.take(pl.moves.reshape(-1, 6), cells, axis=0),
-                                                              moved)
+        slopes = np.take(pl.moves.reshape(-1, 6), cells, axis=0)
+        return np.take(pl.psi.reshape(-1), cells) + np.einsum("ck,ck->c", slopes, moved)
 
     def leave(self, s_idx, w, psi, moves, s) -> None:
         """Keep the evaluation's planes (psi (n,), moves (n, 6) of the crossing cells) for the states' next

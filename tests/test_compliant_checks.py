@@ -290,12 +290,24 @@ def test_a_contact_force_across_an_open_gap_is_not_an_equilibrium():
         ck.solver = AtTheOldState()
         return ck.solve(theta, good.q, **kw)
 
+    assert good.failure == ""
     s = with_plateau_moved(1e-3)
     assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(1e-3, abs=1e-9) and s.contact_forces[0] > 1.0
     assert not s.converged
+    # the failure is named with its figure (force x gap = the contact force x 1 mm), not IPOPT's status
+    assert s.failure == f"contact force x gap {s.contact_forces[0] * 1e-3:.2g} > 1e-09 N m"
     # the plateau moved 1 mm the other way: the condyle sinks 1 mm into it, rejected too
     s = with_plateau_moved(-1e-3)
     assert s.residual < 1e-9 and s.gaps[0] == pytest.approx(-1e-3, abs=1e-9) and not s.converged
+    assert s.failure.startswith("a contact penetrates by 0.001 m > 1e-09 m; contact force x gap ")
+
+    class Off(AtTheOldState):  # the old equilibrium's pose 0.1 mm off: out of equilibrium by its stiffness x 0.1 mm
+        def __call__(self, **a):
+            return {"x": good.q + np.array([0, 0, 1e-4, 0, 0]), "lam_g": -good.contact_forces}
+
+    ck.solver = Off()
+    s = ck.solve(theta, good.q, **kw)
+    assert s.residual > 1e-3 and not s.converged and s.failure.startswith(f"stationarity residual {s.residual:.2g} >= 1e-06 N")
 
 
 def test_a_knee_without_a_ligament_is_held_within_the_reconstructed_knees_distance(capsys):

@@ -198,10 +198,21 @@ class State:
     load_point: np.ndarray  # femur frame [m]
     mz: float  # reaction holding flexion [N m]
     energy: float
+    failure: str = ""  # what an unconverged state missed (its residual, a contact's gap or complementarity), "" if none
 
     @property
     def ok(self) -> bool:
         return self.converged and self.stable
+
+
+def _failure(residual, gap, lam, rigid_contacts) -> str:
+    """What an equilibrium that is not accepted misses, each test with its figure and tolerance."""
+    bits = [] if residual < RESIDUAL_TOL else [f"stationarity residual {residual:.2g} >= {RESIDUAL_TOL:g} N"]
+    if rigid_contacts and not np.min(gap) >= -GAP_TOL:
+        bits.append(f"a contact penetrates by {-np.min(gap):.2g} m > {GAP_TOL:g} m")
+    if rigid_contacts and not np.max(lam * np.abs(gap)) <= COMPLEMENTARITY_TOL:
+        bits.append(f"contact force x gap {np.max(lam * np.abs(gap)):.2g} > {COMPLEMENTARITY_TOL:g} N m")
+    return "; ".join(bits) or "not accepted"
 
 
 def _reduced_min_eigenvalue(hess, jac, active) -> float:
@@ -307,4 +318,5 @@ class CompliantKnee:
         k = np.array([f.stiffness for f in self.fibres])
         return State(theta, q, np.array(out["R"]), converged, stats["return_status"], residual, mineig, mineig > 0.0,
                      law.force(eps, k), eps, forces, gap, np.array(out["load_point"]).ravel(),
-                     -float(out["dlagrangian_dtheta"]), float(out["energy"]))
+                     -float(out["dlagrangian_dtheta"]), float(out["energy"]),
+                     "" if converged else _failure(residual, gap, lam, self.rigid and nc))

@@ -134,7 +134,7 @@ def _rest(ck, theta, pose, compression, point, hold_distance=HOLD_DISTANCE, s0=N
     offset = (0.0, 0.0) if ref is None else (float(np.linalg.norm(s0.q[2:5] - ref[2:5])),
                                              float(np.max(np.abs(s0.q[:2] - ref[:2]))))
     if not s0.converged:
-        return s0, c, offset, f"unloaded equilibrium did not converge ({s0.status}, residual {s0.residual:.2g})"
+        return s0, c, offset, f"unloaded equilibrium did not converge ({s0.failure}; IPOPT: {s0.status})"
     if not s0.stable:
         return s0, c, offset, f"unloaded equilibrium unstable (smallest stiffness eigenvalue {s0.min_eigenvalue:.3g})"
     if not held(s0.fibre_forces, s0.contact_forces, s0.min_eigenvalue, hold_distance):
@@ -245,7 +245,7 @@ def drawer(ck: CompliantKnee, flexion, loads, load_point=None, motion: KneeMotio
                                                        comp_direction=c)
             q = s1.q
             good = s1.converged and s1.stable
-            row.append("ok" if good else (f"did not converge ({s1.status}, residual {s1.residual:.2g})" if not s1.converged
+            row.append("ok" if good else (f"did not converge ({s1.failure}; IPOPT: {s1.status})" if not s1.converged
                                           else f"unstable (smallest stiffness eigenvalue {s1.min_eigenvalue:.3g})"))
             arr["res"][i, j], arr["eig"][i, j] = s1.residual, s1.min_eigenvalue
             if not good:

@@ -62,7 +62,8 @@ def passive_motion(knee, flexion=FLEXION):
         s = ck.solve(theta, q, compression=knee.compliance.joint_compression, comp_direction=c)
         if not s.ok:
             raise IsometricError(f"the compliant knee's unloaded state at {math.degrees(theta):.0f} deg "
-                                 f"{'is unstable' if s.converged else 'did not converge'} ({s.status}): no passive "
+                                 f"{'is unstable' if s.converged else 'did not converge'} "
+                                 f"({f'{s.failure}; ' if not s.converged else ''}IPOPT: {s.status}): no passive "
                                  "motion to choose isometric fibres on")
         out.append(s)
         q, c = s.q, s.R @ np.array([0.0, 1.0, 0.0])

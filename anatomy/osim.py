@@ -20,7 +20,7 @@ ligament strands, i.e. the cruciates' joint):
 Strands keep their names; a strand's bundle is its name without the trailing digits, its ligament the
 bundle's leading capitals (ACLam, ACLpl -> ACL), or both from a ``--bundles`` regular expression with
 groups ``bundle`` and ``ligament``.  Ligaments that do not span the joint (patellar, hip) are listed as
-left out; ``exclude`` names more to leave out.
+left out; ``exclude`` names more to leave out (strands, bundles or ligaments).
 """
 
 from __future__ import annotations
@@ -244,6 +244,16 @@ def _bundle_rule(rule):
     return default
 
 
+def _excluded(name, named, exclude) -> set:
+    """The names of ``exclude`` that leave the strand ``name`` out: its own, its bundle's or its ligament's (by the
+    bundle rule; a strand the rule does not match is named by itself only)."""
+    try:
+        bundle, ligament = named(name)
+    except OsimError:
+        bundle = ligament = name
+    return {name, bundle, ligament} & set(exclude)
+
+
 def _strand(lig, frames, welds, femur, tibia, unit, named, wrap_objects, used) -> Strand | tuple:
     name = lig.get("name")
     ts = lig.findtext("transition_strain")
@@ -334,9 +344,14 @@ def read_osim(path, joint: str | None = None, bundles: str | None = None, exclud
     welds = _weld_map(frames, femur[0], tibia[0])
     welds = {b: (jb, r, t * unit) for b, (jb, r, t) in welds.items()}
     named, objects, used = _bundle_rule(bundles), _wraps(model, frames, welds, femur[0], tibia[0], unit), set()
+    ligs = model.findall("ForceSet/objects/Blankevoort1991Ligament")
+    hits = [_excluded(lig.get("name") or "", named, exclude) for lig in ligs]
+    if set(exclude) - set().union(*hits):
+        raise OsimError(f"--exclude {sorted(set(exclude) - set().union(*hits))[0]!r}: no Blankevoort1991Ligament, bundle "
+                        f"or ligament of that name in {path.name}")
     strands, left = [], []
-    for lig in model.findall("ForceSet/objects/Blankevoort1991Ligament"):
-        if lig.get("name") in exclude:
+    for lig, hit in zip(ligs, hits):
+        if hit:
             left.append((lig.get("name"), "excluded (--exclude)"))
             continue
         s = _strand(lig, frames, welds, femur[0], tibia[0], unit, named, objects, used)

@@ -147,6 +147,29 @@ def test_joint_and_bundle_options(tmp_path):
         read_osim(path, bundles=r"(?P<x>.*)")
 
 
+def test_exclude_names_a_strand_its_bundle_or_its_ligament(tmp_path):
+    """--exclude leaves out the strands it names by their own name, bundle or ligament (by the bundle rule in force);
+    a name that matches none of the model's strands is an error naming it, not a silent no-op."""
+    path = _model(tmp_path, [_lig("ACLam1"), _lig("ACLam2"), _lig("ACLpl1"), _lig("PCLal1"), _lig("MCLs1")])
+
+    def kept(*names, **kw):
+        imp = read_osim(path, exclude=names, **kw)
+        assert sorted(n for n, why in imp.left_out if why.startswith("excluded")) == sorted(
+            {s for s in ("ACLam1", "ACLam2", "ACLpl1", "PCLal1", "MCLs1")} - {s.name for s in imp.strands})
+        return [s.name for s in imp.strands]
+    assert kept("ACLam2") == ["ACLam1", "ACLpl1", "PCLal1", "MCLs1"]
+    assert kept("ACLam") == ["ACLpl1", "PCLal1", "MCLs1"]  # a bundle
+    assert kept("ACL", "MCLs1") == ["PCLal1"]  # a ligament and a strand
+    two = r"(?P<bundle>(?P<ligament>[A-Z]{2})[A-Za-z]*)\d"  # ligaments named by two capitals: AC, PC, MC
+    assert kept("AC", bundles=two) == ["PCLal1", "MCLs1"]
+    with pytest.raises(OsimError, match="--exclude 'ACL': no Blankevoort1991Ligament, bundle or ligament"):
+        read_osim(path, exclude=("ACL",), bundles=two)
+    with pytest.raises(OsimError, match=re.escape("--exclude 'ITB': no Blankevoort1991Ligament, bundle or ligament of "
+                                                  "that name in m.osim")) as info:
+        read_osim(path, exclude=("ACL", "ITB"))
+    assert "\n" not in str(info.value)
+
+
 def test_knee_import_errors_are_one_line_and_write_nothing(tmp_path):
     from conftest import run_cli
 

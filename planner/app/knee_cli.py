@@ -177,7 +177,8 @@ def add_parser(sub) -> None:
     m.add_argument("--joint", default=None, help="the knee's CustomJoint (default: the one the cruciates span)")
     m.add_argument("--bundles", default=None, help="regular expression with groups 'bundle' (and 'ligament') naming each "
                                                    "strand's bundle (default: the name without its trailing digits)")
-    m.add_argument("--exclude", action="append", metavar="NAME", help="leave this ligament out (repeatable)")
+    m.add_argument("--exclude", action="append", metavar="NAME",
+                   help="leave out the strands of this name, bundle or ligament (repeatable)")
     m.add_argument("--name", default=None, help="the knee's name (default: the model file's)")
     m.add_argument("--json", action="store_true", help="print one JSON document instead of the summary")
     m.set_defaults(func=cmd_knee_import)

@@ -149,15 +149,6 @@ class Extra:
     k: np.ndarray
 
 
-def _links(fixed: Fixed, extra):
-    """Femoral and tibial points of every distance element: fibres, then the extra fibre, then the
-    concave-sphere contacts (a contact of that kind is a link whose 'force' is its multiplier)."""
-    spheres = [c for c in fixed.contacts if c.kind == "sphere_on_sphere"]
-    fem = [fixed.femur] + [np.array([c.sphere_centre_femur for c in spheres]).reshape(-1, 3)]
-    tib = [fixed.tibia] + [np.array([c.tibial_centre_tibia for c in spheres]).reshape(-1, 3)]
-    return np.concatenate(fem), np.concatenate(tib), spheres
-
-
 def _stacked_points(rot: Rotations, tib_fixed, extra):
     """(M, 6, 3, F): R t and its derivatives for every tibial point (the extra one first when given)."""
     mats = rot.mats

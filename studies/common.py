@@ -47,7 +47,7 @@ def parser(study: str, doc: str, out_help: str, case: bool = False):
     """The options every study takes: [CASE], --config, --out, --json (add the study's own after)."""
     from planner.app.cli import Parser
 
-    p = Parser(prog=f"python -m studies.{study}", description=doc.splitlines()[0])
+    p = Parser(prog=f"python -m studies.{study}", description=" ".join(doc.strip().split("\n\n")[0].split()))
     if case:
         p.add_argument("case", nargs="?", default=None, help="case file (default: the bundled demo case)")
     p.add_argument("--config", default=None, help=f"a TOML file overriding keys of studies/{study}/config.toml")

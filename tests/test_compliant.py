@@ -148,6 +148,8 @@ def test_bad_fibre_fields(tmp_path, edit, match):
     (["calibrate", "sancisi2017", "--laxity", "30:-110:6", "--out", "x.toml"], "load must be positive"),
     (["calibrate", "sancisi2017", "--laxity", "150:110:6", "--out", "x.toml"], "outside the reachable range"),
     (["calibrate", "sancisi2017", "--laxity", "30:110", "--out", "x.toml"], "FLEXION_DEG:LOAD_N:ATT_MM"),
+    (["calibrate", "sancisi2017", "--laxity", "30:110:5", "--laxity", "30.0:110:6", "--out", "x.toml"],
+     "--laxity '30:110:5' and '30.0:110:6': two translations at the same flexion and load"),
 ])
 def test_compliant_user_errors(tmp_path, args, match):
     r = run_cli(*args, cwd=tmp_path)

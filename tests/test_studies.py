@@ -12,6 +12,18 @@ def test_band_error_by_hand():
                                [-10.0, 0.0, 20.0])
 
 
+def test_a_studys_help_gives_its_docstrings_first_paragraph_whole():
+    import importlib
+
+    from studies.common import parser
+
+    p = parser("x", "One sentence\n  broken over lines.\n\nThe next paragraph.", "o")
+    assert p.description == "One sentence broken over lines."
+    for study in ("lenhart2015", "three_modes", "part_b", "landmark_noise"):  # the studies' own: whole sentences
+        doc = importlib.import_module(f"studies.{study}.run").__doc__
+        assert parser(study, doc, "o").description.endswith("."), study
+
+
 def test_experiment_band_is_derived_from_bundles():
     exp = load_experiment()
     np.testing.assert_allclose(exp["acl_band_low_N"], np.maximum(exp["am_bundle_N"], exp["pl_bundle_N"]))

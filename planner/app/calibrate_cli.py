@@ -62,6 +62,11 @@ def cmd_calibrate(args) -> int:
     if not args.laxity:
         raise UsageError("give at least one --laxity FLEXION_DEG:LOAD_N:ATT_MM")
     points = [parse_laxity(s) for s in args.laxity]
+    seen = {}
+    for spec, p in zip(args.laxity, points):  # one measured translation per flexion and load: two would contradict
+        other, att = seen.setdefault((round(p.flexion, 12), round(p.load, 9)), (spec, p.att))
+        if att != p.att:
+            raise UsageError(f"--laxity '{other}' and '{spec}': two translations at the same flexion and load")
     out = check_out_file(args.out)
     knee = load_knee(args.knee)
     cal = calibrate(knee, points, args.fit_stiffness)

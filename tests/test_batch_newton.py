@@ -56,3 +56,33 @@ def test_the_batched_backtracking_takes_each_states_own_steps(monkeypatch):
     alone, calls_alone = run()
     np.testing.assert_array_equal(alone, together)
     assert all(len(np.unique(c)) == len(c) for c in calls_alone) and len(calls) < len(calls_alone)
+
+
+def test_the_line_search_weighs_the_residuals_by_their_scales():
+    """Two uncoupled equations atan(x) = 0 and 1e-5 atan(y) = 0 (a gap [m] beside a force [N]), scales (1, 1e5): one step
+    length for both, accepted on the scaled residuals' squared norm atan(x)^2 + atan(y)^2.  From y far out (undamped
+    Newton diverges beyond |y| = 1.39) the y equation needs the halvings; weighed unscaled (or by 1/scale) it would be
+    left out of the merit and the full steps taken.  The iterates equal a state-by-state reference's written here."""
+    x0, y0 = np.linspace(0.1, 0.5, 6), np.linspace(3.0, 12.0, 6)
+
+    def reference(x, y):
+        for _ in range(bn.NEWTON_MAX_ITER):
+            if max(abs(math.atan(x)), abs(math.atan(y))) < 1e-12:
+                return x, y
+            dx, dy, m0 = -math.atan(x) * (1 + x * x), -math.atan(y) * (1 + y * y), math.atan(x) ** 2 + math.atan(y) ** 2
+            for k in range(bn.LINE_SEARCH_STEPS):
+                a = 0.5 ** k
+                if math.atan(x + a * dx) ** 2 + math.atan(y + a * dy) ** 2 <= (1 - 1e-4 * a) * m0 or k == bn.LINE_SEARCH_STEPS - 1:
+                    x, y = x + a * dx, y + a * dy
+                    break
+        raise AssertionError("the reference did not converge")
+
+    def fun(z, idx):
+        x, y = z[:, 0], z[:, 1]
+        jac = np.zeros((len(z), 2, 2))
+        jac[:, 0, 0], jac[:, 1, 1] = 1 / (1 + x * x), 1e-5 / (1 + y * y)
+        return np.column_stack([np.arctan(x), 1e-5 * np.arctan(y)]), jac, {}
+
+    z, done, _ = bn.newton(fun, np.column_stack([x0, y0]), np.array([1.0, 1e5]), tol=1e-12)
+    assert done.all()
+    np.testing.assert_allclose(z, [reference(x, y) for x, y in zip(x0, y0)], rtol=0, atol=1e-15)

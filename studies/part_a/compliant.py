@@ -99,7 +99,7 @@ def table(results, exp, lax) -> str:
             lines.append("  default compliant knee failed at some angles: " + "; ".join(failed))
         cal = c["calibration"]
         if isinstance(cal, Exception) or not cal.success:
-            lines.append(f"  calibration failed: {cal if isinstance(cal, Exception) else cal.status}")
+            lines.append(f"  calibration failed: {cal if isinstance(cal, Exception) else cal.failure() or cal.status}")
         elif not np.all(np.isfinite(cal.model_att)):
             bad = [f"{math.degrees(p.flexion):g}" for p, a in zip(cal.points, cal.model_att) if not np.isfinite(a)]
             lines.append(f"  calibration: IPOPT {cal.status}, but the fitted knee is not held by the forward model at "

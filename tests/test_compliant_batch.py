@@ -295,6 +295,29 @@ def test_guessed_states_give_the_marchs_answers_and_failures(sancisi, monkeypatc
     assert np.all(np.isnan(res.graft_force[1]))
 
 
+def test_from_guesses_an_unloaded_state_that_fails_fails_its_pair_whatever_its_loaded_state(sancisi, monkeypatch):
+    """Solved from guesses, a pair's code at an angle is its unloaded state's failure where that state fails (its
+    loaded state, solved along that state's axes, may well converge): one unloaded state made to fail (its Newton's
+    converged flag cleared) fails its pair with "did not converge", the other pair keeps the march's answers."""
+    knee, grid, batch = sancisi
+    t, f = native_insertions(knee)
+    t, f = np.array([t, t + [1e-3, 0.0, -1e-3]]), np.array([f, f + [0.0, 1e-3, 0.0]])
+    march = batch.solve(t, f, 171e3, 90.0)
+    real = CompliantBatch._states
+
+    def one_unloaded_fails(self, z0, ang, *args, **kw):
+        z, conv, out = real(self, z0, ang, *args, **kw)
+        if np.ndim(args[4]) == 0 and args[4] == 0.0 and len(ang) == 2 * len(grid):  # the guesses' unloaded states
+            conv = conv.copy()
+            conv[len(grid) + 1] = False  # the second pair's, at the second angle
+        return z, conv, out
+
+    monkeypatch.setattr(CompliantBatch, "_states", one_unloaded_fails)
+    res = batch.solve(t, f, 171e3, 90.0, guesses=march.states, again=False)
+    assert list(res.ok) == [True, False] and REASONS[res.reason[1]] == "the equilibrium did not converge"
+    np.testing.assert_allclose(res.graft_force[0], march.graft_force[0], rtol=0, atol=1e-7)
+
+
 def test_the_evaluator_solves_guessed_pairs_by_the_nearest_batch_and_the_rest_by_their_own():
     """The optimiser moves the fixation angle: pairs with guessed states 5 deg off the case's fixation are solved by
     the batch already built (offsets, no new batch and its intact drawer), equal to the fixation's own batch without

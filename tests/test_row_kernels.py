@@ -350,3 +350,31 @@ def test_an_arrays_address_is_its_first_entrys_whether_writable_or_not():
         assert address(a) == a.ctypes.data
     import ctypes
     assert ctypes.c_double.from_address(address(ro[2:])).value == 2.0
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_scatter_add_sums_every_cell_into_its_state_in_order(cache, monkeypatch, compiled):
+    """The crossing cells' terms summed into their states (row_kernels.scatter_add, compiled or numpy's np.add.at where
+    nothing compiles) against a Python loop: repeated, unsorted and absent indices, into a (k, ns) view of a
+    (k, 1, ns) array as the kernels' sums are; an index outside it, or a mismatched shape, an error."""
+    if not compiled:
+        monkeypatch.setattr(rk, "_scatter_function", lambda: None)
+    elif comp.compiler() is None:
+        pytest.skip("no C compiler on the path")
+    rng = np.random.default_rng(4)
+    ns, n = 9, 40
+    idx = rng.integers(0, ns - 2, n)  # the last two states get nothing
+    src = rng.normal(size=(25, n))
+    dst = rng.normal(size=(25, 1, ns))
+    want = dst[:, 0].copy()
+    for r in range(n):  # in the cells' order, one at a time
+        want[:, idx[r]] += src[:, r]
+    rk.scatter_add(dst[:, 0], idx, src)
+    np.testing.assert_allclose(dst[:, 0], want, rtol=1e-15, atol=1e-15)
+    assert np.all(dst[:, 0, -2:] == want[:, -2:])
+    if compiled:
+        assert rk._scatter_function() is not None
+        with pytest.raises(IndexError, match="outside"):
+            rk.scatter_add(dst[:, 0], np.array([ns]), src[:, :1])
+    with pytest.raises(ValueError, match="does not match"):
+        rk.scatter_add(dst[:, 0], idx, src[:5])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -240,3 +241,50 @@ def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel |
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None
+
+
+_SCATTER = """void scatter_add(long k, long n, long ns, const long* restrict idx, const double* restrict src,
+                 double* restrict dst) {
+  for (long i = 0; i < k; i++) {
+    const double* s = src + i * n;
+    double* d = dst + i * ns;
+    for (long r = 0; r < n; r++) d[idx[r]] += s[r];
+  }
+}
+"""
+
+
+@functools.lru_cache(maxsize=None)
+def _scatter_function():
+    """The compiled scatter-add (:func:`scatter_add`), or None where nothing compiles."""
+    cc = comp.compiler()
+    if os.environ.get(comp.NO_COMPILE_ENV) or cc is None:
+        return None
+    key = hashlib.sha256("\n".join([_SCATTER, cc, " ".join(SCALAR_FLAGS), platform.machine(),
+                                    platform.system()]).encode()).hexdigest()[:20]
+    target = comp.cache_dir() / f"scatter_add-{key}.so"
+    try:
+        if not target.exists():
+            comp.build(cc, _SCATTER, target, SCALAR_FLAGS, SCALAR_LIBS)
+        fn = ctypes.CDLL(str(target)).scatter_add
+    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+        return None
+    fn.restype, fn.argtypes = None, [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
+    return fn
+
+
+def scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
+    """dst[:, idx[r]] += src[:, r] for every r in order (dst (k, ns), src (k, n), C-contiguous; an index may repeat):
+    the crossing cells' terms summed into their states' in one compiled pass (numpy's reduceat over the cells and a
+    fancy addition cost ~20x as much at a batch's thousands of cells); numpy's np.add.at where nothing compiles."""
+    fn = _scatter_function()
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    if src.shape != (len(dst), len(idx)):
+        raise ValueError(f"scatter_add: src {src.shape} does not match dst's {len(dst)} rows and {len(idx)} indices")
+    if fn is None or not (dst.flags.c_contiguous and dst.dtype == np.float64):
+        np.add.at(dst, (slice(None), idx), src)
+        return
+    src = np.ascontiguousarray(src, dtype=np.float64)
+    if len(idx) and (idx.min() < 0 or idx.max() >= dst.shape[1]):
+        raise IndexError("scatter_add: an index outside dst's columns")
+    fn(len(dst), len(idx), dst.shape[1], address(idx), address(src), address(dst))

@@ -201,6 +201,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     ``planes`` (:meth:`planner.model.planes.Planes.rows`, a Newton's): the crossing paths with a carried plane by
     the carried kernel from it, the planes left for the states' next evaluation, its unsettled states marked."""
     from .ellipsoid_kernels import chain_kernels
+    from .row_kernels import scatter_add
 
     kernels = chain_kernels() if rot.angles is not None else None
     if kernels is None:
@@ -217,9 +218,8 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     if len(w):
         lc, gc, hc, late = _crossing_cells(el, states.T, s_idx, w, planes)
         length[0, w, s_idx] = lc
-        starts = np.flatnonzero(np.r_[True, s_idx[1:] != s_idx[:-1]])  # each state's cells, summed
-        g[:, 0, s_idx[starts]] += np.add.reduceat(gc, starts, axis=1)
-        h[:, 0, s_idx[starts]] += np.add.reduceat(hc, starts, axis=1)
+        scatter_add(g[:, 0], s_idx, gc)  # each state's cells summed into its terms
+        scatter_add(h[:, 0], s_idx, hc)
     elif planes is not None:
         planes.leave(s_idx, w, np.zeros(0), np.zeros((0, 6)), states)
     if len(late):  # every strand of those states by numpy

@@ -4,6 +4,7 @@ iterates whether the step halvings are tried one call at a time or several in on
 import math
 
 import numpy as np
+import pytest
 
 from planner.model import batch_newton as bn
 
@@ -58,8 +59,9 @@ def test_the_batched_backtracking_takes_each_states_own_steps(monkeypatch):
     assert all(len(np.unique(c)) == len(c) for c in calls_alone) and len(calls) < len(calls_alone)
 
 
-def test_the_line_search_weighs_the_residuals_by_their_scales():
-    """Two uncoupled equations atan(x) = 0 and 1e-5 atan(y) = 0 (a gap [m] beside a force [N]), scales (1, 1e5): one step
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_line_search_weighs_the_residuals_by_their_scales(compiled, monkeypatch):
+    """(The steps by the compiled small solver, and by numpy's LAPACK where nothing compiles.)  Two uncoupled equations atan(x) = 0 and 1e-5 atan(y) = 0 (a gap [m] beside a force [N]), scales (1, 1e5): one step
     length for both, accepted on the scaled residuals' squared norm atan(x)^2 + atan(y)^2.  From y far out (undamped
     Newton diverges beyond |y| = 1.39) the y equation needs the halvings; weighed unscaled (or by 1/scale) it would be
     left out of the merit and the full steps taken.  The iterates equal a state-by-state reference's written here."""
@@ -83,6 +85,10 @@ def test_the_line_search_weighs_the_residuals_by_their_scales():
         jac[:, 0, 0], jac[:, 1, 1] = 1 / (1 + x * x), 1e-5 / (1 + y * y)
         return np.column_stack([np.arctan(x), 1e-5 * np.arctan(y)]), jac, {}
 
+    from planner.model import row_kernels as rk
+
+    if not compiled:
+        monkeypatch.setattr(rk, "_helper", lambda name: None)
     z, done, _ = bn.newton(fun, np.column_stack([x0, y0]), np.array([1.0, 1e5]), tol=1e-12)
     assert done.all()
     np.testing.assert_allclose(z, [reference(x, y) for x, y in zip(x0, y0)], rtol=0, atol=1e-15)

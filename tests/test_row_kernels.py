@@ -358,7 +358,7 @@ def test_scatter_add_sums_every_cell_into_its_state_in_order(cache, monkeypatch,
     nothing compiles) against a Python loop: repeated, unsorted and absent indices, into a (k, ns) view of a
     (k, 1, ns) array as the kernels' sums are; an index outside it, or a mismatched shape, an error."""
     if not compiled:
-        monkeypatch.setattr(rk, "_scatter_function", lambda: None)
+        monkeypatch.setattr(rk, "_helper", lambda name: None)
     elif comp.compiler() is None:
         pytest.skip("no C compiler on the path")
     rng = np.random.default_rng(4)
@@ -373,8 +373,35 @@ def test_scatter_add_sums_every_cell_into_its_state_in_order(cache, monkeypatch,
     np.testing.assert_allclose(dst[:, 0], want, rtol=1e-15, atol=1e-15)
     assert np.all(dst[:, 0, -2:] == want[:, -2:])
     if compiled:
-        assert rk._scatter_function() is not None
+        assert rk._helper("scatter_add") is not None
         with pytest.raises(IndexError, match="outside"):
             rk.scatter_add(dst[:, 0], np.array([ns]), src[:, :1])
     with pytest.raises(ValueError, match="does not match"):
         rk.scatter_add(dst[:, 0], idx, src[:5])
+
+
+@needs_compiler
+def test_solve_small_solves_kkt_systems_as_lapack_does(cache):
+    """The batched Newton's steps (row_kernels.solve_small) against numpy's LAPACK on 500 random KKT systems
+    [H -G'; G 0] (a zero diagonal block: pivoting needed) and on general ones of sizes 1 and 16: the same solutions
+    to 1e-12 relative; a singular system (a zero row) is a NaN row and leaves the others alone; sizes over 16 are
+    left to numpy (None)."""
+    rng = np.random.default_rng(7)
+    m = 500
+    h = rng.normal(size=(m, 5, 5))
+    h = h @ np.swapaxes(h, 1, 2) + 0.1 * np.eye(5)
+    g = rng.normal(size=(m, 2, 5))
+    a = np.zeros((m, 7, 7))
+    a[:, :5, :5], a[:, :5, 5:], a[:, 5:, :5] = h, -np.swapaxes(g, 1, 2), g
+    b = rng.normal(size=(m, 7))
+    a[3, 6] = 0.0  # singular
+    x = rk.solve_small(a, b)
+    good = np.arange(m) != 3
+    ref = np.linalg.solve(a[good], b[good][..., None])[..., 0]
+    np.testing.assert_allclose(x[good], ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    assert np.all(np.isnan(x[3]))
+    for n in (1, 16):
+        a, b = rng.normal(size=(20, n, n)) + 3 * np.eye(n), rng.normal(size=(20, n))
+        np.testing.assert_allclose(rk.solve_small(a, b), np.linalg.solve(a, b[..., None])[..., 0], rtol=1e-11, atol=1e-13)
+    assert rk.solve_small(np.zeros((2, 17, 17)), np.zeros((2, 17))) is None
+    assert rk.solve_small(np.zeros((0, 7, 7)), np.zeros((0, 7))).shape == (0, 7)

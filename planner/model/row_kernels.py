@@ -252,24 +252,63 @@ _SCATTER = """void scatter_add(long k, long n, long ns, const long* restrict idx
   }
 }
 """
+#: m small dense systems A x = b at once (n <= 16): Gaussian elimination with partial pivoting (the row of the
+#: largest |entry| in the column, as LAPACK's getrf), each system's x NaN where a pivot is zero or not finite
+_SOLVE = """#include <math.h>
+void solve_small(long m, long n, const double* restrict a_all, const double* restrict b_all, double* restrict x_all) {
+  for (long s = 0; s < m; s++) {
+    double a[256], b[16];
+    double* x = x_all + s * n;
+    for (long i = 0; i < n * n; i++) a[i] = a_all[s * n * n + i];
+    for (long i = 0; i < n; i++) b[i] = b_all[s * n + i];
+    long c = 0;
+    for (; c < n; c++) {
+      long p = c;
+      for (long i = c + 1; i < n; i++) if (fabs(a[i * n + c]) > fabs(a[p * n + c])) p = i;
+      double piv = a[p * n + c];
+      if (piv == 0.0 || !isfinite(piv)) break;
+      if (p != c) {
+        for (long j = 0; j < n; j++) { double t = a[c * n + j]; a[c * n + j] = a[p * n + j]; a[p * n + j] = t; }
+        double t = b[c]; b[c] = b[p]; b[p] = t;
+      }
+      for (long i = c + 1; i < n; i++) {
+        double f = a[i * n + c] / piv;
+        for (long j = c + 1; j < n; j++) a[i * n + j] -= f * a[c * n + j];
+        b[i] -= f * b[c];
+      }
+    }
+    if (c < n) {  /* a zero or non-finite pivot: singular */
+      for (long i = 0; i < n; i++) x[i] = NAN;
+      continue;
+    }
+    for (long i = n - 1; i >= 0; i--) {
+      double v = b[i];
+      for (long j = i + 1; j < n; j++) v -= a[i * n + j] * x[j];
+      x[i] = v / a[i * n + i];
+    }
+  }
+}
+"""
 
 
 @functools.lru_cache(maxsize=None)
-def _scatter_function():
-    """The compiled scatter-add (:func:`scatter_add`), or None where nothing compiles."""
+def _helper(name: str):
+    """The compiled helper ``name`` (:func:`scatter_add`'s, :func:`solve_small`'s), or None where nothing compiles."""
+    code, argtypes = {"scatter_add": (_SCATTER, [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3),
+                      "solve_small": (_SOLVE, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 3)}[name]
     cc = comp.compiler()
     if os.environ.get(comp.NO_COMPILE_ENV) or cc is None:
         return None
-    key = hashlib.sha256("\n".join([_SCATTER, cc, " ".join(SCALAR_FLAGS), platform.machine(),
+    key = hashlib.sha256("\n".join([code, cc, " ".join(SCALAR_FLAGS), platform.machine(),
                                     platform.system()]).encode()).hexdigest()[:20]
-    target = comp.cache_dir() / f"scatter_add-{key}.so"
+    target = comp.cache_dir() / f"{name}-{key}.so"
     try:
         if not target.exists():
-            comp.build(cc, _SCATTER, target, SCALAR_FLAGS, SCALAR_LIBS)
-        fn = ctypes.CDLL(str(target)).scatter_add
+            comp.build(cc, code, target, SCALAR_FLAGS, SCALAR_LIBS)
+        fn = getattr(ctypes.CDLL(str(target)), name)
     except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
         return None
-    fn.restype, fn.argtypes = None, [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
+    fn.restype, fn.argtypes = None, argtypes
     return fn
 
 
@@ -277,7 +316,7 @@ def scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
     """dst[:, idx[r]] += src[:, r] for every r in order (dst (k, ns), src (k, n), C-contiguous; an index may repeat):
     the crossing cells' terms summed into their states' in one compiled pass (numpy's reduceat over the cells and a
     fancy addition cost ~20x as much at a batch's thousands of cells); numpy's np.add.at where nothing compiles."""
-    fn = _scatter_function()
+    fn = _helper("scatter_add")
     idx = np.ascontiguousarray(idx, dtype=np.int64)
     if src.shape != (len(dst), len(idx)):
         raise ValueError(f"scatter_add: src {src.shape} does not match dst's {len(dst)} rows and {len(idx)} indices")
@@ -288,3 +327,18 @@ def scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
     if len(idx) and (idx.min() < 0 or idx.max() >= dst.shape[1]):
         raise IndexError("scatter_add: an index outside dst's columns")
     fn(len(dst), len(idx), dst.shape[1], address(idx), address(src), address(dst))
+
+
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """x (m, n) of the m systems a (m, n, n) x = b (m, n), n <= 16, compiled (Gaussian elimination with partial pivoting,
+    NaN rows where singular: LAPACK's per-matrix calls through numpy cost ~0.75 us a 7 x 7 system, this ~0.2); None
+    where nothing compiles (the caller keeps numpy's)."""
+    fn = _helper("solve_small")
+    m, n = b.shape
+    if fn is None or n > 16 or a.shape != (m, n, n):
+        return None
+    a, b = np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64)
+    x = np.empty((m, n))
+    if m:
+        fn(m, n, address(a), address(b), address(x))
+    return x

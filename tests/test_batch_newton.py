@@ -85,10 +85,10 @@ def test_the_line_search_weighs_the_residuals_by_their_scales(compiled, monkeypa
         jac[:, 0, 0], jac[:, 1, 1] = 1 / (1 + x * x), 1e-5 / (1 + y * y)
         return np.column_stack([np.arctan(x), 1e-5 * np.arctan(y)]), jac, {}
 
-    from planner.model import row_kernels as rk
+    from planner.model import helpers
 
     if not compiled:
-        monkeypatch.setattr(rk, "_helper", lambda name: None)
+        monkeypatch.setattr(helpers, "_helper", lambda name: None)
     z, done, _ = bn.newton(fun, np.column_stack([x0, y0]), np.array([1.0, 1e5]), tol=1e-12)
     assert done.all()
     np.testing.assert_allclose(z, [reference(x, y) for x, y in zip(x0, y0)], rtol=0, atol=1e-15)

@@ -29,8 +29,8 @@ def residual_scale(nz: int, nc: int) -> np.ndarray:
 
 def _solve_steps(jac, r):
     """Newton steps (k, nz); NaN rows where the Jacobian is singular (compiled where it builds:
-    :func:`planner.model.row_kernels.solve_small`, else numpy's LAPACK)."""
-    from .row_kernels import solve_small
+    :func:`planner.model.helpers.solve_small`, else numpy's LAPACK)."""
+    from .helpers import solve_small
 
     with np.errstate(all="ignore"):
         steps = solve_small(jac, -r)

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .helpers import plane_leave, plane_starts
+
 #: a carried plane whose path the next Newton step would shorten by more than this [m] is made afresh
 LOOSE = 1e-6
 #: a carried plane whose path its next Newton step would shorten by at most this [m] is settled: the length is off
@@ -70,18 +72,13 @@ class PlaneRows:
     def starts(self, s_idx, w, s) -> np.ndarray:
         """The start planes of the crossing cells (the evaluation's states ``s_idx``, strands ``w``) at the states
         s (M, 6): the carried plane moved by its derivative; NaN where none is carried."""
-        pl, nw = self.planes, self.planes.psi.shape[1]
-        cells = self.idx[s_idx] * nw + w  # (flat indices and take: the fancy indexings' cost a fraction)
-        moved = np.take(s - np.take(pl.s, self.idx, axis=0), s_idx, axis=0)
-        slopes = np.take(pl.moves.reshape(-1, 6), cells, axis=0)
-        return np.take(pl.psi.reshape(-1), cells) + np.einsum("ck,ck->c", slopes, moved)
+        pl = self.planes
+        return plane_starts(s_idx, w, self.idx, s, pl.s, pl.psi, pl.moves)
 
     def leave(self, s_idx, w, psi, moves, s) -> None:
-        """Keep the evaluation's planes (psi (n,), moves (n, 6) of the crossing cells) for the states' next
+        """Keep the evaluation's planes (psi (n,), moves (6, n) of the crossing cells) for the states' next
         evaluation; the paths that did not cross forget theirs."""
-        pl, rows, nw = self.planes, self.idx, self.planes.psi.shape[1]
+        pl, rows = self.planes, self.idx
         pl.psi[rows] = np.nan
-        cells = rows[s_idx] * nw + w
-        pl.psi.reshape(-1)[cells] = psi
-        pl.moves.reshape(-1, 6)[cells] = moves
+        plane_leave(s_idx, w, rows, psi, moves, pl.psi, pl.moves)
         pl.s[rows] = s

@@ -201,7 +201,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     ``planes`` (:meth:`planner.model.planes.Planes.rows`, a Newton's): the crossing paths with a carried plane by
     the carried kernel from it, the planes left for the states' next evaluation, its unsettled states marked."""
     from .ellipsoid_kernels import chain_kernels
-    from .row_kernels import scatter_add
+    from .helpers import scatter_add
 
     kernels = chain_kernels() if rot.angles is not None else None
     if kernels is None:
@@ -221,7 +221,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
         scatter_add(g[:, 0], s_idx, gc)  # each state's cells summed into its terms
         scatter_add(h[:, 0], s_idx, hc)
     elif planes is not None:
-        planes.leave(s_idx, w, np.zeros(0), np.zeros((0, 6)), states)
+        planes.leave(s_idx, w, np.zeros(0), np.zeros((6, 0)), states)
     if len(late):  # every strand of those states by numpy
         sub = SimpleNamespace(mats=rot.mats[late])  # what the numpy terms read of the rotations
         g5, h5 = np.zeros((len(late), 5)), np.zeros((len(late), 5, 5))
@@ -272,7 +272,7 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
         if more is not None:
             redo = redo[~(run(more, redo, [res[4][None, redo]]) <= TERMS_SETTLED)]
     if planes is not None:
-        planes.leave(s_idx, w, res[4], res[5].T, s_cols.T)
+        planes.leave(s_idx, w, res[4], res[5], s_cols.T)
     return res[0], res[1], res[2], np.unique(s_idx[redo])  # the states with a path still not settled
 
 

@@ -1,0 +1,183 @@
+"""Small compiled helpers of the batch's numpy glue, where per-call costs of numpy (fancy indexing, reductions by
+segments, LAPACK called matrix by matrix) outweigh the work: sums of the crossing cells' terms into their states,
+the Newton's small dense systems, the carried planes' starts and leavings.  Each is a few lines of C built and cached
+as :mod:`planner.model.row_kernels` builds its kernels (scalar flags); where nothing compiles, numpy does the same."""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import subprocess
+
+import numpy as np
+
+from . import compiled as comp
+from .row_kernels import SCALAR_FLAGS, SCALAR_LIBS, address
+
+
+_SCATTER = """void scatter_add(long k, long n, long ns, const long* restrict idx, const double* restrict src,
+                 double* restrict dst) {
+  for (long i = 0; i < k; i++) {
+    const double* s = src + i * n;
+    double* d = dst + i * ns;
+    for (long r = 0; r < n; r++) d[idx[r]] += s[r];
+  }
+}
+"""
+#: m small dense systems A x = b at once (n <= 16): Gaussian elimination with partial pivoting (the row of the
+#: largest |entry| in the column, as LAPACK's getrf), each system's x NaN where a pivot is zero or not finite
+_SOLVE = """#include <math.h>
+void solve_small(long m, long n, const double* restrict a_all, const double* restrict b_all, double* restrict x_all) {
+  for (long s = 0; s < m; s++) {
+    double a[256], b[16];
+    double* x = x_all + s * n;
+    for (long i = 0; i < n * n; i++) a[i] = a_all[s * n * n + i];
+    for (long i = 0; i < n; i++) b[i] = b_all[s * n + i];
+    long c = 0;
+    for (; c < n; c++) {
+      long p = c;
+      for (long i = c + 1; i < n; i++) if (fabs(a[i * n + c]) > fabs(a[p * n + c])) p = i;
+      double piv = a[p * n + c];
+      if (piv == 0.0 || !isfinite(piv)) break;
+      if (p != c) {
+        for (long j = 0; j < n; j++) { double t = a[c * n + j]; a[c * n + j] = a[p * n + j]; a[p * n + j] = t; }
+        double t = b[c]; b[c] = b[p]; b[p] = t;
+      }
+      for (long i = c + 1; i < n; i++) {
+        double f = a[i * n + c] / piv;
+        for (long j = c + 1; j < n; j++) a[i * n + j] -= f * a[c * n + j];
+        b[i] -= f * b[c];
+      }
+    }
+    if (c < n) {  /* a zero or non-finite pivot: singular */
+      for (long i = 0; i < n; i++) x[i] = NAN;
+      continue;
+    }
+    for (long i = n - 1; i >= 0; i--) {
+      double v = b[i];
+      for (long j = i + 1; j < n; j++) v -= a[i * n + j] * x[j];
+      x[i] = v / a[i * n + i];
+    }
+  }
+}
+"""
+
+
+#: the carried planes (planner.model.planes): each crossing cell's start plane, psi + dpsi/ds . (s - s_then), from
+#: its state's row (rows[sidx[r]]) of the memo; and what an evaluation leaves there (psi, dpsi/ds given (6, n))
+_PLANES = """void plane_starts(long n, long nw, const long* restrict sidx, const long* restrict w, const long* restrict rows,
+                  const double* restrict s, const double* restrict s_then, const double* restrict psi,
+                  const double* restrict moves, double* restrict out) {
+  for (long r = 0; r < n; r++) {
+    long i = sidx[r], row = rows[i], cell = row * nw + w[r];
+    double v = psi[cell];
+    for (long k = 0; k < 6; k++) v += moves[cell * 6 + k] * (s[i * 6 + k] - s_then[row * 6 + k]);
+    out[r] = v;
+  }
+}
+void plane_leave(long n, long nw, const long* restrict sidx, const long* restrict w, const long* restrict rows,
+                 const double* restrict psi_new, const double* restrict moves_new, double* restrict psi,
+                 double* restrict moves) {
+  for (long r = 0; r < n; r++) {
+    long cell = rows[sidx[r]] * nw + w[r];
+    psi[cell] = psi_new[r];
+    for (long k = 0; k < 6; k++) moves[cell * 6 + k] = moves_new[k * n + r];
+  }
+}
+"""
+_SIGNATURES = {"scatter_add": (_SCATTER, [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3),
+               "solve_small": (_SOLVE, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 3),
+               "plane_starts": (_PLANES, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 8),
+               "plane_leave": (_PLANES, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 7)}
+
+
+@functools.lru_cache(maxsize=None)
+def _helper(name: str):
+    """The compiled helper ``name`` (of :data:`_SIGNATURES`), or None where nothing compiles."""
+    code, argtypes = _SIGNATURES[name]
+    cc = comp.compiler()
+    if os.environ.get(comp.NO_COMPILE_ENV) or cc is None:
+        return None
+    key = hashlib.sha256("\n".join([code, cc, " ".join(SCALAR_FLAGS), platform.machine(),
+                                    platform.system()]).encode()).hexdigest()[:20]
+    target = comp.cache_dir() / f"helper_{name}-{key}.so"
+    try:
+        if not target.exists():
+            comp.build(cc, code, target, SCALAR_FLAGS, SCALAR_LIBS)
+        fn = getattr(ctypes.CDLL(str(target)), name)
+    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+        return None
+    fn.restype, fn.argtypes = None, argtypes
+    return fn
+
+
+def scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
+    """dst[:, idx[r]] += src[:, r] for every r in order (dst (k, ns), src (k, n), C-contiguous; an index may repeat):
+    the crossing cells' terms summed into their states' in one compiled pass (numpy's reduceat over the cells and a
+    fancy addition cost ~20x as much at a batch's thousands of cells); numpy's np.add.at where nothing compiles."""
+    fn = _helper("scatter_add")
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    if src.shape != (len(dst), len(idx)):
+        raise ValueError(f"scatter_add: src {src.shape} does not match dst's {len(dst)} rows and {len(idx)} indices")
+    if fn is None or not (dst.flags.c_contiguous and dst.dtype == np.float64):
+        np.add.at(dst, (slice(None), idx), src)
+        return
+    src = np.ascontiguousarray(src, dtype=np.float64)
+    if len(idx) and (idx.min() < 0 or idx.max() >= dst.shape[1]):
+        raise IndexError("scatter_add: an index outside dst's columns")
+    fn(len(dst), len(idx), dst.shape[1], address(idx), address(src), address(dst))
+
+
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """x (m, n) of the m systems a (m, n, n) x = b (m, n), n <= 16, compiled (Gaussian elimination with partial pivoting,
+    NaN rows where singular: LAPACK's per-matrix calls through numpy cost ~0.75 us a 7 x 7 system, this ~0.2); None
+    where nothing compiles (the caller keeps numpy's)."""
+    fn = _helper("solve_small")
+    m, n = b.shape
+    if fn is None or n > 16 or a.shape != (m, n, n):
+        return None
+    a, b = np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64)
+    x = np.empty((m, n))
+    if m:
+        fn(m, n, address(a), address(b), address(x))
+    return x
+
+
+def _ints(x) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.int64)
+
+
+def plane_starts(s_idx, w, rows, s, s_then, psi, moves) -> np.ndarray:
+    """The crossing cells' start planes (n,): cell r of state ``s_idx[r]`` (memo row ``rows[s_idx[r]]``) and strand
+    ``w[r]``: psi + moves . (s - s_then) from the memo's psi (mm, nw), moves (mm, nw, 6) and states s_then (mm, 6), the
+    evaluation's states s (M, 6); NaN where the memo has no plane."""
+    fn = _helper("plane_starts")
+    nw = psi.shape[1]
+    if fn is None or not all(a.flags.c_contiguous for a in (psi, moves, s_then)):
+        cells = rows[s_idx] * nw + w
+        moved = np.take(s - np.take(s_then, rows, axis=0), s_idx, axis=0)
+        return np.take(psi.reshape(-1), cells) + np.einsum("ck,ck->c", np.take(moves.reshape(-1, 6), cells, axis=0), moved)
+    s_idx, w, rows, s = _ints(s_idx), _ints(w), _ints(rows), np.ascontiguousarray(s, dtype=np.float64)
+    out = np.empty(len(s_idx))
+    if len(s_idx):
+        fn(len(s_idx), nw, *map(address, (s_idx, w, rows, s, s_then, psi, moves, out)))
+    return out
+
+
+def plane_leave(s_idx, w, rows, psi_new, moves_new, psi, moves) -> None:
+    """Write the crossing cells' planes psi_new (n,) and their derivatives moves_new (6, n) into the memo's psi
+    (mm, nw) and moves (mm, nw, 6), cell r at memo row ``rows[s_idx[r]]``, strand ``w[r]``."""
+    fn = _helper("plane_leave")
+    nw = psi.shape[1]
+    if fn is None or not (psi.flags.c_contiguous and moves.flags.c_contiguous):
+        cells = rows[s_idx] * nw + w
+        psi.reshape(-1)[cells] = psi_new
+        moves.reshape(-1, 6)[cells] = np.asarray(moves_new).T
+        return
+    s_idx, w, rows = _ints(s_idx), _ints(w), _ints(rows)
+    psi_new, moves_new = np.ascontiguousarray(psi_new, dtype=np.float64), np.ascontiguousarray(moves_new, dtype=np.float64)
+    if len(s_idx):
+        fn(len(s_idx), nw, *map(address, (s_idx, w, rows, psi_new, moves_new, psi, moves)))

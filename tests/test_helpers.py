@@ -103,3 +103,35 @@ def test_the_carried_planes_start_and_leave_cell_by_cell(cache, monkeypatch, com
         before_psi[rows[i], j], before_moves[rows[i], j] = psi[rows[i], j], moves[rows[i], j]
     np.testing.assert_array_equal(psi, before_psi)  # every other cell as it was
     np.testing.assert_array_equal(moves, before_moves)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("nc", [0, 1, 2, 3])
+def test_the_reduced_hessians_smallest_eigenvalue_is_that_on_the_contacts_null_space(cache, monkeypatch, compiled, nc):
+    """batch_newton.reduced_min_eigenvalues (compiled: Householder + Jacobi; numpy: QR + eigvalsh) against scipy's
+    null space and eigvalsh state by state, at 60 random indefinite Hessians, the coordinates scaled (translations by
+    the compliant model's 50 mm): to 1e-13 of the Hessian's size; also a state whose Hessian is already diagonal on
+    the null space (Jacobi's zero rotations)."""
+    import scipy.linalg as sl
+
+    from planner.model import batch_newton as bn
+    from planner.model.compliant import LENGTH_SCALE
+
+    if not compiled:
+        monkeypatch.setattr(hp, "_helper", lambda name: None)
+    elif comp.compiler() is None:
+        pytest.skip("no C compiler on the path")
+    rng = np.random.default_rng(20 + nc)
+    m = 60
+    h = rng.normal(size=(m, 5, 5)) * np.array([1, 1, 1e3, 1e3, 1e3])[None, :, None] * np.array([1, 1, 1e3, 1e3, 1e3])
+    h = 0.5 * (h + np.swapaxes(h, 1, 2))
+    g = rng.normal(size=(m, nc, 5))
+    h[0], g[0] = np.diag([3.0, 1.0, 4e4, 2e4, 8e4]), np.eye(5)[:nc]  # null space: the last 5 - nc axes
+    s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    want = []
+    for i in range(m):
+        z = sl.null_space(g[i] * s) if nc else np.eye(5)
+        want.append(np.linalg.eigvalsh(z.T @ (s[:, None] * h[i] * s[None, :]) @ z)[0])
+    got = bn.reduced_min_eigenvalues(h, g)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
+    assert got[0] == pytest.approx(min([3.0, 1.0, 4e4 * s[2] ** 2, 2e4 * s[3] ** 2, 8e4 * s[4] ** 2][nc:]), rel=1e-14)

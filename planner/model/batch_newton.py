@@ -119,10 +119,15 @@ def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
 
 def reduced_min_eigenvalues(hessian, gap_jacobian) -> np.ndarray:
     """The smallest eigenvalue of the Lagrangian's Hessian on the tangent space of the (closed)
-    contacts, coordinates scaled as :func:`planner.model.compliant._reduced_min_eigenvalue` scales them."""
+    contacts, coordinates scaled as :func:`planner.model.compliant._reduced_min_eigenvalue` scales them (compiled where
+    it builds: :func:`planner.model.helpers.reduced_min_eigenvalues`; numpy's QR and eigvalsh here)."""
     from .compliant import LENGTH_SCALE
+    from .helpers import reduced_min_eigenvalues as compiled
 
     s = np.array([1.0, 1.0, LENGTH_SCALE, LENGTH_SCALE, LENGTH_SCALE])
+    fast = compiled(hessian, gap_jacobian, s)
+    if fast is not None:
+        return fast
     h = hessian * s[None, :, None] * s[None, None, :]
     nc = gap_jacobian.shape[1]
     if nc == 0:

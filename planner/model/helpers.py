@@ -88,10 +88,88 @@ void plane_leave(long n, long nw, const long* restrict sidx, const long* restric
   }
 }
 """
+#: the smallest eigenvalue of the Lagrangian's Hessian on the contacts' tangent space, state by state: h (5, 5) and
+#: g (nc, 5) scaled by sc, Z the last 5 - nc columns of Q from Householder reflections of (g sc)' (an orthonormal
+#: basis of its null space, as numpy's complete QR gives one), the eigenvalues of Z' h Z by cyclic Jacobi rotations
+#: (until the off-diagonal part is 1e-15 of the whole in norm, which bounds the eigenvalues' error: Weyl)
+_EIG = """#include <math.h>
+void reduced_min_eig(long m, long nc, const double* restrict h_all, const double* restrict g_all,
+                     const double* restrict sc, double* restrict out) {
+  for (long t = 0; t < m; t++) {
+    double q[5][5], a[5][3], hs[5][5], r[5][5], z[5][5];
+    const double* h = h_all + t * 25;
+    const double* g = g_all + t * nc * 5;
+    for (int i = 0; i < 5; i++) {
+      for (int j = 0; j < 5; j++) { q[i][j] = i == j; hs[i][j] = sc[i] * h[i * 5 + j] * sc[j]; }
+      for (int j = 0; j < nc; j++) a[i][j] = g[j * 5 + i] * sc[i];
+    }
+    for (int j = 0; j < nc; j++) {  /* Householder: v = x - alpha e_j on rows j.., Q <- Q (I - 2 v v' / v'v) */
+      double nx = 0.0, v[5] = {0, 0, 0, 0, 0}, vv = 0.0;
+      for (int i = j; i < 5; i++) nx += a[i][j] * a[i][j];
+      nx = sqrt(nx);
+      if (nx == 0.0) continue;
+      double alpha = a[j][j] > 0 ? -nx : nx;
+      for (int i = j; i < 5; i++) v[i] = a[i][j];
+      v[j] -= alpha;
+      for (int i = j; i < 5; i++) vv += v[i] * v[i];
+      if (vv == 0.0) continue;
+      for (int c = j; c < nc; c++) {
+        double d = 0.0;
+        for (int i = j; i < 5; i++) d += v[i] * a[i][c];
+        for (int i = j; i < 5; i++) a[i][c] -= 2.0 * d / vv * v[i];
+      }
+      for (int i = 0; i < 5; i++) {
+        double d = 0.0;
+        for (int k = j; k < 5; k++) d += q[i][k] * v[k];
+        for (int k = j; k < 5; k++) q[i][k] -= 2.0 * d / vv * v[k];
+      }
+    }
+    int n = 5 - (int)nc;
+    for (int i = 0; i < 5; i++) for (int j = 0; j < n; j++) {  /* z = hs Q[:, nc:] */
+      double d = 0.0;
+      for (int k = 0; k < 5; k++) d += hs[i][k] * q[k][nc + j];
+      z[i][j] = d;
+    }
+    double fro = 0.0;
+    for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {  /* r = Q[:, nc:]' z, symmetric */
+      double d = 0.0;
+      for (int k = 0; k < 5; k++) d += q[k][nc + i] * z[k][j];
+      r[i][j] = d;
+      fro += d * d;
+    }
+    for (int i = 0; i < n; i++) for (int j = 0; j < i; j++) r[i][j] = r[j][i] = 0.5 * (r[i][j] + r[j][i]);
+    for (int sweep = 0; sweep < 30; sweep++) {
+      double off = 0.0;
+      for (int i = 0; i < n; i++) for (int j = i + 1; j < n; j++) off += r[i][j] * r[i][j];
+      if (!(off > 1e-30 * fro)) break;  /* off-diagonal norm at most 1e-15 of the whole: the eigenvalues to that */
+      for (int p = 0; p < n; p++) for (int qq = p + 1; qq < n; qq++) {
+        if (r[p][qq] == 0.0) continue;
+        double th = (r[qq][qq] - r[p][p]) / (2.0 * r[p][qq]);
+        double tt = (th >= 0 ? 1.0 : -1.0) / (fabs(th) + sqrt(th * th + 1.0));
+        double c = 1.0 / sqrt(tt * tt + 1.0), s = tt * c;
+        for (int k = 0; k < n; k++) {  /* columns p, q */
+          double kp = r[k][p], kq = r[k][qq];
+          r[k][p] = c * kp - s * kq;
+          r[k][qq] = s * kp + c * kq;
+        }
+        for (int k = 0; k < n; k++) {  /* rows p, q */
+          double pk = r[p][k], qk = r[qq][k];
+          r[p][k] = c * pk - s * qk;
+          r[qq][k] = s * pk + c * qk;
+        }
+      }
+    }
+    double lo = INFINITY;
+    for (int i = 0; i < n; i++) lo = r[i][i] < lo ? r[i][i] : lo;
+    out[t] = n > 0 ? lo : NAN;
+  }
+}
+"""
 _SIGNATURES = {"scatter_add": (_SCATTER, [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3),
                "solve_small": (_SOLVE, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 3),
                "plane_starts": (_PLANES, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 8),
-               "plane_leave": (_PLANES, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 7)}
+               "plane_leave": (_PLANES, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 7),
+               "reduced_min_eig": (_EIG, [ctypes.c_long] * 2 + [ctypes.c_void_p] * 4)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -181,3 +259,18 @@ def plane_leave(s_idx, w, rows, psi_new, moves_new, psi, moves) -> None:
     psi_new, moves_new = np.ascontiguousarray(psi_new, dtype=np.float64), np.ascontiguousarray(moves_new, dtype=np.float64)
     if len(s_idx):
         fn(len(s_idx), nw, *map(address, (s_idx, w, rows, psi_new, moves_new, psi, moves)))
+
+
+def reduced_min_eigenvalues(hessian, gap_jacobian, scale) -> np.ndarray | None:
+    """The smallest eigenvalue (M,) of each scaled Hessian (M, 5, 5) on the null space of its scaled gap Jacobian
+    (M, nc, 5), nc <= 3 (:func:`planner.model.batch_newton.reduced_min_eigenvalues`' numbers, ~0.5 against ~4.7 us a
+    state through numpy's QR and eigvalsh matrix by matrix); None where nothing compiles or nc > 3."""
+    fn = _helper("reduced_min_eig")
+    m, nc = gap_jacobian.shape[:2]
+    if fn is None or nc > 3 or hessian.shape != (m, 5, 5) or gap_jacobian.shape != (m, nc, 5):
+        return None
+    h, g = (np.ascontiguousarray(x, dtype=np.float64) for x in (hessian, gap_jacobian))
+    sc, out = np.ascontiguousarray(scale, dtype=np.float64), np.empty(m)
+    if m:
+        fn(m, nc, address(h), address(g), address(sc), address(out))
+    return out

@@ -135,3 +135,18 @@ def test_the_reduced_hessians_smallest_eigenvalue_is_that_on_the_contacts_null_s
     got = bn.reduced_min_eigenvalues(h, g)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
     assert got[0] == pytest.approx(min([3.0, 1.0, 4e4 * s[2] ** 2, 2e4 * s[3] ** 2, 8e4 * s[4] ** 2][nc:]), rel=1e-14)
+
+
+def test_a_carried_planes_cell_outside_its_memo_is_an_error_not_a_stray_write(cache):
+    if comp.compiler() is None:
+        pytest.skip("no C compiler on the path")
+    psi, moves, s_then, s = np.zeros((3, 2)), np.zeros((3, 2, 6)), np.zeros((3, 6)), np.zeros((2, 6))
+    rows = np.array([0, 2])
+    for s_idx, w, r in (([2], [0], rows), ([0], [2], rows), ([1], [0], np.array([0, 3]))):
+        with pytest.raises(IndexError, match="outside its memo"):
+            hp.plane_starts(np.array(s_idx), np.array(w), r, s, s_then, psi, moves)
+        with pytest.raises(IndexError, match="outside its memo"):
+            hp.plane_leave(np.array(s_idx), np.array(w), r, np.zeros(1), np.zeros((6, 1)), psi, moves)
+    with pytest.raises(ValueError, match="shapes"):
+        hp.plane_leave(np.array([0]), np.array([0]), rows, np.zeros(1), np.zeros((1, 6)), psi, moves)
+    assert not psi.any() and not moves.any()

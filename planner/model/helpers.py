@@ -228,6 +228,16 @@ def _ints(x) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.int64)
 
 
+def _cells(s_idx, w, rows, nw, mm, m):
+    """The cells' indices as the C helpers read them, checked to lie in their arrays (a wrong index is an IndexError
+    here, as numpy's would be, not a read or write outside them)."""
+    s_idx, w, rows = _ints(s_idx), _ints(w), _ints(rows)
+    if len(s_idx) != len(w) or (len(s_idx) and (s_idx.min() < 0 or s_idx.max() >= min(len(rows), m) or w.min() < 0
+                                                 or w.max() >= nw)) or (len(rows) and (rows.min() < 0 or rows.max() >= mm)):
+        raise IndexError("a carried plane's cell outside its memo")
+    return s_idx, w, rows
+
+
 def plane_starts(s_idx, w, rows, s, s_then, psi, moves) -> np.ndarray:
     """The crossing cells' start planes (n,): cell r of state ``s_idx[r]`` (memo row ``rows[s_idx[r]]``) and strand
     ``w[r]``: psi + moves . (s - s_then) from the memo's psi (mm, nw), moves (mm, nw, 6) and states s_then (mm, 6), the
@@ -238,7 +248,10 @@ def plane_starts(s_idx, w, rows, s, s_then, psi, moves) -> np.ndarray:
         cells = rows[s_idx] * nw + w
         moved = np.take(s - np.take(s_then, rows, axis=0), s_idx, axis=0)
         return np.take(psi.reshape(-1), cells) + np.einsum("ck,ck->c", np.take(moves.reshape(-1, 6), cells, axis=0), moved)
-    s_idx, w, rows, s = _ints(s_idx), _ints(w), _ints(rows), np.ascontiguousarray(s, dtype=np.float64)
+    s = np.ascontiguousarray(s, dtype=np.float64)
+    s_idx, w, rows = _cells(s_idx, w, rows, nw, len(psi), len(s))
+    if moves.shape != psi.shape + (6,) or s_then.shape != (len(psi), 6) or s.shape[1:] != (6,):
+        raise ValueError("plane_starts: the memo's or the states' shapes do not match")
     out = np.empty(len(s_idx))
     if len(s_idx):
         fn(len(s_idx), nw, *map(address, (s_idx, w, rows, s, s_then, psi, moves, out)))
@@ -255,8 +268,10 @@ def plane_leave(s_idx, w, rows, psi_new, moves_new, psi, moves) -> None:
         psi.reshape(-1)[cells] = psi_new
         moves.reshape(-1, 6)[cells] = np.asarray(moves_new).T
         return
-    s_idx, w, rows = _ints(s_idx), _ints(w), _ints(rows)
+    s_idx, w, rows = _cells(s_idx, w, rows, nw, len(psi), len(rows))
     psi_new, moves_new = np.ascontiguousarray(psi_new, dtype=np.float64), np.ascontiguousarray(moves_new, dtype=np.float64)
+    if moves.shape != psi.shape + (6,) or psi_new.shape != (len(s_idx),) or moves_new.shape != (6, len(s_idx)):
+        raise ValueError("plane_leave: the memo's or the planes' shapes do not match")
     if len(s_idx):
         fn(len(s_idx), nw, *map(address, (s_idx, w, rows, psi_new, moves_new, psi, moves)))
 

@@ -211,7 +211,7 @@ def scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
 
 def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """x (m, n) of the m systems a (m, n, n) x = b (m, n), n <= 16, compiled (Gaussian elimination with partial pivoting,
-    NaN rows where singular: LAPACK's per-matrix calls through numpy cost ~0.75 us a 7 x 7 system, this ~0.2); None
+    NaN rows where singular: LAPACK's per-matrix calls through numpy cost ~1.2 us a 7 x 7 system, this ~0.3); None
     where nothing compiles (the caller keeps numpy's)."""
     fn = _helper("solve_small")
     m, n = b.shape
@@ -278,7 +278,7 @@ def plane_leave(s_idx, w, rows, psi_new, moves_new, psi, moves) -> None:
 
 def reduced_min_eigenvalues(hessian, gap_jacobian, scale) -> np.ndarray | None:
     """The smallest eigenvalue (M,) of each scaled Hessian (M, 5, 5) on the null space of its scaled gap Jacobian
-    (M, nc, 5), nc <= 3 (:func:`planner.model.batch_newton.reduced_min_eigenvalues`' numbers, ~0.5 against ~4.7 us a
+    (M, nc, 5), nc <= 3 (:func:`planner.model.batch_newton.reduced_min_eigenvalues`' numbers, ~1.0 against ~4.2 us a
     state through numpy's QR and eigvalsh matrix by matrix); None where nothing compiles or nc > 3."""
     fn = _helper("reduced_min_eig")
     m, nc = gap_jacobian.shape[:2]

@@ -206,13 +206,15 @@ class State:
 
 
 def _failure(residual, gap, lam, rigid_contacts) -> str:
-    """What an equilibrium that is not accepted misses, each test with its figure and tolerance."""
+    """What keeps an equilibrium from being accepted, each test with its figure and tolerance ("" if it is accepted:
+    its stationarity residual below RESIDUAL_TOL and, with rigid contacts, no gap below -GAP_TOL and no contact force
+    x gap above COMPLEMENTARITY_TOL)."""
     bits = [] if residual < RESIDUAL_TOL else [f"stationarity residual {residual:.2g} >= {RESIDUAL_TOL:g} N"]
     if rigid_contacts and not np.min(gap) >= -GAP_TOL:
         bits.append(f"a contact penetrates by {-np.min(gap):.2g} m > {GAP_TOL:g} m")
     if rigid_contacts and not np.max(lam * np.abs(gap)) <= COMPLEMENTARITY_TOL:
         bits.append(f"contact force x gap {np.max(lam * np.abs(gap)):.2g} > {COMPLEMENTARITY_TOL:g} N m")
-    return "; ".join(bits) or "not accepted"
+    return "; ".join(bits)
 
 
 def _reduced_min_eigenvalue(hess, jac, active) -> float:
@@ -313,10 +315,9 @@ class CompliantKnee:
         jac = np.array(out["gap_jacobian"]).reshape(nc, 5) if nc else np.zeros((0, 5))
         mineig = _reduced_min_eigenvalue(np.array(out["hessian"]), jac, active)
         residual = float(np.max(np.abs(np.array(out["residual"]))))
-        feasible = not (self.rigid and nc) or (np.min(gap) >= -GAP_TOL and np.max(lam * np.abs(gap)) <= COMPLEMENTARITY_TOL)
-        converged = bool(residual < RESIDUAL_TOL and feasible)  # by the equilibrium itself, not by IPOPT's status
+        failure = _failure(residual, gap, lam, self.rigid and nc)
+        converged = not failure  # by the equilibrium itself, not by IPOPT's status
         k = np.array([f.stiffness for f in self.fibres])
         return State(theta, q, np.array(out["R"]), converged, stats["return_status"], residual, mineig, mineig > 0.0,
                      law.force(eps, k), eps, forces, gap, np.array(out["load_point"]).ravel(),
-                     -float(out["dlagrangian_dtheta"]), float(out["energy"]),
-                     "" if converged else _failure(residual, gap, lam, self.rigid and nc))
+                     -float(out["dlagrangian_dtheta"]), float(out["energy"]), failure)

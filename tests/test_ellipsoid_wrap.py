@@ -183,31 +183,29 @@ def test_a_plane_that_does_not_settle_is_an_error_or_nan_never_a_length():
     assert ref[0][0] > np.linalg.norm(good_b - good_a) + 1e-6  # the good row does wrap
 
 
-def test_the_paths_second_derivatives_on_fewer_nodes_are_the_ten_node_ones():
-    """path_terms' Hessian (the arc's second derivatives on HESSIAN_QUADRATURE's 6 nodes) against CasADi's Hessian of
-    the 10-node planar length at the same settled plane, reduced by the implicit function theorem here: within 1e-6 of
-    its largest entry on the gentle and deep wraps of the cases (2.5e-7 measured); the length and gradient exactly
-    the 10-node ones (1e-15 m, 1e-13)."""
+def test_the_six_node_rule_is_the_arc_to_a_forty_node_rule():
+    """path_terms' length, gradient and Hessian (the arc on GL_NODES' 6 nodes) against CasADi's derivatives of the
+    planar length on a 40-node Gauss rule at the same settled plane, reduced by the implicit function theorem here,
+    on the gentle and deep wraps of the cases: lengths within 1e-10 m (3.4e-11 measured; 4 nodes: 8e-9), gradients
+    within 1e-7 and Hessians within 1e-6 of their largest entry (3.0e-8 and 2.5e-7 measured)."""
     import casadi as ca
 
     from planner.model.backend import casadi_ops
 
-    assert len(ew.HESSIAN_QUADRATURE[0]) == 6
+    assert len(ew.GL_NODES) == 6
     ops = casadi_ops()
     a_, b_, s_, psi_ = ca.SX.sym("a", 3), ca.SX.sym("b", 3), ca.SX.sym("s", 3), ca.SX.sym("psi")
-    length = ew.planar_length(ops, a_.T, b_.T, s_.T, psi_, ew._frame(ops, a_.T / s_.T, b_.T / s_.T))
-    x = ca.vertcat(b_, psi_)
-    h, g = ca.hessian(length, x)
-    ten = ca.Function("ten", [a_, b_, s_, psi_], [length, g, h])
-    worst = 0.0
+    length = ew.planar_length(ops, a_.T, b_.T, s_.T, psi_, ew._frame(ops, a_.T / s_.T, b_.T / s_.T),
+                              np.polynomial.legendre.leggauss(40))
+    h, g = ca.hessian(length, ca.vertcat(b_, psi_))
+    fine = ca.Function("fine", [a_, b_, s_, psi_], [length, g, h])
+    worst = np.zeros(3)
     for a, b, s in _cases():
         got_l, got_g, got_h = ew.path_terms(a, b, s, hessian=True)
         psi = ew.settled_planes(a, b, s)
-        l10, g10, h10 = (np.array(v) for v in ten(a, b, s, psi[0]))
-        reduced = h10[:3, :3] - np.outer(h10[:3, 3], h10[3, :3]) / h10[3, 3]
-        grad = g10[:3, 0] - g10[3, 0] * h10[:3, 3] / h10[3, 3]
-        assert got_l[0] == pytest.approx(l10.item(), abs=1e-15)
-        np.testing.assert_allclose(got_g[0], grad, rtol=0, atol=1e-13)
-        err = np.abs(got_h[0] - reduced).max() / np.abs(reduced).max()
-        worst = max(worst, err)
-    assert 1e-12 < worst < 1e-6, worst  # (not the 10-node Hessian itself: the fewer nodes are used)
+        l40, g40, h40 = (np.array(v) for v in fine(a, b, s, psi[0]))
+        reduced = h40[:3, :3] - np.outer(h40[:3, 3], h40[3, :3]) / h40[3, 3]
+        grad = g40[:3, 0] - g40[3, 0] * h40[:3, 3] / h40[3, 3]
+        worst = np.maximum(worst, [abs(got_l[0] - l40.item()), np.abs(got_g[0] - grad).max() / np.abs(grad).max(),
+                                   np.abs(got_h[0] - reduced).max() / np.abs(reduced).max()])
+    assert worst[0] < 1e-10 and worst[1] < 1e-7 and worst[2] < 1e-6, worst

@@ -52,7 +52,7 @@ def _unrolled(ops, a, b, semi, frame, quadratures, psi=None):
 @functools.lru_cache(maxsize=None)
 def lengths_kernel():
     """The row kernel (a, b, semi) -> (length, psi, excess of the last step) of crossing paths: the numpy iteration
-    of :func:`planner.model.ellipsoid_wrap.crossing_lengths` unrolled (LENGTH_KERNEL_STEPS steps on 5 nodes, then the length on 10), compiled to a loop
+    of :func:`planner.model.ellipsoid_wrap.crossing_lengths` unrolled (LENGTH_KERNEL_STEPS steps on 5 nodes, then the length on GL_NODES), compiled to a loop
     vectorised over the rows (:mod:`planner.model.row_kernels`); None where it cannot be compiled."""
     from .row_kernels import row_kernel
 
@@ -76,6 +76,18 @@ def state_rotation(ca, s):
     return ca.mtimes([rz, rx, ry])
 
 
+def chained(ca, y, q, ins, gy, hy):
+    """(dL/dq, d2L/dq2) of a path's length L(y(q)) from its gradient g_y and Hessian H_y in the point y (CasADi):
+    J' g_y and J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq; the sum as the Hessian of w . y in q at w = g_y, w a
+    symbol: g_y's own dependence on q is not differentiated again).  ``ins``: the symbols y depends on.  The path's
+    derivatives in y's three coordinates and the chain rule cost fewer operations than CasADi's Hessian of L in q's
+    five through the rotation (the cylinder's kernel: 1,006 against 1,489; a straight fibre's: 474 against 653)."""
+    w = ca.SX.sym("w", y.numel())
+    curvature = ca.Function("y2", list(ins) + [w], [ca.hessian(ca.dot(w, y), q)[0]])
+    jac = ca.jacobian(y, q)
+    return ca.mtimes(jac.T, gy), ca.mtimes([jac.T, hy, jac]) + curvature(*ins, gy)
+
+
 def law_terms(ca, length, grad, hess, slack, k):
     """A strand's energy terms from its path's length L and derivatives in q (CasADi): with f and f' Blankevoort's force and
     stiffness at the strain L / L0 - 1, the gradient f dL/dq and the Hessian (f' / L0) dL/dq dL/dq' + f d2L/dq2."""
@@ -91,8 +103,9 @@ def cylinder_chain_kernel():
     """The grid kernel of the batch's paths over femoral cylinders, strand by state: per state s (as
     :func:`chain_kernel`'s), per strand the insertions f (femur frame) and t (tibia frame), the cylinder's axes A
     (rows; z along its axis), centre c and radius.  y = A (p + R t - c), z = A (f - c) and the element model's
-    :func:`planner.model.elements.cylinder_path`; its derivatives in q = (beta, gamma, p) by CasADi's automatic
-    differentiation (the closed form, both branches), and the strand's slack length L0 and stiffness k.  Outputs: L
+    :func:`planner.model.elements.cylinder_path`; its derivatives in y by CasADi's automatic differentiation (the
+    closed form, both branches), in q = (beta, gamma, p) by the chain rule (:func:`chained`), and the strand's slack
+    length L0 and stiffness k.  Outputs: L
     and the strand's energy terms (:func:`law_terms`: gradient (5), Hessian (25))."""
     import casadi as ca
 
@@ -106,8 +119,11 @@ def cylinder_chain_kernel():
     q = s[1:]
     y = ca.mtimes(axes, s[3:] + ca.mtimes(state_rotation(ca, s), t) - centre)
     z = ca.mtimes(axes, f - centre)
-    length = cylinder_path(casadi_ops(), y.T, z.T, radius)[0]
-    hess, grad = ca.hessian(length, q)
+    ys = ca.SX.sym("y", 3)
+    path_length = cylinder_path(casadi_ops(), ys.T, z.T, radius)[0]
+    hy, gy = ca.hessian(path_length, ys)  # in y, then the chain rule in q
+    length, gy, hy = ca.Function("path", [ys, f, axes, centre, radius], [path_length, gy, hy])(y, f, axes, centre, radius)
+    grad, hess = chained(ca, y, q, (s, t, axes, centre), gy, hy)
     return row_kernel(ca.Function("cylinder_chain_terms", [s, f, t, axes, centre, radius, slack, k],
                                   [length, *law_terms(ca, length, grad, hess, slack, k)], {"cse": True}), per_row=1,
                       summed=(1, 2))  # the strands' terms summed in the kernel
@@ -126,10 +142,7 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
     slack, k = ca.SX.sym("L0"), ca.SX.sym("k")
     q, r = s[1:], state_rotation(ca, s)
     y = ca.mtimes(axes, ca.mtimes(r.T, f - s[3:]) - centre)
-    weights = ca.SX.sym("g", 3)
-    jac_s = ca.jacobian(y, s)  # (the plane's derivative in the whole state; q's columns the chain rule's)
-    jac = jac_s[:, 1:]
-    curvature = ca.Function("y2", [s, f, axes, centre, weights], [ca.hessian(ca.dot(weights, y), q)[0]])
+    jac_s = ca.jacobian(y, s)  # (the plane's derivative in the whole state)
     b = ca.SX.sym("b", 3)  # the path's femoral end
     psi0 = ca.SX.sym("psi0")
     if wrapped:  # at the plane settled by the unrolled steps (carried: at the given plane)
@@ -153,8 +166,7 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
         path = ca.Function("path", [a, b, semi, psi0], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
                                                         cut, bound])
     length, gy, hy, last, psi, *moves = path(a, y, semi, psi0)
-    gq = ca.mtimes(jac.T, gy)
-    hq = ca.mtimes([jac.T, hy, jac]) + curvature(s, f, axes, centre, gy)
+    gq, hq = chained(ca, y, q, (s, f, axes, centre), gy, hy)
     name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "") + \
         ("_carried" if carried else "")
     ins = [s, f, a, axes, centre, semi, slack, k]

@@ -4,7 +4,7 @@ In the ellipsoid's frame (semi-axes s along x, y, z) the map x -> x / s turns th
 unit sphere and keeps lines, planes and tangency.  Where the segment a-b passes through the ellipsoid,
 every plane that contains the segment cuts it in an ellipse, and the shortest path in that plane is
 tangent segment, elliptic arc, tangent segment: the tangent points are where the plane's small circle
-(in sphere space) is seen tangentially from each end, and the arc's length is a 10-point Gauss-Legendre
+(in sphere space) is seen tangentially from each end, and the arc's length is a 6-point Gauss-Legendre
 sum of |s * dx/dt| over the circle's angle.  The planes containing the segment form a one-parameter
 family (the angle psi about the segment); the path is the one of the plane of least length, found by
 Newton's method on psi (central differences of the length, step 1e-3 rad) from the plane that contains
@@ -34,16 +34,16 @@ from .backend import NUMPY
 class WrapError(AclplanError, ArithmeticError):
     """A numerical failure: the plane of a path over an ellipsoid did not settle."""
 
-GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(10)
-#: the lengths' plane is settled on 5 nodes, then measured on 10: the length is stationary in psi, so the plane's
-#: small offset from the 10-node one changes it to second order only (lenhart2015, 5,000 random poses: 1.4e-16 m
-#: from the strict settle of the derivatives; tests/test_wrapping.py holds the two to 1e-15 m)
+#: the arc's rule, for the length and all its derivatives: against a 40-node rule, within 1e-16 m on the crossing paths
+#: of a lenhart2015 batch's drawer states and 3.4e-11 m on the tests' wraps up to 5 mm deep (10 nodes: 1e-16 m
+#: there; 4 nodes: 3e-12 and 8e-9 m); the same rule for the length, its gradient and its Hessian keeps the residual
+#: the exact derivative of the energy the tests check (the Hessian from 6 nodes and the length from 10 cost the
+#: carried kernel ~9 % more)
+GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(6)
+#: the lengths' plane is settled on 5 nodes, then measured on GL_NODES: the length is stationary in psi, so the
+#: plane's small offset from the settled one changes it to second order only (tests/test_wrapping.py holds the two to
+#: 1e-15 m)
 SETTLE_QUADRATURE = np.polynomial.legendre.leggauss(5)
-#: the paths' second derivatives in (b, psi) (the Newton's Jacobian, the stability test, the plane's exact step and its
-#: derivative in the state) from the arc on 6 nodes, the length and gradient (the residual) on 10: within 1e-13 of
-#: the 10-node Hessian's largest entry at lenhart2015's drawer states, 2.5e-7 on the tests' wraps up to 5 mm deep (4
-#: nodes: 4e-10 and 1e-4); the carried kernel ~17 % faster
-HESSIAN_QUADRATURE = np.polynomial.legendre.leggauss(6)
 FD_STEP = 1e-3  # rad: the central differences in psi
 NEWTON_STEPS = 5  # unrolled in CasADi expressions (at the knee's 3,200 sampled wraps: 1e-14 mm from 14 steps)
 NUMERIC_STEPS = 12  # in numbers
@@ -57,12 +57,12 @@ SETTLED = 1e-12  # m: what the last Newton step may still shorten the path by
 LENGTHS_SETTLED = 1e-14  # m: the lengths' plane is settled once a step shortens the path by less (the next: ~0)
 TINY = 1e-30
 #: the Newton steps the compiled kernels unroll (random physiological poses of lenhart2015: after 4 steps on 5 nodes
-#: 0.7 % of the crossing paths are not settled to LENGTHS_SETTLED, after 2 on 5 and 3 on 10 nodes 0.14 % not to
+#: 0.7 % of the crossing paths are not settled to LENGTHS_SETTLED, after 2 on 5 and 3 on 6 nodes 0.14 % not to
 #: TERMS_SETTLED; those take the numpy iteration)
 LENGTH_KERNEL_STEPS = 4
 TERMS_KERNEL_STEPS = (SETTLE_QUADRATURE, SETTLE_QUADRATURE) + ((GL_NODES, GL_WEIGHTS),) * 3
 TERMS_SETTLED = 1e-6 * SETTLED  # m: a kernel row's last step shortened its path by less (the numpy settle's test)
-#: the steps of the kernel for the rows the first has not settled, from its plane, on 10 nodes (those it leaves
+#: the steps of the kernel for the rows the first has not settled, from its plane, on GL_NODES (those it leaves
 #: unsettled still go to numpy, which names them)
 LATE_KERNEL_STEPS = ((GL_NODES, GL_WEIGHTS),) * 4
 
@@ -293,8 +293,8 @@ def _derivative_function(hessian: bool, compile_it: bool = True, plane: bool = F
     and the plane's derivative dpsi/db = -L_psib / L_psipsi (3, L_psipsi floored at MIN_CURVATURE): an unrolled caller's
     Newton step on the plane and its move with b, from the same expressions.  The gradient's error at a plane
     dpsi off the settled one is of second order in dpsi (the L_psi term cancels the first), the Hessian's of first.
-    The second derivatives are those of the arc on HESSIAN_QUADRATURE's nodes, the length and its gradient on
-    10."""
+    The length and every derivative are those of the arc on GL_NODES (one expression: the gradient is the Hessian's
+    by-product)."""
     import casadi as ca
 
     from .backend import casadi_ops
@@ -305,8 +305,7 @@ def _derivative_function(hessian: bool, compile_it: bool = True, plane: bool = F
     frame = _frame(ops, a.T / semi.T, b.T / semi.T)
     length = planar_length(ops, a.T, b.T, semi.T, psi, frame)
     x = ca.vertcat(b, psi)
-    g = ca.gradient(length, x)
-    h, _ = ca.hessian(planar_length(ops, a.T, b.T, semi.T, psi, frame, HESSIAN_QUADRATURE), x)
+    h, g = ca.hessian(length, x)
     curvature = ca.fmax(h[3, 3], MIN_CURVATURE)
     grad = g[:3] - g[3] * h[:3, 3] / curvature
     outs = [length, grad] + ([h[:3, :3] - ca.mtimes(h[:3, 3], h[3, :3]) / curvature] if hessian else [])

@@ -29,11 +29,12 @@ def _fibre(ca, s, f, t, slack, k):
     """(length, its gradient, strain, the energy's gradient F dL/dq, its Hessian dF/dL dL/dq dL/dq' + F d2L/dq2) of a
     straight fibre from f (femur) to t (tibia) at state s, q = (beta, gamma, p): the wrapped paths' law
     (:func:`planner.model.ellipsoid_kernels.law_terms`) on the straight line."""
-    from .ellipsoid_kernels import law_terms, state_rotation
+    from .ellipsoid_kernels import chained, law_terms, state_rotation
 
-    q = s[1:]
-    length = ca.norm_2(s[3:] + ca.mtimes(state_rotation(ca, s), t) - f)
-    h, g = ca.hessian(length, q)
+    x = s[3:] + ca.mtimes(state_rotation(ca, s), t) - f
+    length = ca.norm_2(x)
+    u = x / length  # the length's gradient in x; its Hessian (I - u u') / L
+    g, h = chained(ca, x, s[1:], (s, f, t), u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length)
     return (length, g, length / slack - 1.0) + law_terms(ca, length, g, h, slack, k)
 
 

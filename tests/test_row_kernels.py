@@ -205,11 +205,11 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
     ek.chain_kernels.cache_clear()
     try:
-        straight, wrapped = ek.chain_kernels()
+        straight, wrapped, _ = ek.chain_kernels()
         states = np.column_stack([rot.angles, p])
         consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
                   np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi, el.slack[:, None], el.k[:, None]]
-        w, m = np.nonzero(straight.grid([states], consts)[3][0])
+        w, m = np.nonzero(straight.grid([states], consts)[1][0])
         assert len(w) > 0.2 * el.semi.shape[0] * len(p)  # many strands cross their ellipsoids
         out = wrapped(states[m], *(c[w] for c in consts))
         redo = out[3][:, 0] > ew.TERMS_SETTLED
@@ -252,7 +252,7 @@ def test_slack_bounds_change_no_term_only_slack_wrapped_lengths():
     assert np.all(bounded["strain"][moved] > exact["strain"][moved])
     el = fixed.ellipsoids
     rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
-    n_cut = ek.chain_kernels()[0].grid([np.column_stack([rot.angles, q[:, 2:5]])], el.kernel_constants)[3].sum()
+    n_cut = ek.chain_kernels()[0].grid([np.column_stack([rot.angles, q[:, 2:5]])], el.kernel_constants)[1].sum()
     assert moved.sum() > 0.2 * n_cut, (moved.sum(), n_cut)
 
 
@@ -305,7 +305,7 @@ def test_the_cylinder_chain_kernel_gives_the_batchs_numpy_cylinder_terms():
     _, _, fixed, theta, q = _lenhart_states(3000, seed=8)
     wr, p = fixed.wrapped, q[:, 2:5]
     rot = kkt.Rotations.of(theta, q, fixed.theta_ref)
-    assert ek.cylinder_chain_kernel() is not None
+    assert ek.cylinder_kernels() is not None
 
     def terms(r):
         g, h = np.zeros((len(p), 5)), np.zeros((len(p), 5, 5))

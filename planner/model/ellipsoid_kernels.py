@@ -99,14 +99,17 @@ def law_terms(ca, length, grad, hess, slack, k):
 
 
 @functools.lru_cache(maxsize=None)
-def cylinder_chain_kernel():
-    """The grid kernel of the batch's paths over femoral cylinders, strand by state: per state s (as
-    :func:`chain_kernel`'s), per strand the insertions f (femur frame) and t (tibia frame), the cylinder's axes A
-    (rows; z along its axis), centre c and radius.  y = A (p + R t - c), z = A (f - c) and the element model's
-    :func:`planner.model.elements.cylinder_path`; its derivatives in y by CasADi's automatic differentiation (the
-    closed form, both branches), in q = (beta, gamma, p) by the chain rule (:func:`chained`), and the strand's slack
-    length L0 and stiffness k.  Outputs: L
-    and the strand's energy terms (:func:`law_terms`: gradient (5), Hessian (25))."""
+def cylinder_kernels():
+    """The batch's paths over femoral cylinders: (lengths, cells) kernels, or None where they cannot be compiled.
+    Inputs: the state s (as :func:`chain_kernels`'), the strand's insertions f (femur frame) and t (tibia frame), the
+    cylinder's axes A (rows; z along its axis), centre c and radius, the strand's slack length L0 and stiffness k.
+    y = A (p + R t - c), z = A (f - c) and the element model's :func:`planner.model.elements.cylinder_path`; its
+    derivatives in y by CasADi's automatic differentiation (the closed form, both branches), in q = (beta, gamma, p)
+    by the chain rule (:func:`chained`).
+
+    - lengths (a grid kernel: strand by state): L alone (~1/4 of the terms' operations);
+    - cells (a row kernel: the taut (strand, state) pairs only, a slack strand's terms being zero): the strand's
+      energy terms (:func:`law_terms`: gradient (5), Hessian (25))."""
     import casadi as ca
 
     from .backend import casadi_ops
@@ -116,22 +119,24 @@ def cylinder_chain_kernel():
     s, f, t, axes, centre, radius = (ca.SX.sym("s", 6), ca.SX.sym("f", 3), ca.SX.sym("t", 3), ca.SX.sym("A", 3, 3),
                                      ca.SX.sym("c", 3), ca.SX.sym("radius"))
     slack, k = ca.SX.sym("L0"), ca.SX.sym("k")
-    q = s[1:]
     y = ca.mtimes(axes, s[3:] + ca.mtimes(state_rotation(ca, s), t) - centre)
     z = ca.mtimes(axes, f - centre)
     ys = ca.SX.sym("y", 3)
     path_length = cylinder_path(casadi_ops(), ys.T, z.T, radius)[0]
     hy, gy = ca.hessian(path_length, ys)  # in y, then the chain rule in q
     length, gy, hy = ca.Function("path", [ys, f, axes, centre, radius], [path_length, gy, hy])(y, f, axes, centre, radius)
-    grad, hess = chained(ca, y, q, (s, t, axes, centre), gy, hy)
-    return row_kernel(ca.Function("cylinder_chain_terms", [s, f, t, axes, centre, radius, slack, k],
-                                  [length, *law_terms(ca, length, grad, hess, slack, k)], {"cse": True}), per_row=1,
-                      summed=(1, 2))  # the strands' terms summed in the kernel
+    grad, hess = chained(ca, y, s[1:], (s, t, axes, centre), gy, hy)
+    ins = [s, f, t, axes, centre, radius, slack, k]
+    kernels = (row_kernel(ca.Function("cylinder_chain_lengths", ins, [length], {"cse": True}), per_row=1),
+               row_kernel(ca.Function("cylinder_chain_cells", ins, list(law_terms(ca, length, grad, hess, slack, k)),
+                                      {"cse": True})))
+    return kernels if all(x is not None for x in kernels) else None
 
 
-def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
+def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False, cells: bool = False):
     """The chain kernel's Function: (s, f, a, A, c, semi, L0, k) -> (L, the strand's energy terms (:func:`law_terms`:
-    gradient, Hessian), excess or the crossing test, psi or the bound[, dpsi/ds]);
+    gradient, Hessian), excess or the crossing test, psi or the bound[, dpsi/ds]); a straight one with ``cells`` the
+    straight line's energy terms alone, without ``cells`` its length, the crossing test and the bound alone;
     a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
     output, the plane's derivative in the state s (6: the flexion's angle too) a sixth; a late one after
     LATE_KERNEL_STEPS from a given plane (a ninth input: the wrapped kernel's); a carried one at the given plane itself, no step: its excess is what its plane's exact
@@ -166,20 +171,22 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False):
         path = ca.Function("path", [a, b, semi, psi0], [length, u, (ca.SX.eye(3) - ca.mtimes(u, u.T)) / length,
                                                         cut, bound])
     length, gy, hy, last, psi, *moves = path(a, y, semi, psi0)
-    gq, hq = chained(ca, y, q, (s, f, axes, centre), gy, hy)
-    name = "ellipsoid_chain_terms" + ("" if wrapped else "_straight") + ("_late" if late else "") + \
-        ("_carried" if carried else "")
     ins = [s, f, a, axes, centre, semi, slack, k]
+    if not wrapped and not cells:  # straight: psi the bound
+        return ca.Function("ellipsoid_chain_straight_lengths", ins, [length, last, psi], {"cse": True})
+    gq, hq = chained(ca, y, q, (s, f, axes, centre), gy, hy)
     terms = law_terms(ca, length, gq, hq, slack, k)
-    if not wrapped:  # the straight line's terms where it does not cross (the wrapped kernel gives the others')
-        terms = [ca.if_else(last, ca.SX.zeros(v.shape), v) for v in terms]
-    outs = [length, *terms, last, psi] + [ca.mtimes(jac_s.T, m) for m in moves]  # straight: psi the bound
+    if cells:  # the straight line's terms, for the cells that do not cross (the wrapped kernels give the others')
+        return ca.Function("ellipsoid_chain_straight_cells", ins, list(terms), {"cse": True})
+    name = "ellipsoid_chain_terms" + ("_late" if late else "") + ("_carried" if carried else "")
+    outs = [length, *terms, last, psi] + [ca.mtimes(jac_s.T, m) for m in moves]
     return ca.Function(name, ins + ([psi0] if late or carried else []), outs, {"cse": True})
 
 
 @functools.lru_cache(maxsize=None)
 def chain_kernels():
-    """The batch's paths over tibial ellipsoids: (straight, wrapped) kernels, or None where they cannot be compiled.
+    """The batch's paths over tibial ellipsoids: (straight, wrapped, straight cells) kernels, or None where they cannot
+    be compiled.
     Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
     tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes, the strand's slack
     length L0 and stiffness k.  The femoral end in the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta,
@@ -187,17 +194,19 @@ def chain_kernels():
     d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, the strand's energy terms from dL/dq and
     d2L/dq2 (:func:`law_terms`: gradient (5), Hessian (25)) and
 
-    - straight (a grid kernel: strand by state): the straight line's (its energy terms where it does not cross the
-      ellipsoid, summed over the strands in the kernel: (k, 1, M)), whether the segment crosses the ellipsoid, and
-      an upper bound of the path's length (the length in the guess's plane where it crosses: the wrapped path is
-      the plane of least length; else the straight length);
+    - straight (a grid kernel: strand by state): the straight line's length alone (not its terms: ~0.4x the
+      operations), whether the segment crosses the ellipsoid, and an upper bound of the path's length (the length in
+      the guess's plane where it crosses: the wrapped path is the plane of least length; else the straight length);
+    - straight cells (a row kernel: the taut (strand, state) pairs that do not cross, a slack strand's terms being
+      zero): the straight line's energy terms alone;
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
       plane's last step, and the plane.  (:func:`late_kernel` continues from that plane.)"""
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = row_kernel(_chain(ca, ops, False), per_row=1, summed=(1, 2)), row_kernel(_chain(ca, ops, True))
+    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
+               row_kernel(_chain(ca, ops, False, cells=True)))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD

@@ -43,6 +43,14 @@ class _OverObjects:
     centre: np.ndarray  # (nw, 3)
     axes: np.ndarray  # (nw, 3, 3)
 
+    @functools.cached_property
+    def kernel_columns(self) -> tuple:
+        """The subclass's ``kernel_constants`` column by column, stacked ((k, nw)), and each input's rows in it: a
+        cell's constants gathered in one indexing, the row kernels' inputs its row blocks (contiguous)."""
+        cols = [np.ascontiguousarray(c.T) for c in self.kernel_constants]
+        cuts = np.cumsum([0] + [len(c) for c in cols])
+        return np.vstack(cols), [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+
 
 @dataclass(frozen=True)
 class Wrapped(_OverObjects):
@@ -121,18 +129,46 @@ def _add_terms(grad, hess, g, h):
     hess += h.sum(axis=1).T.reshape(len(grad), 5, 5)
 
 
+def taut_cells(length, slack, crossing=None):
+    """(states, strands) of the cells of lengths (nw, M) above their strands' slack lengths (or NaN), state by state,
+    those ``crossing`` (nw, M) left out: the others' energy terms are zero (Blankevoort's force and stiffness vanish
+    at strains <= 0)."""
+    taut = ~(length <= slack[:, None])
+    if crossing is not None:
+        taut &= ~crossing
+    return np.nonzero(taut.T)
+
+
+def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
+    """Add the energy terms of the cells (states ``s_idx``, strands ``w``) by the row ``kernel`` (outputs: the
+    gradients (5, n), the Hessians (25, n)) into each state's g (5, 1, M) and h (25, 1, M); ``columns`` the
+    strands' :attr:`_OverObjects.kernel_columns`, ``s_cols`` the states' columns (6, M)."""
+    from .helpers import scatter_add
+
+    if not len(w):
+        return
+    stacked, blocks = columns
+    consts = np.take(stacked, w, axis=1)
+    out = kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks], [])
+    scatter_add(g[:, 0], s_idx, out[0][:, 0])
+    scatter_add(h[:, 0], s_idx, out[1][:, 0])
+
+
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw): by
-    the compiled chain kernel (:func:`planner.model.ellipsoid_kernels.cylinder_chain_kernel`) where it builds and
-    the states' angles are known, else by numpy (:func:`_wrapped_terms_numpy`)."""
-    from .ellipsoid_kernels import cylinder_chain_kernel
+    the compiled kernels (:func:`planner.model.ellipsoid_kernels.cylinder_kernels`: every length, then the taut
+    cells' terms) where they build and the states' angles are known, else by numpy (:func:`_wrapped_terms_numpy`)."""
+    from .ellipsoid_kernels import cylinder_kernels
 
-    kernel = cylinder_chain_kernel() if rot.angles is not None else None
-    if kernel is None:
+    kernels = cylinder_kernels() if rot.angles is not None else None
+    if kernels is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
-    length, g, h = kernel.grid([np.column_stack([rot.angles, p])], wr.kernel_constants)
+    states = np.column_stack([rot.angles, p])
+    length = kernels[0].grid([states], wr.kernel_constants)[0][0]  # (nw, M)
+    g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))
+    cell_terms(kernels[1], wr.kernel_columns, states.T, *taut_cells(length, wr.slack), g, h)
     _add_terms(grad, hess, g, h)
-    return length[0].T
+    return length.T
 
 
 def _wrapped_terms_numpy(wr: Wrapped, rot, p, grad, hess):
@@ -179,20 +215,12 @@ class Ellipsoids(_OverObjects):
         return [self.femur, np.einsum("wij,wj->wi", self.axes, self.tibia - self.centre), entries(self.axes), self.centre,
                 self.semi, self.slack[:, None], self.k[:, None]]
 
-    @functools.cached_property
-    def kernel_columns(self) -> tuple:
-        """:attr:`kernel_constants` column by column, stacked ((23, nw)), and each input's rows in it: a cell's
-        constants gathered in one indexing, the row kernels' inputs its row blocks (contiguous)."""
-        cols = [np.ascontiguousarray(c.T) for c in self.kernel_constants]
-        cuts = np.cumsum([0] + [len(c) for c in cols])
-        return np.vstack(cols), [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
-
 
 def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, planes=None):
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
-    the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines and the
-    crossing test for every strand and state, the wrapped paths where they cross) where they build and the states'
-    angles are known; the paths the wrapped kernel has not settled by the late kernel's more steps, the states with a
+    the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines' lengths
+    and the crossing test for every strand and state, the straight lines' terms where they are taut and do not cross,
+    the wrapped paths where they cross) where they build and the states' angles are known; the paths the wrapped kernel has not settled by the late kernel's more steps, the states with a
     path that has not settled either by numpy (:func:`_ellipsoid_terms_numpy`).
 
     ``slack_bounds``: a crossing path whose length in the guess's plane (an upper bound of its length) is below its
@@ -207,8 +235,10 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
-    length, g, h, cut, bound = kernels[0].grid([states], el.kernel_constants)  # (k, nw, M); g, h (k, 1, M): sums
+    length, cut, bound = kernels[0].grid([states], el.kernel_constants)  # (1, nw, M) each
     cut = cut[0] > 0.0
+    g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))  # the states' sums of their strands' terms
+    cell_terms(kernels[2], el.kernel_columns, states.T, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines
     if slack_bounds:
         slack = cut & (bound[0] < el.slack[:, None])
         length[0][slack] = bound[0][slack]

@@ -5,8 +5,11 @@ CasADi's ``Function.map`` evaluates one expression at many rows, but its numbers
 the hot expressions of the element model (the paths over ellipsoids) :func:`row_kernel` takes the C CasADi generates
 for one row (straight-line code in local variables), wraps it in a loop over rows that reads and writes numpy arrays
 column by column, and lets the compiler vectorise the loop (``-O3 -march=native``; the sines, cosines and inverse
-functions from glibc's vector maths library where it has them, within 4 ulp).  The flags keep IEEE arithmetic: no
-reassociation, no fast-math.  Where the vector build fails (another C library, another architecture) the same loop
+functions from glibc's vector maths library where it has them, within 4 ulp).  The flags keep IEEE arithmetic (no
+reassociation, no fast-math, NaN and infinities as they are) but for one: ``-freciprocal-math``, a division x / y may
+be a product x (1 / y), 1 / y shared by the divisions by y (automatic derivatives divide by the same few numbers
+hundreds of times: the carried ellipsoid kernel's 442 divisions; ~10 % of its time, its numbers within ~1e-15
+relative).  Where the vector build fails (another C library, another architecture) the same loop
 is built scalar; where nothing builds, no compiler is found or ``ACLPLAN_NO_COMPILE=1``, :func:`row_kernel` gives None
 and the caller keeps its numpy path.  The shared objects are cached as :mod:`planner.model.compiled`'s are, keyed by
 the source, the compiler, its flags and the processor's feature flags (``-march=native`` code runs where it was
@@ -28,7 +31,7 @@ import numpy as np
 
 from . import compiled as comp
 
-VECTOR_FLAGS = ("-O3", "-fno-math-errno", "-fno-trapping-math", "-march=native", "-fopenmp-simd",
+VECTOR_FLAGS = ("-O3", "-fno-math-errno", "-fno-trapping-math", "-freciprocal-math", "-march=native", "-fopenmp-simd",
                 "-fno-builtin-sin", "-fno-builtin-cos", "-fPIC", "-shared")
 VECTOR_LIBS = ("-lmvec", "-lm")
 SCALAR_FLAGS = ("-O2", "-fPIC", "-shared")

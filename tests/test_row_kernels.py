@@ -205,7 +205,7 @@ def test_the_chain_kernel_gives_the_batchs_numpy_ellipsoid_terms(monkeypatch):
     monkeypatch.setattr(ew, "TERMS_KERNEL_STEPS", ew.TERMS_KERNEL_STEPS[:1])
     ek.chain_kernels.cache_clear()
     try:
-        straight, wrapped, _ = ek.chain_kernels()
+        straight, wrapped, *_ = ek.chain_kernels()
         states = np.column_stack([rot.angles, p])
         consts = [el.femur, np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre),
                   np.swapaxes(el.axes, 1, 2).reshape(-1, 9), el.centre, el.semi, el.slack[:, None], el.k[:, None]]

@@ -133,10 +133,10 @@ def cylinder_kernels():
     return kernels if all(x is not None for x in kernels) else None
 
 
-def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False, cells: bool = False):
+def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False, part: str = "lengths"):
     """The chain kernel's Function: (s, f, a, A, c, semi, L0, k) -> (L, the strand's energy terms (:func:`law_terms`:
-    gradient, Hessian), excess or the crossing test, psi or the bound[, dpsi/ds]); a straight one with ``cells`` the
-    straight line's energy terms alone, without ``cells`` its length, the crossing test and the bound alone;
+    gradient, Hessian), excess, psi[, dpsi/ds]); a straight one's ``part``: "lengths" the straight line's length and
+    the crossing test, "bound" the bound alone, "cells" the straight line's energy terms alone;
     a wrapped one after TERMS_KERNEL_STEPS unrolled Newton steps of its plane from the guess, its plane psi a fifth
     output, the plane's derivative in the state s (6: the flexion's angle too) a sixth; a late one after
     LATE_KERNEL_STEPS from a given plane (a ninth input: the wrapped kernel's); a carried one at the given plane itself, no step: its excess is what its plane's exact
@@ -172,11 +172,12 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False, ce
                                                         cut, bound])
     length, gy, hy, last, psi, *moves = path(a, y, semi, psi0)
     ins = [s, f, a, axes, centre, semi, slack, k]
-    if not wrapped and not cells:  # straight: psi the bound
-        return ca.Function("ellipsoid_chain_straight_lengths", ins, [length, last, psi], {"cse": True})
+    if not wrapped and part != "cells":  # straight: psi the bound
+        outs = [length, last] if part == "lengths" else [psi]
+        return ca.Function(f"ellipsoid_chain_straight_{part}", ins, outs, {"cse": True})
     gq, hq = chained(ca, y, q, (s, f, axes, centre), gy, hy)
     terms = law_terms(ca, length, gq, hq, slack, k)
-    if cells:  # the straight line's terms, for the cells that do not cross (the wrapped kernels give the others')
+    if not wrapped:  # the straight line's terms, for the cells that do not cross (the wrapped kernels give the others')
         return ca.Function("ellipsoid_chain_straight_cells", ins, list(terms), {"cse": True})
     name = "ellipsoid_chain_terms" + ("_late" if late else "") + ("_carried" if carried else "")
     outs = [length, *terms, last, psi] + [ca.mtimes(jac_s.T, m) for m in moves]
@@ -185,8 +186,8 @@ def _chain(ca, ops, wrapped: bool, late: bool = False, carried: bool = False, ce
 
 @functools.lru_cache(maxsize=None)
 def chain_kernels():
-    """The batch's paths over tibial ellipsoids: (straight, wrapped, straight cells) kernels, or None where they cannot
-    be compiled.
+    """The batch's paths over tibial ellipsoids: (straight, wrapped, straight cells, bounds) kernels, or None where
+    they cannot be compiled.
     Inputs: the state s = (-(theta - theta_ref), beta, gamma, p), the strand's femoral insertion f (femur frame), its
     tibial end a in the ellipsoid's frame, the ellipsoid's axes A (rows), centre c and semi-axes, the strand's slack
     length L0 and stiffness k.  The femoral end in the ellipsoid's frame is y(q) = A (R(s)'(f - p) - c), q = (beta,
@@ -194,11 +195,13 @@ def chain_kernels():
     d2L/dq2 = J' H_y J + sum_i g_y,i d2y_i/dq2 (J = dy/dq).  Outputs: L, the strand's energy terms from dL/dq and
     d2L/dq2 (:func:`law_terms`: gradient (5), Hessian (25)) and
 
-    - straight (a grid kernel: strand by state): the straight line's length alone (not its terms: ~0.4x the
-      operations), whether the segment crosses the ellipsoid, and an upper bound of the path's length (the length in
-      the guess's plane where it crosses: the wrapped path is the plane of least length; else the straight length);
+    - straight (a grid kernel: strand by state): the straight line's length alone (not its terms) and whether the
+      segment crosses the ellipsoid;
     - straight cells (a row kernel: the taut (strand, state) pairs that do not cross, a slack strand's terms being
       zero): the straight line's energy terms alone;
+    - bounds (a row kernel: the crossing pairs): an upper bound of the path's length, its length in the guess's plane
+      (the wrapped path is the plane of least length): a crossing path below its slack length there is slack (its
+      sines, cosines and inverse functions cost the straight kernel ~3x its time where it gave every cell's);
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the
       plane's last step, and the plane.  (:func:`late_kernel` continues from that plane.)"""
@@ -206,7 +209,7 @@ def chain_kernels():
 
     ca, ops, _, _, _, _ = _symbols()
     kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
-               row_kernel(_chain(ca, ops, False, cells=True)))
+               row_kernel(_chain(ca, ops, False, part="cells")), row_kernel(_chain(ca, ops, False, part="bound")))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD

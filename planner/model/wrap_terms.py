@@ -147,11 +147,17 @@ def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
 
     if not len(w):
         return
-    stacked, blocks = columns
-    consts = np.take(stacked, w, axis=1)
-    out = kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks], [])
+    out = cell_outputs(kernel, columns, s_cols, s_idx, w)
     scatter_add(g[:, 0], s_idx, out[0][:, 0])
     scatter_add(h[:, 0], s_idx, out[1][:, 0])
+
+
+def cell_outputs(kernel, columns, s_cols, s_idx, w) -> list:
+    """The row ``kernel``'s outputs ((k, 1, n) each) at the cells (states ``s_idx``, strands ``w``): their constants and
+    states gathered (:func:`cell_terms`' ``columns``, ``s_cols``)."""
+    stacked, blocks = columns
+    consts = np.take(stacked, w, axis=1)
+    return kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks], [])
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -235,15 +241,16 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
-    length, cut, bound = kernels[0].grid([states], el.kernel_constants)  # (1, nw, M) each
+    length, cut = kernels[0].grid([states], el.kernel_constants)  # (1, nw, M) each
     cut = cut[0] > 0.0
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))  # the states' sums of their strands' terms
     cell_terms(kernels[2], el.kernel_columns, states.T, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines
-    if slack_bounds:
-        slack = cut & (bound[0] < el.slack[:, None])
-        length[0][slack] = bound[0][slack]
-        cut &= ~slack
     s_idx, w = np.nonzero(cut.T)  # the crossing cells, state by state
+    if slack_bounds and len(w):
+        bound = cell_outputs(kernels[3], el.kernel_columns, states.T, s_idx, w)[0][0, 0]
+        slack = bound < el.slack[w]
+        length[0, w[slack], s_idx[slack]] = bound[slack]
+        s_idx, w = s_idx[~slack], w[~slack]
     late = np.zeros(0, int)
     if len(w):
         lc, gc, hc, late = _crossing_cells(el, states.T, s_idx, w, planes)

@@ -232,14 +232,14 @@ def test_the_batch_with_carried_planes_gives_the_answers_made_afresh(monkeypatch
     rng = np.random.default_rng(3)
     t, f = t0 + rng.uniform(-0.015, 0.015, (40, 3)), f0 + rng.uniform(-0.015, 0.015, (40, 3))
     counts = {}
-    real = rk.RowKernel.columns
+    real = rk.RowKernel.at_cells
 
-    def counted(self, rows, groups):
+    def counted(self, states, groups, extras, si, *rest):
         name = self._fn.__name__
-        counts[name] = counts.get(name, 0) + rows[0].shape[1]
-        return real(self, rows, groups)
+        counts[name] = counts.get(name, 0) + len(si)
+        return real(self, states, groups, extras, si, *rest)
 
-    monkeypatch.setattr(rk.RowKernel, "columns", counted)
+    monkeypatch.setattr(rk.RowKernel, "at_cells", counted)
     found = {}
     for carry in (False, True):
         monkeypatch.setattr(cb, "CARRY_PLANES", carry)

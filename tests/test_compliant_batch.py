@@ -494,7 +494,7 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
     monkeypatch.setattr(rk, "_CHUNK_POOL", None)  # a pool of 3 (one an earlier test made keeps its own size)
     monkeypatch.setenv("ACLPLAN_FORK", "0")  # threads (tests/test_workers.py: the forked workers)
     assert cb.chunk_bounds(6) == [0, 2, 4, 6] and cb.chunk_bounds(5) == [0, 2, 5]
-    seen, real, real_columns, real_cells = [], CompliantBatch._chunk, rk.RowKernel.columns, rk.RowKernel.at_cells
+    seen, real, real_columns = [], CompliantBatch._chunk, rk.RowKernel.columns
 
     def chunk(self, *args):
         seen.append(threading.current_thread().name)
@@ -504,13 +504,8 @@ def test_chunks_of_pairs_in_threads_give_each_pair_its_own_answers(sancisi, monk
         assert getattr(rk._SERIAL, "on", False) == threading.current_thread().name.startswith("aclplan-chunk")
         return real_columns(self, rows, groups)
 
-    def at_cells(self, *args):
-        assert getattr(rk._SERIAL, "on", False) == threading.current_thread().name.startswith("aclplan-chunk")
-        return real_cells(self, *args)
-
     monkeypatch.setattr(CompliantBatch, "_chunk", chunk)
     monkeypatch.setattr(rk.RowKernel, "columns", columns)
-    monkeypatch.setattr(rk.RowKernel, "at_cells", at_cells)
     res = batch.solve(tt, ff, 171e3, 90.0, offsets)
     assert len(seen) == 3 and all(name.startswith("aclplan-chunk") for name in seen) and len(set(seen)) > 1
     assert res.ok.tolist() == one.ok.tolist() == [a.ok[0] for a in alone] and not res.ok[4] and res.ok.sum() == 5

@@ -232,14 +232,14 @@ def test_the_batch_with_carried_planes_gives_the_answers_made_afresh(monkeypatch
     rng = np.random.default_rng(3)
     t, f = t0 + rng.uniform(-0.015, 0.015, (40, 3)), f0 + rng.uniform(-0.015, 0.015, (40, 3))
     counts = {}
-    real = rk.RowKernel.at_cells
+    real = rk.RowKernel.columns
 
-    def counted(self, states, groups, extras, si, *rest):
+    def counted(self, rows, groups):
         name = self._fn.__name__
-        counts[name] = counts.get(name, 0) + len(si)
-        return real(self, states, groups, extras, si, *rest)
+        counts[name] = counts.get(name, 0) + rows[0].shape[1]
+        return real(self, rows, groups)
 
-    monkeypatch.setattr(rk.RowKernel, "at_cells", counted)
+    monkeypatch.setattr(rk.RowKernel, "columns", counted)
     found = {}
     for carry in (False, True):
         monkeypatch.setattr(cb, "CARRY_PLANES", carry)

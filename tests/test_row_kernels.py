@@ -61,44 +61,6 @@ def test_a_row_kernel_gives_the_virtual_machines_numbers_at_every_row(cache, mon
 
 
 @needs_compiler
-@pytest.mark.parametrize("threads, n", [(1, 1), (1, 7), (3, 9_001)])
-def test_a_cells_kernel_reads_and_writes_its_cells_where_they_lie(cache, monkeypatch, threads, n):
-    """A cells kernel (inputs by state, by group, by place) at n cells with repeated states and groups, written at
-    scattered places of larger outputs: the virtual machine's numbers at each cell's own state, group and place, the
-    other places untouched; in one call and shared among threads; an index outside its array or a wrong shape an
-    error before any C reads or writes."""
-    monkeypatch.setattr(rk, "THREADS", threads)
-    x, y, e = ca.SX.sym("x", 3), ca.SX.sym("y", 2), ca.SX.sym("e")
-    u = ca.atan2(x[0], y[0]) * ca.sin(y[1]) + e
-    f = ca.Function("cells_f", [x, y, e], [u, ca.vertcat(x[2] / y[1], e * x[0] - y[0])], {"cse": True})
-    kernel = rk.row_kernel(f, cells=(1, 1))
-    kernel.rows_per_thread = 1000
-    rng = np.random.default_rng(4)
-    ns, nw, nc = 11, 4, 3 * n + 2
-    states, groups, extras = rng.uniform(-2, 2, (3, ns)), rng.uniform(0.5, 2, (2, nw)), rng.uniform(-1, 1, (1, nc))
-    si, wi = rng.integers(0, ns, n), rng.integers(0, nw, n)
-    oi = rng.permutation(nc)[:n]
-    outs = [np.full((1, nc), 7.0), np.full((2, nc), 7.0)]
-    kernel.at_cells([states], [groups], [extras], si, wi, oi, outs)
-    vm = f.map(n)(states[:, si], groups[:, wi], extras[:, oi])
-    for got, w in zip(outs, vm):
-        np.testing.assert_allclose(got[:, oi], np.asarray(w), rtol=1e-13, atol=1e-13)
-        rest = np.setdiff1d(np.arange(nc), oi)
-        assert np.all(got[:, rest] == 7.0)
-    fresh = kernel.at_cells([states], [groups], [extras[:, :n]], si, wi)  # places 0..n-1, new arrays
-    np.testing.assert_allclose(fresh[1], np.asarray(f.map(n)(states[:, si], groups[:, wi], extras[:, :n])[1]),
-                               rtol=1e-13, atol=1e-13)
-    with pytest.raises(IndexError):
-        kernel.at_cells([states], [groups], [extras], np.append(si, ns), np.append(wi, 0), np.append(oi, 0), outs)
-    with pytest.raises(IndexError):
-        kernel.at_cells([states], [groups], [extras], si, wi - nw, oi, outs)
-    with pytest.raises(ValueError):
-        kernel.at_cells([states[:2]], [groups], [extras], si, wi, oi, outs)
-    with pytest.raises(ValueError):
-        kernel.at_cells([states], [groups], [extras], si, wi[:-1], oi, outs)
-
-
-@needs_compiler
 @pytest.mark.parametrize("threads, n", [(1, 5), (1, 9_000), (2, 9_000), (3, 9_001)])
 def test_a_grid_kernels_summed_outputs_are_the_sums_over_its_groups(cache, monkeypatch, threads, n):
     """A grid kernel (rows x groups) with outputs summed over the groups in the kernel: the per-cell outputs as without,

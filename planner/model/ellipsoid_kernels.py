@@ -65,9 +65,6 @@ def lengths_kernel():
 #: the wrapped paths' kernel costs ~1 us a row: threads pay from a thousand rows each (a batch level's few hundred
 #: states x 8 crossing strands)
 WRAPPED_ROWS_PER_THREAD = 1000
-#: the cell kernels' inputs (:meth:`planner.model.row_kernels.RowKernel.at_cells`): the state s by state, the strand's
-#: seven constants by strand, a carried or late kernel's plane by cell
-CELLS = (1, 7)
 
 
 def state_rotation(ca, s):
@@ -132,7 +129,7 @@ def cylinder_kernels():
     ins = [s, f, t, axes, centre, radius, slack, k]
     kernels = (row_kernel(ca.Function("cylinder_chain_lengths", ins, [length], {"cse": True}), per_row=1),
                row_kernel(ca.Function("cylinder_chain_cells", ins, list(law_terms(ca, length, grad, hess, slack, k)),
-                                      {"cse": True}), cells=CELLS))
+                                      {"cse": True})))
     return kernels if all(x is not None for x in kernels) else None
 
 
@@ -211,9 +208,8 @@ def chain_kernels():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True), cells=CELLS),
-               row_kernel(_chain(ca, ops, False, part="cells"), cells=CELLS),
-               row_kernel(_chain(ca, ops, False, part="bound"), cells=CELLS))
+    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
+               row_kernel(_chain(ca, ops, False, part="cells")), row_kernel(_chain(ca, ops, False, part="bound")))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD
@@ -229,7 +225,7 @@ def late_kernel():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    return row_kernel(_chain(ca, ops, True, late=True), cells=CELLS)
+    return row_kernel(_chain(ca, ops, True, late=True))
 
 
 @functools.lru_cache(maxsize=None)
@@ -241,7 +237,7 @@ def carried_kernel():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernel = row_kernel(_chain(ca, ops, True, carried=True), cells=CELLS)
+    kernel = row_kernel(_chain(ca, ops, True, carried=True))
     if kernel is not None:
         kernel.rows_per_thread = WRAPPED_ROWS_PER_THREAD
     return kernel

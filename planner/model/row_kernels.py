@@ -55,18 +55,13 @@ _ARG = re.compile(r"arg\[(\d+)\]\s*\?\s*arg\[\1\]\[(\d+)\]\s*:\s*0")
 _RES = re.compile(r"if\s*\(res\[(\d+)\]\s*!=\s*0\)\s*res\[\1\]\[(\d+)\]\s*=")
 
 
-def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: tuple = (),
-                cells: tuple | None = None) -> str | None:
+def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: tuple = ()) -> str | None:
     """C for ``void name(long nw, long n, long stride, const double* in0, ..., double* out0, ...)``: f on a grid of
     nw groups x n rows.  The first ``per_row`` inputs (default all) vary by row (entry k of row r at ``[k * n + r]``),
     the others by group (entry k of group w at ``[k * nw + w]``, the strands' constants); entry k of output j at row
     r of group w is at ``[k * stride + w * n + r]``, or, for the outputs ``summed``, the sum over the groups is added
-    to entry ``[k * n + r]`` (the groups in order; the caller zeroes it).  With ``cells`` = (per state, per group): C
-    for ``void name(long n, long ns, long nw, long nc, const long* si, const long* wi, const long* oi, in..., out...)``,
-    f at n cells, cell c of state si[c], group wi[c] and place oi[c]: the first inputs by state (``[k * ns + si[c]]``),
-    the next by group (``[k * nw + wi[c]]``), the others and every output by place (``[k * nc + oi[c]]``): the cells'
-    numbers read and written where they lie, no gathered copies.  None where f's generated code is not straight-line
-    code in local variables with only the helpers known here."""
+    to entry ``[k * n + r]`` (the groups in order; the caller zeroes it).  None where f's generated code is not
+    straight-line code in local variables with only the helpers known here."""
     body = _BODY.search(comp.source(f))
     if body is None:
         return None
@@ -74,15 +69,10 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: 
 
     def arg(m):
         i, k = int(m.group(1)), m.group(2)
-        if cells is not None:
-            return (f"in{i}[{k} * ns + r]" if i < cells[0] else f"in{i}[{k} * nw + w]" if i < sum(cells) else
-                    f"in{i}[{k} * nc + o]")
         return f"in{i}[{k} * n + r]" if i < per_row else f"in{i}[{k} * nw + w]"
 
     def res(m):
         j, k = int(m.group(1)), m.group(2)
-        if cells is not None:
-            return f"out{j}[{k} * nc + o] ="
         return f"out{j}[{k} * n + r] +=" if j in summed else f"out{j}[{k} * stride + w * n + r] ="
 
     body = _RES.sub(res, _ARG.sub(arg, body.group(1)))
@@ -98,12 +88,8 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: 
     params = ", ".join([f"const double* restrict in{i}" for i in range(f.n_in())]
                        + [f"double* restrict out{j}" for j in range(f.n_out())])
     pragma = "#pragma omp simd\n" if vector else ""
-    head = "#include <math.h>\ntypedef double casadi_real;\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
-    if cells is not None:
-        return (head + f"\nvoid {name}(long n, long ns, long nw, long nc, const long* restrict si, const long* restrict "
-                f"wi, const long* restrict oi, {params}) {{\n{pragma}  for (long ci = 0; ci < n; ci++) {{\n"
-                f"    const long r = si[ci], w = wi[ci], o = oi[ci];\n{body}  }}\n}}\n")
-    return (head + f"\nvoid {name}(long nw, long n, long stride, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
+    return ("#include <math.h>\ntypedef double casadi_real;\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
+            + f"\nvoid {name}(long nw, long n, long stride, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
             f"{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n  }}\n}}\n")
 
 
@@ -172,63 +158,21 @@ class RowKernel:
     """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays.
     With ``per_row`` inputs, :meth:`grid` evaluates f at every (group, row) pair instead."""
 
-    def __init__(self, f, lib, name: str, vector: bool, per_row: int, summed: tuple = (), cells: tuple | None = None):
+    def __init__(self, f, lib, name: str, vector: bool, per_row: int, summed: tuple = ()):
         self.n_in, self.n_out, self.per_row, self.summed = f.n_in(), f.n_out(), per_row, tuple(summed)
         self.sizes_in = [f.nnz_in(i) for i in range(self.n_in)]
         self.sizes_out = [f.nnz_out(j) for j in range(self.n_out)]
-        self.vector, self.cells = vector, cells
+        self.vector = vector
         self.rows_per_thread = ROWS_PER_THREAD  # a costly kernel shares fewer rows already
         self._fn = getattr(lib, name)
         self._fn.restype = None
-        pointers = self.n_in + self.n_out + (3 if cells else 0)  # (cells: the three index arrays first)
-        self._fn.argtypes = [ctypes.c_long] * (4 if cells else 3) + [ctypes.c_void_p] * pointers
+        self._fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * (self.n_in + self.n_out)
         self._lib = lib  # kept alive with the function
 
     def __call__(self, *inputs):
         n = len(inputs[0])
         cols = [np.asarray(x, float).reshape(n, k).T for x, k in zip(inputs, self.sizes_in)]
-        if self.cells is not None:  # every cell its own state, group and place
-            idx = np.arange(n)
-            a, b = self.cells
-            return tuple(o.T for o in self.at_cells(cols[:a], cols[a:a + b], cols[a + b:], idx, idx))
         return tuple(o[:, 0].T for o in self.columns(cols, []))
-
-    def at_cells(self, states, groups, extras, si, wi, oi=None, outs=None) -> list:
-        """A cells kernel's outputs ((k_j, nc) each) at the n cells: cell c reads state si[c] of ``states`` ((k, ns)
-        each), group wi[c] of ``groups`` ((k, nw)), place oi[c] (default c) of ``extras`` ((k, nc)), and writes place
-        oi[c] of the outputs (``outs``, (k_j, nc) each, the other places left as they are; default new arrays, nc = n).
-        The indices are checked to lie in their arrays before the C reads or writes (an IndexError, as numpy's)."""
-        a, b = self.cells
-        si, wi = np.ascontiguousarray(si, dtype=np.int64), np.ascontiguousarray(wi, dtype=np.int64)
-        oi = np.arange(len(si)) if oi is None else np.ascontiguousarray(oi, dtype=np.int64)
-        nc = len(si) if outs is None else outs[0].shape[1]
-        states, groups, extras = ([np.ascontiguousarray(x, dtype=np.float64) for x in xs] for xs in (states, groups, extras))
-        ns, nw = (xs[0].shape[1] if xs else 1 for xs in (states, groups))
-        if outs is None:
-            outs = [np.empty((k, nc)) for k in self.sizes_out]
-        shapes = ([(k, ns) for k in self.sizes_in[:a]] + [(k, nw) for k in self.sizes_in[a:a + b]]
-                  + [(k, nc) for k in self.sizes_in[a + b:]])
-        if ([x.shape for x in states + groups + extras] != shapes or [o.shape for o in outs] != [(k, nc) for k in self.sizes_out]
-                or not all(o.flags.c_contiguous and o.dtype == np.float64 for o in outs) or not len(si) == len(wi) == len(oi)):
-            raise ValueError("a cells kernel's arrays do not match its inputs and outputs")
-        if not len(si):
-            return outs
-        for idx, size in ((si, ns), (wi, nw), (oi, nc)):
-            if idx.min() < 0 or idx.max() >= size:
-                raise IndexError("a cell's index outside its array")
-        data = list(map(address, states + groups + extras + outs))
-        n = len(si)
-        chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, n // self.rows_per_thread))
-        cuts = [i * n // chunks for i in range(chunks + 1)]
-
-        def run(i):  # a run of the cells (their places distinct: the threads write apart)
-            lo, hi = cuts[i], cuts[i + 1]
-            self._fn(hi - lo, ns, nw, nc, *(address(x) + 8 * lo for x in (si, wi, oi)), *data)
-        if chunks == 1:
-            run(0)
-        else:
-            list(_pool().map(run, range(chunks)))  # ctypes lets go of the GIL during the call
-        return outs
 
     def grid(self, rows, groups):
         """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each) and row (the
@@ -275,11 +219,10 @@ class RowKernel:
         return outs
 
 
-def row_kernel(f, per_row: int | None = None, summed: tuple = (), cells: tuple | None = None) -> RowKernel | None:
+def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel | None:
     """f (a CasADi SX Function of dense inputs) compiled to a loop over rows (over groups and rows where only the
-    first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n); with ``cells`` =
-    (inputs by state, inputs by group), a loop over indexed cells: :meth:`RowKernel.at_cells`), vectorised where the
-    build allows; None where it cannot be compiled (the caller keeps its numpy path)."""
+    first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n)), vectorised where
+    the build allows; None where it cannot be compiled (the caller keeps its numpy path)."""
     import casadi as ca
 
     cc = comp.compiler()
@@ -287,7 +230,7 @@ def row_kernel(f, per_row: int | None = None, summed: tuple = (), cells: tuple |
         return None
     name = re.sub(r"\W", "_", f.name()) + "_rows"
     for vector, flags, libs in ((True, VECTOR_FLAGS, VECTOR_LIBS), (False, SCALAR_FLAGS, SCALAR_LIBS)):
-        code = loop_source(f, name, vector, per_row, summed, cells)
+        code = loop_source(f, name, vector, per_row, summed)
         if code is None:
             return None
         key = hashlib.sha256("\n".join([code, cc, " ".join(flags + libs), ca.__version__, platform.machine(),
@@ -296,8 +239,7 @@ def row_kernel(f, per_row: int | None = None, summed: tuple = (), cells: tuple |
             target = comp.cache_dir() / f"{name}-{key}.so"
             if not target.exists():
                 comp.build(cc, code, target, flags, libs)
-            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row, summed,
-                             cells)
+            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row, summed)
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None

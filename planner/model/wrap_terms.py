@@ -148,16 +148,16 @@ def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
     if not len(w):
         return
     out = cell_outputs(kernel, columns, s_cols, s_idx, w)
-    scatter_add(g[:, 0], s_idx, out[0])
-    scatter_add(h[:, 0], s_idx, out[1])
+    scatter_add(g[:, 0], s_idx, out[0][:, 0])
+    scatter_add(h[:, 0], s_idx, out[1][:, 0])
 
 
-def cell_outputs(kernel, columns, s_cols, s_idx, w, extras=(), places=None, outs=None) -> list:
-    """The cells ``kernel``'s outputs ((k, n) each, or written into ``outs`` at ``places``) at the cells (states
-    ``s_idx``, strands ``w``; :meth:`planner.model.row_kernels.RowKernel.at_cells`: read where they lie, the strands'
-    constants from :func:`cell_terms`' ``columns``, the states from ``s_cols``)."""
+def cell_outputs(kernel, columns, s_cols, s_idx, w) -> list:
+    """The row ``kernel``'s outputs ((k, 1, n) each) at the cells (states ``s_idx``, strands ``w``): their constants and
+    states gathered (:func:`cell_terms`' ``columns``, ``s_cols``)."""
     stacked, blocks = columns
-    return kernel.at_cells([s_cols], [stacked[b] for b in blocks], list(extras), s_idx, w, places, outs)
+    consts = np.take(stacked, w, axis=1)
+    return kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks], [])
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -172,7 +172,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     states = np.column_stack([rot.angles, p])
     length = kernels[0].grid([states], wr.kernel_constants)[0][0]  # (nw, M)
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))
-    cell_terms(kernels[1], wr.kernel_columns, np.ascontiguousarray(states.T), *taut_cells(length, wr.slack), g, h)
+    cell_terms(kernels[1], wr.kernel_columns, states.T, *taut_cells(length, wr.slack), g, h)
     _add_terms(grad, hess, g, h)
     return length.T
 
@@ -244,17 +244,16 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     length, cut = kernels[0].grid([states], el.kernel_constants)  # (1, nw, M) each
     cut = cut[0] > 0.0
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))  # the states' sums of their strands' terms
-    s_cols = np.ascontiguousarray(states.T)
-    cell_terms(kernels[2], el.kernel_columns, s_cols, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines
+    cell_terms(kernels[2], el.kernel_columns, states.T, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines
     s_idx, w = np.nonzero(cut.T)  # the crossing cells, state by state
     if slack_bounds and len(w):
-        bound = cell_outputs(kernels[3], el.kernel_columns, s_cols, s_idx, w)[0][0]
+        bound = cell_outputs(kernels[3], el.kernel_columns, states.T, s_idx, w)[0][0, 0]
         slack = bound < el.slack[w]
         length[0, w[slack], s_idx[slack]] = bound[slack]
         s_idx, w = s_idx[~slack], w[~slack]
     late = np.zeros(0, int)
     if len(w):
-        lc, gc, hc, late = _crossing_cells(el, states, s_cols, s_idx, w, planes)
+        lc, gc, hc, late = _crossing_cells(el, states.T, s_idx, w, planes)
         length[0, w, s_idx] = lc
         scatter_add(g[:, 0], s_idx, gc)  # each state's cells summed into its terms
         scatter_add(h[:, 0], s_idx, hc)
@@ -269,29 +268,37 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     return length[0].T
 
 
-def _crossing_cells(el, states, s_cols, s_idx, w, planes):
+def _crossing_cells(el, s_cols, s_idx, w, planes):
     """(lengths (n,), energy gradients (5, n), Hessians (25, n), states to redo by numpy) of the n crossing cells
-    (states ``s_idx``, strands ``w``; the states (M, 6) and their columns ``s_cols``): by the carried kernel where ``planes`` carries
+    (states ``s_idx``, strands ``w``; the states' columns ``s_cols``): by the carried kernel where ``planes`` carries
     a plane close enough (:data:`planner.model.planes.LOOSE`), the others by the wrapped kernel from the guess, the late
     kernel where that has not settled; numpy's states where neither has."""
     from .ellipsoid_kernels import carried_kernel, chain_kernels, late_kernel
     from .ellipsoid_wrap import TERMS_SETTLED
     from .planes import CARRIED_SETTLED, LOOSE
 
-    n = len(w)
-    res = [np.empty((k, n)) for k in (1, 5, 25, 1, 1, 6)]
+    (stacked, blocks), n = el.kernel_columns, len(w)
+    res = [np.empty(n), np.empty((5, n)), np.empty((25, n)), np.empty(n), np.empty(n), np.empty((6, n))]
 
-    def run(kernel, cells, extra=()):  # the kernel's outputs written into res at the cells' places
-        cell_outputs(kernel, el.kernel_columns, s_cols, s_idx[cells], w[cells], extra, cells, res)
-        return res[3][0, cells]
+    def run(kernel, cells, extra=()):
+        every = len(cells) == n  # (then no copies: the outputs are the results)
+        consts = np.take(stacked, w if every else w[cells], axis=1)  # (take: ~8x faster than 7 fancy indexings)
+        states = np.take(s_cols, s_idx if every else s_idx[cells], axis=1)
+        out = kernel.columns([states] + [consts[b] for b in blocks] + list(extra), [])
+        for i, got in enumerate((out[0][0, 0], out[1][:, 0], out[2][:, 0], out[3][0, 0], out[4][0, 0], out[5][:, 0])):
+            if every:
+                res[i] = got
+            else:
+                res[i][..., cells] = got
+        return out[3][0, 0]
 
     fresh = np.arange(n)
     kernel = carried_kernel() if planes is not None else None
     if kernel is not None:
-        start = planes.starts(s_idx, w, states)
+        start = planes.starts(s_idx, w, s_cols.T)
         carried = np.flatnonzero(np.isfinite(start))
         if len(carried):
-            excess = run(kernel, carried, [start[None]])
+            excess = run(kernel, carried, [start[None, carried]])
             near = excess <= LOOSE
             planes.unsettled[s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]]] = True
             fresh = np.concatenate([np.flatnonzero(~np.isfinite(start)), carried[~near]])
@@ -300,10 +307,10 @@ def _crossing_cells(el, states, s_cols, s_idx, w, planes):
         redo = fresh[~(run(chain_kernels()[1], fresh) <= TERMS_SETTLED)]  # not settled: the late kernel's more steps
         more = late_kernel() if len(redo) else None
         if more is not None:
-            redo = redo[~(run(more, redo, [res[4].copy()]) <= TERMS_SETTLED)]  # (from the plane it overwrites)
+            redo = redo[~(run(more, redo, [res[4][None, redo]]) <= TERMS_SETTLED)]
     if planes is not None:
-        planes.leave(s_idx, w, res[4][0], res[5], states)
-    return res[0][0], res[1], res[2], np.unique(s_idx[redo])  # the states with a path still not settled
+        planes.leave(s_idx, w, res[4], res[5], s_cols.T)
+    return res[0], res[1], res[2], np.unique(s_idx[redo])  # the states with a path still not settled
 
 
 def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess):

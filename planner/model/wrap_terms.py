@@ -152,12 +152,13 @@ def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
     scatter_add(h[:, 0], s_idx, out[1][:, 0])
 
 
-def cell_outputs(kernel, columns, s_cols, s_idx, w) -> list:
+def cell_outputs(kernel, columns, s_cols, s_idx, w, extras=()) -> list:
     """The row ``kernel``'s outputs ((k, 1, n) each) at the cells (states ``s_idx``, strands ``w``): their constants and
-    states gathered (:func:`cell_terms`' ``columns``, ``s_cols``)."""
+    states gathered (:func:`cell_terms`' ``columns``, ``s_cols``; take: ~8x faster than 7 fancy indexings), then the
+    cells' own ``extras`` ((k, n) each)."""
     stacked, blocks = columns
     consts = np.take(stacked, w, axis=1)
-    return kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks], [])
+    return kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks] + list(extras), [])
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -226,8 +227,9 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     """Add the energy's gradient and Hessian of the fibres over tibial ellipsoids; return their lengths (M, nw): by
     the compiled chain kernels (:func:`planner.model.ellipsoid_kernels.chain_kernels`: the straight lines' lengths
     and the crossing test for every strand and state, the straight lines' terms where they are taut and do not cross,
-    the wrapped paths where they cross) where they build and the states' angles are known; the paths the wrapped kernel has not settled by the late kernel's more steps, the states with a
-    path that has not settled either by numpy (:func:`_ellipsoid_terms_numpy`).
+    the wrapped paths where they cross) where they build and the states' angles are known; the paths the wrapped
+    kernel has not settled by the late kernel's more steps, the states with a path that has not settled either by
+    numpy (:func:`_ellipsoid_terms_numpy`).
 
     ``slack_bounds``: a crossing path whose length in the guess's plane (an upper bound of its length) is below its
     slack length is slack, its terms zero whatever its exact length: that bound is its length here (for a caller
@@ -277,14 +279,13 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
     from .ellipsoid_wrap import TERMS_SETTLED
     from .planes import CARRIED_SETTLED, LOOSE
 
-    (stacked, blocks), n = el.kernel_columns, len(w)
+    n = len(w)
     res = [np.empty(n), np.empty((5, n)), np.empty((25, n)), np.empty(n), np.empty(n), np.empty((6, n))]
 
     def run(kernel, cells, extra=()):
         every = len(cells) == n  # (then no copies: the outputs are the results)
-        consts = np.take(stacked, w if every else w[cells], axis=1)  # (take: ~8x faster than 7 fancy indexings)
-        states = np.take(s_cols, s_idx if every else s_idx[cells], axis=1)
-        out = kernel.columns([states] + [consts[b] for b in blocks] + list(extra), [])
+        out = cell_outputs(kernel, el.kernel_columns, s_cols, s_idx if every else s_idx[cells], w if every else w[cells],
+                           extra)
         for i, got in enumerate((out[0][0, 0], out[1][:, 0], out[2][:, 0], out[3][0, 0], out[4][0, 0], out[5][:, 0])):
             if every:
                 res[i] = got

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import os
 import platform
 import subprocess
@@ -15,7 +14,7 @@ import subprocess
 import numpy as np
 
 from . import compiled as comp
-from .row_kernels import SCALAR_FLAGS, SCALAR_LIBS, address
+from .row_kernels import SCALAR_FLAGS, SCALAR_LIBS, address, shared_library
 
 
 _SCATTER = """void scatter_add(long k, long n, long ns, const long* restrict idx, const double* restrict src,
@@ -179,13 +178,9 @@ def _helper(name: str):
     cc = comp.compiler()
     if os.environ.get(comp.NO_COMPILE_ENV) or cc is None:
         return None
-    key = hashlib.sha256("\n".join([code, cc, " ".join(SCALAR_FLAGS), platform.machine(),
-                                    platform.system()]).encode()).hexdigest()[:20]
-    target = comp.cache_dir() / f"helper_{name}-{key}.so"
     try:
-        if not target.exists():
-            comp.build(cc, code, target, SCALAR_FLAGS, SCALAR_LIBS)
-        fn = getattr(ctypes.CDLL(str(target)), name)
+        fn = getattr(shared_library(f"helper_{name}", code, cc, SCALAR_FLAGS, SCALAR_LIBS,
+                                    [platform.machine(), platform.system()]), name)
     except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
         return None
     fn.restype, fn.argtypes = None, argtypes

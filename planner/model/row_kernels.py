@@ -219,6 +219,17 @@ class RowKernel:
         return outs
 
 
+def shared_library(stem: str, code: str, cc: str, flags: tuple, libs: tuple, key_parts: list):
+    """ctypes' handle of ``code`` compiled by ``cc`` with ``flags`` and ``libs``, cached in the kernels' directory as
+    ``stem-KEY.so``, KEY a hash of the code, the compiler, the flags and ``key_parts`` (what else the object depends
+    on); built on first need.  Raises OSError, RuntimeError or SubprocessError where it cannot be built or loaded."""
+    key = hashlib.sha256("\n".join([code, cc, " ".join(flags + libs)] + list(key_parts)).encode()).hexdigest()[:20]
+    target = comp.cache_dir() / f"{stem}-{key}.so"
+    if not target.exists():
+        comp.build(cc, code, target, flags, libs)
+    return ctypes.CDLL(str(target))
+
+
 def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel | None:
     """f (a CasADi SX Function of dense inputs) compiled to a loop over rows (over groups and rows where only the
     first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n)), vectorised where
@@ -233,14 +244,10 @@ def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel |
         code = loop_source(f, name, vector, per_row, summed)
         if code is None:
             return None
-        key = hashlib.sha256("\n".join([code, cc, " ".join(flags + libs), ca.__version__, platform.machine(),
-                                        platform.system(), _cpu_flags()]).encode()).hexdigest()[:20]
         try:
-            target = comp.cache_dir() / f"{name}-{key}.so"
-            if not target.exists():
-                comp.build(cc, code, target, flags, libs)
-            return RowKernel(f, ctypes.CDLL(str(target)), name, vector, f.n_in() if per_row is None else per_row, summed)
+            lib = shared_library(name, code, cc, flags, libs, [ca.__version__, platform.machine(), platform.system(),
+                                                               _cpu_flags()])
+            return RowKernel(f, lib, name, vector, f.n_in() if per_row is None else per_row, summed)
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None
-

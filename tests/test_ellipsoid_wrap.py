@@ -5,6 +5,7 @@ invariance under a rigid motion, the element model in numbers and in CasADi expr
 import numpy as np
 import pytest
 
+from planner.model import ellipsoid_kernels as ek
 from planner.model import ellipsoid_wrap as ew
 from planner.model.backend import NUMPY, casadi_ops
 from planner.model.elements import EllipsoidLink, evaluate, groups_numpy, groups_symbolic, rotation
@@ -209,3 +210,29 @@ def test_the_six_node_rule_is_the_arc_to_a_forty_node_rule():
         worst = np.maximum(worst, [abs(got_l[0] - l40.item()), np.abs(got_g[0] - grad).max() / np.abs(grad).max(),
                                    np.abs(got_h[0] - reduced).max() / np.abs(reduced).max()])
     assert worst[0] < 1e-10 and worst[1] < 1e-7 and worst[2] < 1e-6, worst
+
+
+def test_the_polygon_bound_is_a_path_clear_of_the_ellipsoid_and_a_hand_derivation():
+    """polygon_bound (the batch's test that a crossing path is slack): on a sphere of radius rho, with the ends at
+    (d, 0, -y) and (d, 0, y) rho, the tangents meet on the x axis at 1 / T_x (T_x = (d + h y) / (d^2 + y^2),
+    h = sqrt(d^2 + y^2 - 1): a hand derivation by symmetry) and the bound is 2 rho |(1 / T_x - d, y)|; on every case
+    it is no shorter than the independent discretised shortest path (the polygon is a path that clears the
+    ellipsoid) nor than the model's path, and infinite (no bound) where the segment passes through the centre; its
+    CasADi form gives the same numbers."""
+    import casadi as ca
+
+    rho, d, y = 0.02, 0.3, 2.0
+    tx = (d + np.sqrt(d * d + y * y - 1.0) * y) / (d * d + y * y)
+    a, b = np.array([[d, 0.0, -y]]) * rho, np.array([[d, 0.0, y]]) * rho
+    assert ek.polygon_bound(NUMPY, a, b, np.full((1, 3), rho))[0] == pytest.approx(2 * rho * np.hypot(1 / tx - d, y),
+                                                                                  rel=1e-14)
+    a_, b_, s_ = ca.SX.sym("a", 1, 3), ca.SX.sym("b", 1, 3), ca.SX.sym("s", 1, 3)
+    symbolic = ca.Function("bound", [a_, b_, s_], [ek.polygon_bound(casadi_ops(), a_, b_, s_)])
+    for a, b, s in _cases():
+        a2, b2, s2 = (np.atleast_2d(v) for v in (a, b, s))
+        bound = ek.polygon_bound(NUMPY, a2, b2, s2)[0]
+        assert bound >= ew.path_lengths(a2, b2, s2)[0] - 1e-15
+        assert bound >= _polyline(a, b, s) - 1e-9
+        assert float(symbolic(a2, b2, s2)) == pytest.approx(bound, rel=1e-14)
+    through = (np.array([[-40e-3, 0.0, 0.0]]), np.array([[40e-3, 0.0, 0.0]]), np.atleast_2d(MED_LIG))
+    assert np.isinf(ek.polygon_bound(NUMPY, *through)[0])

@@ -257,6 +257,33 @@ def test_slack_bounds_change_no_term_only_slack_wrapped_lengths():
 
 
 @needs_kernels
+def test_the_bound_kernel_is_the_polygon_at_the_crossing_cells():
+    """The bounds kernel at the crossing (strand, state) cells of 2,000 random lenhart2015 states against
+    ellipsoid_wrap.polygon_bound in numbers at the femoral end y = A (R'(f - p) - c) made here: to 1e-13 m, finite at
+    almost every cell, and no shorter than the exact path; the straight kernel's crossing test against crosses()."""
+    from planner.model import compliant_kkt as kkt
+    from planner.model import wrap_terms as wt
+    from planner.model.backend import NUMPY
+
+    _, _, fixed, theta, q = _lenhart_states(2000, seed=5)
+    el, p = fixed.ellipsoids, q[:, 2:5]
+    r = kkt.rotation_matrices(theta, q[:, 0], q[:, 1], fixed.theta_ref)
+    states = np.column_stack([kkt.Rotations.of(theta, q, fixed.theta_ref).angles, p])
+    y = np.einsum("wij,mwj->mwi", el.axes, np.einsum("mji,mwj->mwi", r, el.femur[None] - p[:, None]) - el.centre[None])
+    a = np.broadcast_to(np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)[None], y.shape)
+    semi = np.broadcast_to(el.semi[None], y.shape)
+    cut = ew.crosses(NUMPY, a, y, semi).astype(bool)  # (M, nw)
+    kernels = ek.chain_kernels()
+    np.testing.assert_array_equal(kernels[0].grid([states], el.kernel_constants)[1][0].T > 0, cut)
+    s_idx, w = np.nonzero(cut)
+    got = wt.cell_outputs(kernels[3], el.kernel_columns, states.T, s_idx, w)[0][0, 0]
+    want = ek.polygon_bound(NUMPY, a[cut], y[cut], semi[cut])
+    assert np.isfinite(want).mean() > 0.999 and len(want) > 1000
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+    assert np.all(want >= ew.path_lengths(a[cut], y[cut], semi[cut]) - 1e-15)
+
+
+@needs_kernels
 @pytest.mark.parametrize("name", ["lenhart2015", "sancisi2017"])
 def test_the_grid_kernels_give_the_numpy_fibre_lengths(monkeypatch, name):
     """Every strand's length at 3,000 random states, through the grid kernels (straight, femoral cylinders, tibial

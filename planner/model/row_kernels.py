@@ -88,7 +88,7 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: 
     params = ", ".join([f"const double* restrict in{i}" for i in range(f.n_in())]
                        + [f"double* restrict out{j}" for j in range(f.n_out())])
     pragma = "#pragma omp simd\n" if vector else ""
-    return ("#include <math.h>\ntypedef double casadi_real;\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
+    return ("#include <math.h>\ntypedef double casadi_real;\n#define casadi_inf INFINITY\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
             + f"\nvoid {name}(long nw, long n, long stride, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
             f"{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n  }}\n}}\n")
 

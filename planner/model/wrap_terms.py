@@ -231,9 +231,10 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     kernel has not settled by the late kernel's more steps, the states with a path that has not settled either by
     numpy (:func:`_ellipsoid_terms_numpy`).
 
-    ``slack_bounds``: a crossing path whose length in the guess's plane (an upper bound of its length) is below its
-    slack length is slack, its terms zero whatever its exact length: that bound is its length here (for a caller
-    that needs the terms and the forces, not a slack strand's length), and the wrapped kernel skips it.
+    ``slack_bounds``: a crossing path whose tangent polygon (an upper bound of its length:
+    :func:`planner.model.ellipsoid_kernels.polygon_bound`) is below its slack length is slack, its terms zero whatever
+    its exact length: that bound is its length here (for a caller that needs the terms and the forces, not a slack
+    strand's length), and the wrapped kernel skips it.
     ``planes`` (:meth:`planner.model.planes.Planes.rows`, a Newton's): the crossing paths with a carried plane by
     the carried kernel from it, the planes left for the states' next evaluation, its unsettled states marked."""
     from .ellipsoid_kernels import chain_kernels

@@ -92,8 +92,10 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
 
     On the plane's circle (centre c, radius r, axes e1 towards a, e2), the tangent points lie at the angles
     ta = sg ap and tb = th - sg aq, whose sines and cosines follow from cos ap = r / |a - c|, cos aq = r / |b - c|
-    and th's own (no trigonometric call); the arc's Gauss nodes, symmetric about its middle angle tc, take theirs from
-    tc's and from the half-spreads' by the addition theorems: sines and cosines at one angle per node pair."""
+    and th's own (no trigonometric call); the arc's speed is a quadratic form in the angle's sine and cosine, so one
+    in the double angle's, and its Gauss nodes, symmetric about the arc's middle angle tc, take theirs from 2 tc's
+    and the node's spread by the addition theorems: sines and cosines at one angle per node pair (CasADi's Hessian
+    in the end and the plane: 5,956 operations against 7,555 in the single angle's)."""
     big_a, big_b = a / semi, b / semi
     n0, m0 = frame
     n = ops.scale_rows(ops.ecos(psi), n0) + ops.scale_rows(ops.esin(psi), m0)
@@ -113,14 +115,14 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
     ap, aq = ops.acos(ca_), ops.acos(cb_)
     phi = ops.fabs(th) - ap - aq  # the arc's angle on the circle
     cth, sth = qx / rq, qy / rq
-    # |d/dt point(t)| / r = |(-sin t e1 + cos t e2) * semi|: a quadratic form in (sin t, cos t)
+    # |d/dt point(t)| / r = |(-sin t e1 + cos t e2) * semi|, the root of a quadratic form in (sin t, cos t):
+    # mean + half_b cos 2t - uv sin 2t; at the nodes 2t = 2 tc +- phi x, mean + pp cos(phi x) +- qq sin(phi x)
     u, v = e1 * semi, e2 * semi
     uu, uv, vv = _dot(ops, u, u), _dot(ops, u, v), _dot(ops, v, v)
-    tc = sg * (ap + 0.5 * phi)
-    stc, ctc = ops.esin(tc), ops.ecos(tc)
-
-    def speed(st, ct):
-        return ops.sqrt(ops.fmax(st * (st * uu - 2.0 * ct * uv) + ct * ct * vv, TINY))
+    mean, half_b = 0.5 * (uu + vv), 0.5 * (vv - uu)
+    tc2 = 2.0 * sg * (ap + 0.5 * phi)
+    c2, s2 = ops.ecos(tc2), ops.esin(tc2)
+    pp, qq = half_b * c2 - uv * s2, -uv * c2 - half_b * s2
 
     arc = 0.0
     nodes, weights = quadrature
@@ -128,11 +130,11 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
         if x < -1e-12:
             continue  # taken with its mirror node (the rules are symmetric)
         if x < 1e-12:
-            arc = arc + w * speed(stc, ctc)
+            arc = arc + w * ops.sqrt(ops.fmax(mean + pp, TINY))
             continue
-        hs = 0.5 * phi * x
-        sh, ch = ops.esin(hs), ops.ecos(hs)
-        arc = arc + w * (speed(stc * ch + ctc * sh, ctc * ch - stc * sh) + speed(stc * ch - ctc * sh, ctc * ch + stc * sh))
+        ch, sh = ops.ecos(phi * x), ops.esin(phi * x)
+        arc = arc + w * (ops.sqrt(ops.fmax(mean + pp * ch + qq * sh, TINY))
+                         + ops.sqrt(ops.fmax(mean + pp * ch - qq * sh, TINY)))
 
     def point(ct, st):
         return (c + ops.scale_rows(r * ct, e1) + ops.scale_rows(r * st, e2)) * semi

@@ -95,7 +95,8 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
     and th's own (no trigonometric call); the arc's speed is a quadratic form in the angle's sine and cosine, so one
     in the double angle's, and its Gauss nodes, symmetric about the arc's middle angle tc, take theirs from 2 tc's
     and the node's spread by the addition theorems: sines and cosines at one angle per node pair (CasADi's Hessian
-    in the end and the plane: 5,956 operations against 7,555 in the single angle's)."""
+    in the end and the plane: 5,956 operations against 7,555 in the single angle's); the tangent segments by the
+    same form (5,556)."""
     big_a, big_b = a / semi, b / semi
     n0, m0 = frame
     n = ops.scale_rows(ops.ecos(psi), n0) + ops.scale_rows(ops.esin(psi), m0)
@@ -136,12 +137,13 @@ def planar_length(ops, a, b, semi, psi, frame, quadrature=(GL_NODES, GL_WEIGHTS)
         arc = arc + w * (ops.sqrt(ops.fmax(mean + pp * ch + qq * sh, TINY))
                          + ops.sqrt(ops.fmax(mean + pp * ch - qq * sh, TINY)))
 
-    def point(ct, st):
-        return (c + ops.scale_rows(r * ct, e1) + ops.scale_rows(r * st, e2)) * semi
+    def segment(x, y):  # |(x e1 + y e2) * semi|, by the same quadratic form
+        return ops.sqrt(ops.fmax(x * x * uu + 2.0 * x * y * uv + y * y * vv, TINY))
 
-    tangent_a = point(ca_, sg * sa_)
-    tangent_b = point(cth * cb_ + sg * sth * sb_, sth * cb_ - sg * cth * sb_)
-    return _norm(ops, a - tangent_a) + 0.5 * phi * r * arc + _norm(ops, b - tangent_b)
+    # the ends less their tangent points: a - c = rp e1 and b - c = qx e1 + qy e2 (b lies in the plane), the points
+    # at r (cos, sin) of their angles
+    ctb, stb = cth * cb_ + sg * sth * sb_, sth * cb_ - sg * cth * sb_
+    return segment(rp - r * ca_, -r * sg * sa_) + 0.5 * phi * r * arc + segment(qx - r * ctb, qy - r * stb)
 
 
 def _deepest(ops, big_a, big_b):

@@ -239,7 +239,15 @@ def test_the_batch_with_carried_planes_gives_the_answers_made_afresh(monkeypatch
         counts[name] = counts.get(name, 0) + rows[0].shape[1]
         return real(self, rows, groups)
 
+    real_cells = rk.RowKernel.at_cells
+
+    def counted_cells(self, inputs, bounds):
+        name = self._fn.__name__
+        counts[name] = counts.get(name, 0) + int(bounds[-1])
+        return real_cells(self, inputs, bounds)
+
     monkeypatch.setattr(rk.RowKernel, "columns", counted)
+    monkeypatch.setattr(rk.RowKernel, "at_cells", counted_cells)
     found = {}
     for carry in (False, True):
         monkeypatch.setattr(cb, "CARRY_PLANES", carry)

@@ -81,6 +81,29 @@ def test_a_grid_kernels_summed_outputs_are_the_sums_over_its_groups(cache, monke
 
 
 @needs_compiler
+@pytest.mark.parametrize("threads, n", [(1, 6), (1, 5_000), (3, 5_000)])
+def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, threads, n):
+    """A cells kernel (each group its own run of rows: a strand's cells, its constants read in place): at n cells of 9
+    groups of uneven sizes, some empty, each cell's outputs are the virtual machine's at its row and its group's
+    input, in one call and with the groups shared among threads in runs of about equal rows; called with rows alone,
+    every row is its own group."""
+    monkeypatch.setattr(rk, "THREADS", threads)
+    f = _function("rows_cells")
+    kernel = rk.row_kernel(f, cells=(0,))
+    kernel.rows_per_thread = 1000
+    x, _ = _rows(n)
+    groups = np.random.default_rng(5).uniform(-2, 2, (9, 2))
+    sizes = np.random.default_rng(6).multinomial(n, [0.3, 0.0, 0.1, 0.25, 0.05, 0.0, 0.15, 0.1, 0.05])
+    of = np.repeat(np.arange(9), sizes)  # each cell's group, group by group
+    got = kernel.at_cells([x.T, groups.T], np.concatenate([[0], np.cumsum(sizes)]))
+    assert [g.shape for g in got] == [(1, 1, n), (3, 1, n)]
+    for g, want in zip(got, _vm(f, x, groups[of])):
+        np.testing.assert_allclose(g[:, 0].T, want, rtol=1e-13, atol=1e-13)
+    for g, want in zip(kernel(x[:7], groups[of[:7]]), _vm(f, x[:7], groups[of[:7]])):
+        np.testing.assert_allclose(g, want, rtol=1e-13, atol=1e-13)
+
+
+@needs_compiler
 def test_where_the_vector_build_fails_the_scalar_loop_gives_the_same_numbers(cache, monkeypatch):
     monkeypatch.setattr(rk, "VECTOR_FLAGS", rk.VECTOR_FLAGS + ("-fno-such-flag-anywhere",))
     f = _function("rows_scalar")
@@ -275,12 +298,13 @@ def test_the_bound_kernel_is_the_polygon_at_the_crossing_cells():
     cut = ew.crosses(NUMPY, a, y, semi).astype(bool)  # (M, nw)
     kernels = ek.chain_kernels()
     np.testing.assert_array_equal(kernels[0].grid([states], el.kernel_constants)[1][0].T > 0, cut)
-    s_idx, w = np.nonzero(cut)
+    w, s_idx = np.nonzero(cut.T)  # strand by strand, as the batch's cells
     got = wt.cell_outputs(kernels[3], el.kernel_columns, states.T, s_idx, w)[0][0, 0]
-    want = ek.polygon_bound(NUMPY, a[cut], y[cut], semi[cut])
-    assert np.isfinite(want).mean() > 0.999 and len(want) > 1000
+    cells = (a[s_idx, w], y[s_idx, w], semi[s_idx, w])
+    want = ek.polygon_bound(NUMPY, *cells)
+    assert np.isfinite(want).mean() > 0.999 and len(want) > 1000 and len(np.unique(w)) > 3
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
-    assert np.all(want >= ew.path_lengths(a[cut], y[cut], semi[cut]) - 1e-15)
+    assert np.all(want >= ew.path_lengths(*cells) - 1e-15)
 
 
 @needs_kernels

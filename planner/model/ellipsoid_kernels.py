@@ -165,7 +165,7 @@ def cylinder_kernels():
     ins = [s, f, t, axes, centre, radius, slack, k]
     kernels = (row_kernel(ca.Function("cylinder_chain_lengths", ins, [length], {"cse": True}), per_row=1),
                row_kernel(ca.Function("cylinder_chain_cells", ins, list(law_terms(ca, length, grad, hess, slack, k)),
-                                      {"cse": True})))
+                                      {"cse": True}), cells=(0,)))
     return kernels if all(x is not None for x in kernels) else None
 
 
@@ -243,8 +243,9 @@ def chain_kernels():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True)),
-               row_kernel(_chain(ca, ops, False, part="cells")), row_kernel(_chain(ca, ops, False, part="bound")))
+    kernels = (row_kernel(_chain(ca, ops, False), per_row=1), row_kernel(_chain(ca, ops, True), cells=(0,)),
+               row_kernel(_chain(ca, ops, False, part="cells"), cells=(0,)),
+               row_kernel(_chain(ca, ops, False, part="bound"), cells=(0,)))
     if not all(k is not None for k in kernels):
         return None
     kernels[1].rows_per_thread = WRAPPED_ROWS_PER_THREAD
@@ -260,7 +261,7 @@ def late_kernel():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    return row_kernel(_chain(ca, ops, True, late=True))
+    return row_kernel(_chain(ca, ops, True, late=True), cells=(0, 8))
 
 
 @functools.lru_cache(maxsize=None)
@@ -272,7 +273,7 @@ def carried_kernel():
     from .row_kernels import row_kernel
 
     ca, ops, _, _, _, _ = _symbols()
-    kernel = row_kernel(_chain(ca, ops, True, carried=True))
+    kernel = row_kernel(_chain(ca, ops, True, carried=True), cells=(0, 8))
     if kernel is not None:
         kernel.rows_per_thread = WRAPPED_ROWS_PER_THREAD
     return kernel

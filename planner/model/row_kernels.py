@@ -55,12 +55,16 @@ _ARG = re.compile(r"arg\[(\d+)\]\s*\?\s*arg\[\1\]\[(\d+)\]\s*:\s*0")
 _RES = re.compile(r"if\s*\(res\[(\d+)\]\s*!=\s*0\)\s*res\[\1\]\[(\d+)\]\s*=")
 
 
-def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: tuple = ()) -> str | None:
+def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: tuple = (),
+                cells: tuple | None = None) -> str | None:
     """C for ``void name(long nw, long n, long stride, const double* in0, ..., double* out0, ...)``: f on a grid of
     nw groups x n rows.  The first ``per_row`` inputs (default all) vary by row (entry k of row r at ``[k * n + r]``),
     the others by group (entry k of group w at ``[k * nw + w]``, the strands' constants); entry k of output j at row
     r of group w is at ``[k * stride + w * n + r]``, or, for the outputs ``summed``, the sum over the groups is added
-    to entry ``[k * n + r]`` (the groups in order; the caller zeroes it).  None where f's generated code is not
+    to entry ``[k * n + r]`` (the groups in order; the caller zeroes it).  With ``cells`` (the inputs that vary by
+    row): ``void name(long nw, long n, const long* bounds, ...)``, each group w its own rows bounds[w] <= r <
+    bounds[w + 1] (a cell: a strand and a state), the other inputs by group, output entry k of row r at
+    ``[k * n + r]``: the strands' constants read in place, not gathered.  None where f's generated code is not
     straight-line code in local variables with only the helpers known here."""
     body = _BODY.search(comp.source(f))
     if body is None:
@@ -69,10 +73,12 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: 
 
     def arg(m):
         i, k = int(m.group(1)), m.group(2)
-        return f"in{i}[{k} * n + r]" if i < per_row else f"in{i}[{k} * nw + w]"
+        return f"in{i}[{k} * n + r]" if (i in cells if cells is not None else i < per_row) else f"in{i}[{k} * nw + w]"
 
     def res(m):
         j, k = int(m.group(1)), m.group(2)
+        if cells is not None:
+            return f"out{j}[{k} * n + r] ="
         return f"out{j}[{k} * n + r] +=" if j in summed else f"out{j}[{k} * stride + w * n + r] ="
 
     body = _RES.sub(res, _ARG.sub(arg, body.group(1)))
@@ -88,9 +94,11 @@ def loop_source(f, name: str, vector: bool, per_row: int | None = None, summed: 
     params = ", ".join([f"const double* restrict in{i}" for i in range(f.n_in())]
                        + [f"double* restrict out{j}" for j in range(f.n_out())])
     pragma = "#pragma omp simd\n" if vector else ""
-    return ("#include <math.h>\ntypedef double casadi_real;\n#define casadi_inf INFINITY\n" + decl + "\n".join(HELPERS[h] for h in sorted(used))
-            + f"\nvoid {name}(long nw, long n, long stride, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
-            f"{pragma}  for (long r = 0; r < n; r++) {{\n{body}  }}\n  }}\n}}\n")
+    head, rows = ("long stride", "0; r < n") if cells is None else ("const long* restrict bounds", "bounds[w]; r < bounds[w + 1]")
+    return ("#include <math.h>\ntypedef double casadi_real;\n#define casadi_inf INFINITY\n" + decl
+            + "\n".join(HELPERS[h] for h in sorted(used))
+            + f"\nvoid {name}(long nw, long n, {head}, {params}) {{\n  for (long w = 0; w < nw; w++) {{\n"
+            f"{pragma}  for (long r = {rows}; r++) {{\n{body}  }}\n  }}\n}}\n")
 
 
 _POOL = None
@@ -158,21 +166,50 @@ class RowKernel:
     """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays.
     With ``per_row`` inputs, :meth:`grid` evaluates f at every (group, row) pair instead."""
 
-    def __init__(self, f, lib, name: str, vector: bool, per_row: int, summed: tuple = ()):
+    def __init__(self, f, lib, name: str, vector: bool, per_row: int, summed: tuple = (), cells: tuple | None = None):
         self.n_in, self.n_out, self.per_row, self.summed = f.n_in(), f.n_out(), per_row, tuple(summed)
+        self.cells = None if cells is None else tuple(cells)  # a cells kernel (:meth:`at_cells`) where given
         self.sizes_in = [f.nnz_in(i) for i in range(self.n_in)]
         self.sizes_out = [f.nnz_out(j) for j in range(self.n_out)]
         self.vector = vector
         self.rows_per_thread = ROWS_PER_THREAD  # a costly kernel shares fewer rows already
         self._fn = getattr(lib, name)
         self._fn.restype = None
-        self._fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * (self.n_in + self.n_out)
+        self._fn.argtypes = [ctypes.c_long] * (3 if cells is None else 2) + [ctypes.c_void_p] * (
+            self.n_in + self.n_out + (cells is not None))
         self._lib = lib  # kept alive with the function
 
     def __call__(self, *inputs):
         n = len(inputs[0])
         cols = [np.asarray(x, float).reshape(n, k).T for x, k in zip(inputs, self.sizes_in)]
+        if self.cells is not None:  # every row its own group
+            return tuple(o[:, 0].T for o in self.at_cells(cols, np.arange(n + 1)))
         return tuple(o[:, 0].T for o in self.columns(cols, []))
+
+    def at_cells(self, inputs, bounds):
+        """Outputs (k_j, 1, n) of a cells kernel at n cells grouped by strand: ``inputs`` in f's order, column-major,
+        (k, n) for the inputs that vary by cell and (k, nw) for the others (the strands'); ``bounds`` (nw + 1,) the
+        first cell of each strand and the end (every cell of strand w in bounds[w]:bounds[w + 1]).  The strands are
+        shared among threads in runs of about equal cells."""
+        bounds = np.ascontiguousarray(bounds, dtype=np.int64)
+        n, nw = int(bounds[-1]), len(bounds) - 1
+        outs = [np.empty((k, 1, n)) for k in self.sizes_out]
+        if n == 0:
+            return outs
+        inputs = [np.ascontiguousarray(x, dtype=float) for x in inputs]
+        chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, n // self.rows_per_thread, nw))
+        if chunks == 1:
+            self._fn(nw, n, address(bounds), *map(address, inputs), *map(address, outs))
+            return outs
+        cuts = np.unique(np.searchsorted(bounds, np.arange(chunks + 1) * n // chunks))  # strands at about equal cells
+        cuts[-1] = nw
+
+        def run(lo, hi):  # strands lo..hi - 1: their constants sliced, their cells' rows in place
+            lo, hi = int(lo), int(hi)
+            own = [x if i in self.cells else np.ascontiguousarray(x[:, lo:hi]) for i, x in enumerate(inputs)]
+            self._fn(hi - lo, n, address(bounds) + 8 * lo, *map(address, own), *map(address, outs))
+        list(_pool().map(run, cuts[:-1], cuts[1:]))
+        return outs
 
     def grid(self, rows, groups):
         """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each) and row (the
@@ -230,10 +267,11 @@ def shared_library(stem: str, code: str, cc: str, flags: tuple, libs: tuple, key
     return ctypes.CDLL(str(target))
 
 
-def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel | None:
+def row_kernel(f, per_row: int | None = None, summed: tuple = (), cells: tuple | None = None) -> RowKernel | None:
     """f (a CasADi SX Function of dense inputs) compiled to a loop over rows (over groups and rows where only the
-    first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n)), vectorised where
-    the build allows; None where it cannot be compiled (the caller keeps its numpy path)."""
+    first ``per_row`` inputs vary by row; the outputs ``summed`` summed over the groups, (k, 1, n); with ``cells``,
+    the inputs that vary by row, over each group's own rows: :meth:`RowKernel.at_cells`), vectorised where the build
+    allows; None where it cannot be compiled (the caller keeps its numpy path)."""
     import casadi as ca
 
     cc = comp.compiler()
@@ -241,13 +279,13 @@ def row_kernel(f, per_row: int | None = None, summed: tuple = ()) -> RowKernel |
         return None
     name = re.sub(r"\W", "_", f.name()) + "_rows"
     for vector, flags, libs in ((True, VECTOR_FLAGS, VECTOR_LIBS), (False, SCALAR_FLAGS, SCALAR_LIBS)):
-        code = loop_source(f, name, vector, per_row, summed)
+        code = loop_source(f, name, vector, per_row, summed, cells)
         if code is None:
             return None
         try:
             lib = shared_library(name, code, cc, flags, libs, [ca.__version__, platform.machine(), platform.system(),
                                                                _cpu_flags()])
-            return RowKernel(f, lib, name, vector, f.n_in() if per_row is None else per_row, summed)
+            return RowKernel(f, lib, name, vector, f.n_in() if per_row is None else per_row, summed, cells)
         except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
             continue
     return None

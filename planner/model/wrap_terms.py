@@ -130,13 +130,14 @@ def _add_terms(grad, hess, g, h):
 
 
 def taut_cells(length, slack, crossing=None):
-    """(states, strands) of the cells of lengths (nw, M) above their strands' slack lengths (or NaN), state by state,
-    those ``crossing`` (nw, M) left out: the others' energy terms are zero (Blankevoort's force and stiffness vanish
-    at strains <= 0)."""
+    """(states, strands) of the cells of lengths (nw, M) above their strands' slack lengths (or NaN), strand by strand
+    (:func:`cell_outputs`), those ``crossing`` (nw, M) left out: the others' energy terms are zero (Blankevoort's force
+    and stiffness vanish at strains <= 0)."""
     taut = ~(length <= slack[:, None])
     if crossing is not None:
         taut &= ~crossing
-    return np.nonzero(taut.T)
+    w, s_idx = np.nonzero(taut)
+    return s_idx, w
 
 
 def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
@@ -153,12 +154,13 @@ def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
 
 
 def cell_outputs(kernel, columns, s_cols, s_idx, w, extras=()) -> list:
-    """The row ``kernel``'s outputs ((k, 1, n) each) at the cells (states ``s_idx``, strands ``w``): their constants and
-    states gathered (:func:`cell_terms`' ``columns``, ``s_cols``; take: ~8x faster than 7 fancy indexings), then the
-    cells' own ``extras`` ((k, n) each)."""
+    """The cells ``kernel``'s outputs ((k, 1, n) each) at the cells (states ``s_idx``, strands ``w``, strand by strand:
+    w never decreasing): their states gathered (``s_cols``, the states' columns (6, M); take: ~8x faster than fancy
+    indexing), their strands' constants read in place by the kernel (:meth:`planner.model.row_kernels.RowKernel.at_cells`;
+    ``columns``: :attr:`_OverObjects.kernel_columns`), then the cells' own ``extras`` ((k, n) each)."""
     stacked, blocks = columns
-    consts = np.take(stacked, w, axis=1)
-    return kernel.columns([np.take(s_cols, s_idx, axis=1)] + [consts[b] for b in blocks] + list(extras), [])
+    bounds = np.searchsorted(w, np.arange(stacked.shape[1] + 1))
+    return kernel.at_cells([np.take(s_cols, s_idx, axis=1)] + [stacked[b] for b in blocks] + list(extras), bounds)
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -248,7 +250,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     cut = cut[0] > 0.0
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))  # the states' sums of their strands' terms
     cell_terms(kernels[2], el.kernel_columns, states.T, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines
-    s_idx, w = np.nonzero(cut.T)  # the crossing cells, state by state
+    w, s_idx = np.nonzero(cut)  # the crossing cells, strand by strand
     if slack_bounds and len(w):
         bound = cell_outputs(kernels[3], el.kernel_columns, states.T, s_idx, w)[0][0, 0]
         slack = bound < el.slack[w]
@@ -303,7 +305,9 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
             excess = run(kernel, carried, [start[None, carried]])
             near = excess <= LOOSE
             planes.unsettled[s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]]] = True
-            fresh = np.concatenate([np.flatnonzero(~np.isfinite(start)), carried[~near]])
+            again = ~np.isfinite(start)
+            again[carried[~near]] = True
+            fresh = np.flatnonzero(again)  # (in the cells' order)
     redo = np.zeros(0, int)
     if len(fresh):
         redo = fresh[~(run(chain_kernels()[1], fresh) <= TERMS_SETTLED)]  # not settled: the late kernel's more steps

@@ -92,3 +92,19 @@ def test_the_line_search_weighs_the_residuals_by_their_scales(compiled, monkeypa
     z, done, _ = bn.newton(fun, np.column_stack([x0, y0]), np.array([1.0, 1e5]), tol=1e-12)
     assert done.all()
     np.testing.assert_allclose(z, [reference(x, y) for x, y in zip(x0, y0)], rtol=0, atol=1e-15)
+
+
+def test_the_kept_extras_are_each_states_last_accepted_evaluations():
+    """The Newton's extras, kept by reference and gathered once at the end: each state's rows from the last
+    evaluation that stored it (all rows of a first evaluation, picked rows of later trial evaluations, repeats of a
+    state in one of them), NaN for a state never stored; the "unsettled" marks current at every step."""
+    kept = bn._Kept(5)
+    kept.keep(np.arange(4), {"a": np.arange(4.0)[:, None] * [1.0, 2.0], "unsettled": np.zeros(4)}, slice(None))
+    assert kept.unsettled.tolist()[:4] == [0.0] * 4 and math.isnan(kept.unsettled[4])
+    trial = {"a": 10 + np.arange(6.0)[:, None] * [1.0, 2.0], "unsettled": np.array([0, 1, 0, 1, 0, 1.0])}
+    kept.keep(np.array([2, 0]), trial, np.array([5, 1]))  # state 2 from trial row 5, state 0 from row 1
+    assert kept.unsettled.tolist()[:4] == [1.0, 0.0, 1.0, 0.0]
+    kept.keep(np.array([2]), {"a": np.array([[-1.0, -2.0]]), "unsettled": np.zeros(1)}, np.array([0]))
+    out = kept.gathered()
+    np.testing.assert_array_equal(out["a"][:4], [[11.0, 12.0], [1.0, 2.0], [-1.0, -2.0], [3.0, 6.0]])
+    assert np.isnan(out["a"][4]).all() and out["unsettled"][:4].tolist() == [1.0, 0.0, 0.0, 0.0]

@@ -241,10 +241,10 @@ def test_the_batch_with_carried_planes_gives_the_answers_made_afresh(monkeypatch
 
     real_cells = rk.RowKernel.at_cells
 
-    def counted_cells(self, inputs, bounds):
+    def counted_cells(self, by_cell, constants, bounds):
         name = self._fn.__name__
         counts[name] = counts.get(name, 0) + int(bounds[-1])
-        return real_cells(self, inputs, bounds)
+        return real_cells(self, by_cell, constants, bounds)
 
     monkeypatch.setattr(rk.RowKernel, "columns", counted)
     monkeypatch.setattr(rk.RowKernel, "at_cells", counted_cells)

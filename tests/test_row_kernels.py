@@ -86,7 +86,7 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
     """A cells kernel (each group its own run of rows: a strand's cells, its constants read in place): at n cells of 9
     groups of uneven sizes, some empty, each cell's outputs are the virtual machine's at its row and its group's
     input, in one call and with the groups shared among threads in runs of about equal rows; called with rows alone,
-    every row is its own group."""
+    every row is its own group; the groups' inputs made once (row_kernels.Constants) give the same numbers."""
     monkeypatch.setattr(rk, "THREADS", threads)
     f = _function("rows_cells")
     kernel = rk.row_kernel(f, cells=(0,))
@@ -95,10 +95,12 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
     groups = np.random.default_rng(5).uniform(-2, 2, (9, 2))
     sizes = np.random.default_rng(6).multinomial(n, [0.3, 0.0, 0.1, 0.25, 0.05, 0.0, 0.15, 0.1, 0.05])
     of = np.repeat(np.arange(9), sizes)  # each cell's group, group by group
-    got = kernel.at_cells([x.T, groups.T], np.concatenate([[0], np.cumsum(sizes)]))
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    got = kernel.at_cells([x.T], [groups.T], bounds)
     assert [g.shape for g in got] == [(1, 1, n), (3, 1, n)]
-    for g, want in zip(got, _vm(f, x, groups[of])):
+    for g, made, want in zip(got, kernel.at_cells([x.T], rk.Constants([groups]), bounds), _vm(f, x, groups[of])):
         np.testing.assert_allclose(g[:, 0].T, want, rtol=1e-13, atol=1e-13)
+        np.testing.assert_array_equal(made, g)
     for g, want in zip(kernel(x[:7], groups[of[:7]]), _vm(f, x[:7], groups[of[:7]])):
         np.testing.assert_allclose(g, want, rtol=1e-13, atol=1e-13)
 

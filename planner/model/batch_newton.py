@@ -53,11 +53,34 @@ def _merit(r, scale):
     return np.where(np.isfinite(m), m, np.inf)
 
 
-def _keep(store, idx, extras, take):
-    for key, val in extras.items():
-        if key not in store:
-            store[key] = np.full((store["size"],) + val.shape[1:], np.nan)
-        store[key][idx] = val[take]
+class _Kept:
+    """Each state's extras from its last accepted evaluation: the evaluations' extras kept by reference (rows ``take``
+    of one for the states ``idx``) and gathered once at the end, a state's rows copied once instead of at each of its
+    ~4 evaluations; the "unsettled" marks, which the Newton reads as it goes, at once (NaN: never stored)."""
+
+    def __init__(self, size: int):
+        self.size, self.records, self.unsettled = size, [], None
+
+    def keep(self, idx, extras, take):
+        self.records.append((idx, extras, take))
+        if "unsettled" in extras:
+            if self.unsettled is None:
+                self.unsettled = np.full(self.size, np.nan)
+            self.unsettled[idx] = extras["unsettled"][take]
+
+    def gathered(self) -> dict:
+        last = np.full(self.size, -1)
+        for k, (idx, _, _) in enumerate(self.records):
+            last[idx] = k
+        out = {}
+        for k, (idx, extras, take) in enumerate(self.records):
+            mine = last[idx] == k
+            rows = np.arange(len(idx))[mine] if isinstance(take, slice) else np.asarray(take)[mine]
+            for key, val in extras.items():
+                if key not in out:
+                    out[key] = np.full((self.size,) + val.shape[1:], np.nan)
+                out[key][idx[mine]] = val[rows]
+        return out
 
 
 #: backtracking with at most FEW_STATES states left tries the next TRIALS_AT_ONCE step lengths in one call (the step
@@ -84,7 +107,7 @@ def _backtrack(fun, z, active, dz, r, jac, m0, scale, store, taken=None):
         has = ok.any(axis=1)
         pick, took = np.flatnonzero(has) * len(ks) + np.argmax(ok[has], axis=1), pending[has]
         z[active[took]], r[took], jac[took] = trial[pick], rt[pick], jt[pick]
-        _keep(store, active[took], ext, pick)
+        store.keep(active[took], ext, pick)
         pending, k = pending[~has], k + len(ks)
 
 
@@ -98,11 +121,11 @@ def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
     done = np.zeros(len(z), bool)
     active = np.arange(len(z))
     r, jac, extras = fun(z, active)
-    store = {"size": len(z)}
-    _keep(store, active, extras, slice(None))
+    store = _Kept(len(z))
+    store.keep(active, extras, slice(None))
     for _ in range(max_iter):
         small = np.all(np.abs(r * scale) < tol, axis=1)
-        again = small & (store["unsettled"][active] > 0) if "unsettled" in store else np.zeros(len(active), bool)
+        again = small & (store.unsettled[active] > 0) if store.unsettled is not None else np.zeros(len(active), bool)
         done[active[small & ~again]] = True
         go = ~small | again
         active, r, jac, again = active[go], r[go], jac[go], again[go]
@@ -113,8 +136,7 @@ def newton(fun, z0, scale, max_iter=NEWTON_MAX_ITER, tol=NEWTON_TOL):
         alive = np.all(np.isfinite(dz), axis=1)
         active, r, jac, dz, again = active[alive], r[alive], jac[alive], dz[alive], again[alive]
         _backtrack(fun, z, active, dz, r, jac, _merit(r, scale), scale, store, again)
-    del store["size"]
-    return z, done, store
+    return z, done, store.gathered()
 
 
 def reduced_min_eigenvalues(hessian, gap_jacobian) -> np.ndarray:

@@ -116,6 +116,15 @@ class Fixed:
     order: np.ndarray | None = None  # (nf,): fibre i of the knee is column order[i] of (straight, wrapped, ellipsoids)
     ellipsoids: Ellipsoids | None = None
 
+    @functools.cached_property
+    def kernel_columns(self) -> tuple:
+        """(the joint kernel's, the straight fibres' kernel's) constants as the compiled kernels take them, made once
+        (:mod:`planner.model.kkt_kernel`)."""
+        from .kkt_kernel import constants
+        from .row_kernels import Constants
+
+        return Constants([constants(self)]), Constants([self.femur, self.tibia, self.slack[:, None], self.k[:, None]])
+
     @classmethod
     def of(cls, knee, fibres):
         from .compliant import fibre_elements

@@ -138,11 +138,12 @@ def terms(fixed, angles, q, lam, fd, comp_direction, extra=None):
     rows = [state, lam, fd, comp_direction]
     if extra is not None:
         rows.append(np.column_stack([extra.femur, extra.tibia, extra.slack, extra.k]))
-    out = [o[:, 0].T for o in joint.grid(rows, [constants(fixed)])]
+    joint_columns, fibre_columns = fixed.kernel_columns
+    out = [o[:, 0].T for o in joint.grid(rows, joint_columns)]
     grad, hess, gap, gjac, point, r = out[:6]
     strain = np.zeros((m, 0))
     if len(fixed.slack):
-        eps, fg, fh = fib.grid([state], [fixed.femur, fixed.tibia, fixed.slack[:, None], fixed.k[:, None]])
+        eps, fg, fh = fib.grid([state], fibre_columns)
         grad, hess, strain = grad + fg[:, 0].T, hess + fh[:, 0].T, eps[0].T
     if extra is not None:
         strain = np.hstack([out[6], strain])

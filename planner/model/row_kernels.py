@@ -162,6 +162,18 @@ def _cpu_flags() -> str:
     return found.group(2).strip() if found else platform.processor()
 
 
+class Constants:
+    """A kernel's per-group inputs made once for its many calls (a batch's strands' constants): column-major
+    contiguous (k, nw) arrays from (nw, nnz) ones, as :meth:`RowKernel.grid` takes its groups, and their addresses
+    (no reshaping, copying or address lookup a call)."""
+
+    def __init__(self, groups):
+        self.nw = len(groups[0])
+        arrays = [np.asarray(g, float) for g in groups]
+        self.arrays = [np.ascontiguousarray(a.reshape(self.nw, int(np.prod(a.shape[1:]))).T) for a in arrays]
+        self.addresses = [address(a) for a in self.arrays]
+
+
 class RowKernel:
     """f at many rows: ``kernel(x0, x1, ...)`` with x_i of shape (n, nnz_i) gives f's outputs as (n, nnz_j) arrays.
     With ``per_row`` inputs, :meth:`grid` evaluates f at every (group, row) pair instead."""
@@ -183,56 +195,67 @@ class RowKernel:
         n = len(inputs[0])
         cols = [np.asarray(x, float).reshape(n, k).T for x, k in zip(inputs, self.sizes_in)]
         if self.cells is not None:  # every row its own group
-            return tuple(o[:, 0].T for o in self.at_cells(cols, np.arange(n + 1)))
+            by_cell = [c for i, c in enumerate(cols) if i in self.cells]
+            return tuple(o[:, 0].T for o in self.at_cells(by_cell, [c for i, c in enumerate(cols) if i not in self.cells],
+                                                          np.arange(n + 1)))
         return tuple(o[:, 0].T for o in self.columns(cols, []))
 
-    def at_cells(self, inputs, bounds):
-        """Outputs (k_j, 1, n) of a cells kernel at n cells grouped by strand: ``inputs`` in f's order, column-major,
-        (k, n) for the inputs that vary by cell and (k, nw) for the others (the strands'); ``bounds`` (nw + 1,) the
-        first cell of each strand and the end (every cell of strand w in bounds[w]:bounds[w + 1]).  The strands are
-        shared among threads in runs of about equal cells."""
+    def at_cells(self, by_cell, constants, bounds):
+        """Outputs (k_j, 1, n) of a cells kernel at n cells grouped by strand: ``by_cell`` the inputs that vary by cell
+        ((k, n) each, column-major, in f's order), ``constants`` the others (the strands': a :class:`Constants` or
+        (k, nw) arrays); ``bounds`` (nw + 1,) the first cell of each strand and the end (every cell of strand w in
+        bounds[w]:bounds[w + 1]).  The strands are shared among threads in runs of about equal cells."""
         bounds = np.ascontiguousarray(bounds, dtype=np.int64)
         n, nw = int(bounds[-1]), len(bounds) - 1
         outs = [np.empty((k, 1, n)) for k in self.sizes_out]
         if n == 0:
             return outs
-        inputs = [np.ascontiguousarray(x, dtype=float) for x in inputs]
+        by_cell = [np.ascontiguousarray(x, dtype=float) for x in by_cell]
+        arrays = constants.arrays if isinstance(constants, Constants) else [np.ascontiguousarray(x, float) for x in constants]
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, n // self.rows_per_thread, nw))
+
+        def call(lo, hi, fixed):  # strands lo..hi - 1 (their constants' addresses ``fixed``), their cells' rows in place
+            cell, const = iter(map(address, by_cell)), iter(fixed)
+            self._fn(hi - lo, n, address(bounds) + 8 * lo, *[next(cell) if i in self.cells else next(const)
+                                                             for i in range(self.n_in)], *map(address, outs))
         if chunks == 1:
-            self._fn(nw, n, address(bounds), *map(address, inputs), *map(address, outs))
+            call(0, nw, constants.addresses if isinstance(constants, Constants) else list(map(address, arrays)))
             return outs
         cuts = np.unique(np.searchsorted(bounds, np.arange(chunks + 1) * n // chunks))  # strands at about equal cells
         cuts[-1] = nw
 
-        def run(lo, hi):  # strands lo..hi - 1: their constants sliced, their cells' rows in place
+        def run(lo, hi):  # their constants sliced
             lo, hi = int(lo), int(hi)
-            own = [x if i in self.cells else np.ascontiguousarray(x[:, lo:hi]) for i, x in enumerate(inputs)]
-            self._fn(hi - lo, n, address(bounds) + 8 * lo, *map(address, own), *map(address, outs))
+            own = [np.ascontiguousarray(x[:, lo:hi]) for x in arrays]
+            call(lo, hi, [address(x) for x in own])
         list(_pool().map(run, cuts[:-1], cuts[1:]))
         return outs
 
     def grid(self, rows, groups):
-        """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each) and row (the
-        per-row inputs, (n, nnz) each)."""
-        n, nw = len(rows[0]), len(groups[0])
-        return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows],
-                            [np.asarray(x, float).reshape(nw, -1).T for x in groups])
+        """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each, or a
+        :class:`Constants` of them) and row (the per-row inputs, (n, nnz) each)."""
+        n = len(rows[0])
+        if not isinstance(groups, Constants):
+            groups = [np.asarray(x, float).reshape(len(groups[0]), -1).T for x in groups]
+        return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows], groups)
 
     def columns(self, rows, groups):
         """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) and per-group
-        (k, nw) arrays.  The groups, or the rows where there is one group or the kernel sums over its groups, are
-        shared among threads."""
+        (k, nw) arrays (or a :class:`Constants`).  The groups, or the rows where there is one group or the kernel sums
+        over its groups, are shared among threads."""
         n = rows[0].shape[1]
-        nw = groups[0].shape[1] if groups else 1
+        made = groups if isinstance(groups, Constants) else None
+        nw = made.nw if made else groups[0].shape[1] if groups else 1
         outs = [np.zeros((k, 1, n)) if j in self.summed else np.empty((k, nw, n)) for j, k in enumerate(self.sizes_out)]
         if n == 0 or nw == 0:
             return outs
         rows = [np.ascontiguousarray(x) for x in rows]
-        groups = [np.ascontiguousarray(x) for x in groups]
+        groups = made.arrays if made else [np.ascontiguousarray(x) for x in groups]
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, (n * nw) // self.rows_per_thread,
                                                                     nw if nw > 1 and not self.summed else n))
         if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
-            self._fn(nw, n, nw * n, *map(address, rows), *map(address, groups), *map(address, outs))
+            fixed = made.addresses if made else map(address, groups)
+            self._fn(nw, n, nw * n, *map(address, rows), *fixed, *map(address, outs))
             return outs
         by_groups = nw > 1 and not self.summed  # threads summing into the same rows would race: rows then
         total = nw if by_groups else n

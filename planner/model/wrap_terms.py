@@ -44,12 +44,12 @@ class _OverObjects:
     axes: np.ndarray  # (nw, 3, 3)
 
     @functools.cached_property
-    def kernel_columns(self) -> tuple:
-        """The subclass's ``kernel_constants`` column by column, stacked ((k, nw)), and each input's rows in it: a
-        cell's constants gathered in one indexing, the row kernels' inputs its row blocks (contiguous)."""
-        cols = [np.ascontiguousarray(c.T) for c in self.kernel_constants]
-        cuts = np.cumsum([0] + [len(c) for c in cols])
-        return np.vstack(cols), [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+    def kernel_columns(self):
+        """The subclass's ``kernel_constants`` as the kernels take them, made once
+        (:class:`planner.model.row_kernels.Constants`)."""
+        from .row_kernels import Constants
+
+        return Constants(self.kernel_constants)
 
 
 @dataclass(frozen=True)
@@ -158,9 +158,8 @@ def cell_outputs(kernel, columns, s_cols, s_idx, w, extras=()) -> list:
     w never decreasing): their states gathered (``s_cols``, the states' columns (6, M); take: ~8x faster than fancy
     indexing), their strands' constants read in place by the kernel (:meth:`planner.model.row_kernels.RowKernel.at_cells`;
     ``columns``: :attr:`_OverObjects.kernel_columns`), then the cells' own ``extras`` ((k, n) each)."""
-    stacked, blocks = columns
-    bounds = np.searchsorted(w, np.arange(stacked.shape[1] + 1))
-    return kernel.at_cells([np.take(s_cols, s_idx, axis=1)] + [stacked[b] for b in blocks] + list(extras), bounds)
+    bounds = np.searchsorted(w, np.arange(columns.nw + 1))
+    return kernel.at_cells([np.take(s_cols, s_idx, axis=1)] + list(extras), columns, bounds)
 
 
 def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
@@ -173,7 +172,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     if kernels is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
-    length = kernels[0].grid([states], wr.kernel_constants)[0][0]  # (nw, M)
+    length = kernels[0].grid([states], wr.kernel_columns)[0][0]  # (nw, M)
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))
     cell_terms(kernels[1], wr.kernel_columns, states.T, *taut_cells(length, wr.slack), g, h)
     _add_terms(grad, hess, g, h)
@@ -246,7 +245,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
-    length, cut = kernels[0].grid([states], el.kernel_constants)  # (1, nw, M) each
+    length, cut = kernels[0].grid([states], el.kernel_columns)  # (1, nw, M) each
     cut = cut[0] > 0.0
     g, h = np.zeros((5, 1, len(p))), np.zeros((25, 1, len(p)))  # the states' sums of their strands' terms
     cell_terms(kernels[2], el.kernel_columns, states.T, *taut_cells(length[0], el.slack, cut), g, h)  # straight lines

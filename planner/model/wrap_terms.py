@@ -11,9 +11,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from . import ellipsoid_kernels as _ek
+from . import ellipsoid_wrap as _ew
 from . import fibres as law
+from . import planes as _planes
 from .backend import NUMPY
 from .elements import cylinder_path
+from .helpers import scatter_add
 from .row_kernels import entries
 
 
@@ -125,8 +129,9 @@ def law_columns(length, gq, hq, slack, k):
 
 def _add_terms(grad, hess, g, h):
     """Add the fibres' energy terms in the kernels' layout (g (5, nw, M), h (25, nw, M)), summed over the fibres."""
-    grad += g.sum(axis=1).T
-    hess += h.sum(axis=1).T.reshape(len(grad), 5, 5)
+    g, h = (g[:, 0], h[:, 0]) if g.shape[1] == 1 else (g.sum(axis=1), h.sum(axis=1))  # (one: the states' own sums)
+    grad += g.T
+    hess += h.T.reshape(len(grad), 5, 5)
 
 
 def taut_cells(length, slack, crossing=None):
@@ -144,8 +149,6 @@ def cell_terms(kernel, columns, s_cols, s_idx, w, g, h):
     """Add the energy terms of the cells (states ``s_idx``, strands ``w``) by the row ``kernel`` (outputs: the
     gradients (5, n), the Hessians (25, n)) into each state's g (5, 1, M) and h (25, 1, M); ``columns`` the
     strands' :attr:`_OverObjects.kernel_columns`, ``s_cols`` the states' columns (6, M)."""
-    from .helpers import scatter_add
-
     if not len(w):
         return
     out = cell_outputs(kernel, columns, s_cols, s_idx, w)
@@ -166,9 +169,7 @@ def wrapped_terms(wr: Wrapped, rot, p, grad, hess):
     """Add the energy's gradient and Hessian of the fibres over femoral cylinders; return their lengths (M, nw): by
     the compiled kernels (:func:`planner.model.ellipsoid_kernels.cylinder_kernels`: every length, then the taut
     cells' terms) where they build and the states' angles are known, else by numpy (:func:`_wrapped_terms_numpy`)."""
-    from .ellipsoid_kernels import cylinder_kernels
-
-    kernels = cylinder_kernels() if rot.angles is not None else None
+    kernels = _ek.cylinder_kernels() if rot.angles is not None else None
     if kernels is None:
         return _wrapped_terms_numpy(wr, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
@@ -238,10 +239,7 @@ def ellipsoid_terms(el: Ellipsoids, rot, p, grad, hess, slack_bounds=False, plan
     strand's length), and the wrapped kernel skips it.
     ``planes`` (:meth:`planner.model.planes.Planes.rows`, a Newton's): the crossing paths with a carried plane by
     the carried kernel from it, the planes left for the states' next evaluation, its unsettled states marked."""
-    from .ellipsoid_kernels import chain_kernels
-    from .helpers import scatter_add
-
-    kernels = chain_kernels() if rot.angles is not None else None
+    kernels = _ek.chain_kernels() if rot.angles is not None else None
     if kernels is None:
         return _ellipsoid_terms_numpy(el, rot, p, grad, hess)
     states = np.column_stack([rot.angles, p])
@@ -277,10 +275,6 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
     (states ``s_idx``, strands ``w``; the states' columns ``s_cols``): by the carried kernel where ``planes`` carries
     a plane close enough (:data:`planner.model.planes.LOOSE`), the others by the wrapped kernel from the guess, the late
     kernel where that has not settled; numpy's states where neither has."""
-    from .ellipsoid_kernels import carried_kernel, chain_kernels, late_kernel
-    from .ellipsoid_wrap import TERMS_SETTLED
-    from .planes import CARRIED_SETTLED, LOOSE
-
     n = len(w)
     res = [np.empty(n), np.empty((5, n)), np.empty((25, n)), np.empty(n), np.empty(n), np.empty((6, n))]
 
@@ -296,26 +290,26 @@ def _crossing_cells(el, s_cols, s_idx, w, planes):
         return out[3][0, 0]
 
     fresh = np.arange(n)
-    kernel = carried_kernel() if planes is not None else None
+    kernel = _ek.carried_kernel() if planes is not None else None
     if kernel is not None:
         start = planes.starts(s_idx, w, s_cols.T)
         carried = np.flatnonzero(np.isfinite(start))
         if len(carried):
             excess = run(kernel, carried, [start[None, carried]])
-            near = excess <= LOOSE
-            planes.unsettled[s_idx[carried[near & ~(excess <= CARRIED_SETTLED)]]] = True
+            near = excess <= _planes.LOOSE
+            planes.unsettled[s_idx[carried[near & ~(excess <= _planes.CARRIED_SETTLED)]]] = True
             again = ~np.isfinite(start)
             again[carried[~near]] = True
             fresh = np.flatnonzero(again)  # (in the cells' order)
     redo = np.zeros(0, int)
     if len(fresh):
-        redo = fresh[~(run(chain_kernels()[1], fresh) <= TERMS_SETTLED)]  # not settled: the late kernel's more steps
-        more = late_kernel() if len(redo) else None
+        redo = fresh[~(run(_ek.chain_kernels()[1], fresh) <= _ew.TERMS_SETTLED)]  # not settled: the late kernel's steps
+        more = _ek.late_kernel() if len(redo) else None
         if more is not None:
-            redo = redo[~(run(more, redo, [res[4][None, redo]]) <= TERMS_SETTLED)]
+            redo = redo[~(run(more, redo, [res[4][None, redo]]) <= _ew.TERMS_SETTLED)]
     if planes is not None:
         planes.leave(s_idx, w, res[4], res[5], s_cols.T)
-    return res[0], res[1], res[2], np.unique(s_idx[redo])  # the states with a path still not settled
+    return res[0], res[1], res[2], np.unique(s_idx[redo]) if len(redo) else redo  # states with a path not settled
 
 
 def _ellipsoid_terms_numpy(el: Ellipsoids, rot, p, grad, hess):

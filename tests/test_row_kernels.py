@@ -103,6 +103,9 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
         np.testing.assert_array_equal(made, g)
     for g, want in zip(kernel(x[:7], groups[of[:7]]), _vm(f, x[:7], groups[of[:7]])):
         np.testing.assert_allclose(g, want, rtol=1e-13, atol=1e-13)
+    for bad in (bounds[:-1], bounds[::-1], bounds + 1):  # a group too few, decreasing, not from 0: no read outside
+        with pytest.raises(ValueError, match="bounds"):
+            kernel.at_cells([x.T], [groups.T], bad)
 
 
 @needs_compiler

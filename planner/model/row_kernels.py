@@ -207,11 +207,14 @@ class RowKernel:
         bounds[w]:bounds[w + 1]).  The strands are shared among threads in runs of about equal cells."""
         bounds = np.ascontiguousarray(bounds, dtype=np.int64)
         n, nw = int(bounds[-1]), len(bounds) - 1
+        by_cell = [np.ascontiguousarray(x, dtype=float) for x in by_cell]
+        arrays = constants.arrays if isinstance(constants, Constants) else [np.ascontiguousarray(x, float) for x in constants]
+        if (bounds[0] != 0 or np.any(bounds[1:] < bounds[:-1]) or any(x.shape != (k, n) for x, k in zip(
+                by_cell, [self.sizes_in[i] for i in self.cells])) or any(x.shape[1] != nw for x in arrays)):
+            raise ValueError("at_cells: the cells' bounds do not match their inputs or their strands' constants")
         outs = [np.empty((k, 1, n)) for k in self.sizes_out]
         if n == 0:
             return outs
-        by_cell = [np.ascontiguousarray(x, dtype=float) for x in by_cell]
-        arrays = constants.arrays if isinstance(constants, Constants) else [np.ascontiguousarray(x, float) for x in constants]
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, n // self.rows_per_thread, nw))
 
         def call(lo, hi, fixed):  # strands lo..hi - 1 (their constants' addresses ``fixed``), their cells' rows in place

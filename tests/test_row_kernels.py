@@ -106,6 +106,10 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
     for bad in (bounds[:-1], bounds[::-1], bounds + 1):  # a group too few, decreasing, not from 0: no read outside
         with pytest.raises(ValueError, match="bounds"):
             kernel.at_cells([x.T], [groups.T], bad)
+    with pytest.raises(TypeError, match="cells kernel"):  # its C loop's arguments are not a grid's
+        kernel.columns([x.T], [groups.T])
+    with pytest.raises(TypeError, match="grid kernel"):
+        rk.row_kernel(f, per_row=1).at_cells([x.T], [groups.T], bounds)
 
 
 @needs_compiler

@@ -205,6 +205,8 @@ class RowKernel:
         ((k, n) each, column-major, in f's order), ``constants`` the others (the strands': a :class:`Constants` or
         (k, nw) arrays); ``bounds`` (nw + 1,) the first cell of each strand and the end (every cell of strand w in
         bounds[w]:bounds[w + 1]).  The strands are shared among threads in runs of about equal cells."""
+        if self.cells is None:
+            raise TypeError("a grid kernel is called on a grid (RowKernel.grid, RowKernel.columns), not at cells")
         bounds = np.ascontiguousarray(bounds, dtype=np.int64)
         n, nw = int(bounds[-1]), len(bounds) - 1
         by_cell = [np.ascontiguousarray(x, dtype=float) for x in by_cell]
@@ -246,6 +248,8 @@ class RowKernel:
         """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) and per-group
         (k, nw) arrays (or a :class:`Constants`).  The groups, or the rows where there is one group or the kernel sums
         over its groups, are shared among threads."""
+        if self.cells is not None:  # (its C loop takes the cells' bounds, not a stride)
+            raise TypeError("a cells kernel is called at its cells (RowKernel.at_cells), not on a grid")
         n = rows[0].shape[1]
         made = groups if isinstance(groups, Constants) else None
         nw = made.nw if made else groups[0].shape[1] if groups else 1

@@ -86,7 +86,7 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
     """A cells kernel (each group its own run of rows: a strand's cells, its constants read in place): at n cells of 9
     groups of uneven sizes, some empty, each cell's outputs are the virtual machine's at its row and its group's
     input, in one call and with the groups shared among threads in runs of about equal rows; called with rows alone,
-    every row is its own group; the groups' inputs made once (row_kernels.Constants) give the same numbers."""
+    every row is its own group."""
     monkeypatch.setattr(rk, "THREADS", threads)
     f = _function("rows_cells")
     kernel = rk.row_kernel(f, cells=(0,))
@@ -96,20 +96,19 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
     sizes = np.random.default_rng(6).multinomial(n, [0.3, 0.0, 0.1, 0.25, 0.05, 0.0, 0.15, 0.1, 0.05])
     of = np.repeat(np.arange(9), sizes)  # each cell's group, group by group
     bounds = np.concatenate([[0], np.cumsum(sizes)])
-    got = kernel.at_cells([x.T], [groups.T], bounds)
+    got = kernel.at_cells([x.T], rk.Constants([groups]), bounds)
     assert [g.shape for g in got] == [(1, 1, n), (3, 1, n)]
-    for g, made, want in zip(got, kernel.at_cells([x.T], rk.Constants([groups]), bounds), _vm(f, x, groups[of])):
+    for g, want in zip(got, _vm(f, x, groups[of])):
         np.testing.assert_allclose(g[:, 0].T, want, rtol=1e-13, atol=1e-13)
-        np.testing.assert_array_equal(made, g)
     for g, want in zip(kernel(x[:7], groups[of[:7]]), _vm(f, x[:7], groups[of[:7]])):
         np.testing.assert_allclose(g, want, rtol=1e-13, atol=1e-13)
     for bad in (bounds[:-1], bounds[::-1], bounds + 1):  # a group too few, decreasing, not from 0: no read outside
         with pytest.raises(ValueError, match="bounds"):
-            kernel.at_cells([x.T], [groups.T], bad)
+            kernel.at_cells([x.T], rk.Constants([groups]), bad)
     with pytest.raises(TypeError, match="cells kernel"):  # its C loop's arguments are not a grid's
         kernel.columns([x.T], [groups.T])
     with pytest.raises(TypeError, match="grid kernel"):
-        rk.row_kernel(f, per_row=1).at_cells([x.T], [groups.T], bounds)
+        rk.row_kernel(f, per_row=1).at_cells([x.T], rk.Constants([groups]), bounds)
 
 
 @needs_compiler

@@ -38,8 +38,8 @@ def polygon_bound(ops, a, b, semi):
     circle: the polygon is a path in that plane clear of the ellipsoid, no shorter than the plane's shortest path, nor
     than the path in the plane of least length (:func:`planner.model.ellipsoid_wrap.planar_length`: a bound of the
     model's path wherever its Newton settles on that plane, as at every crossing cell of the knee's batches, which
-    the tests check).  ~1/5 of the operations of the path in the guess's plane, within ~phi^3 / 12 semi-axes of it
-    for a wrap of angle phi."""
+    the tests check).  About half the operations of the path in the guess's plane (155 against 323); longer
+    than its own plane's shortest path by about 2 tan(phi / 2) - phi ~ phi^3 / 12 semi-axes for a wrap of angle phi."""
     big_a, big_b = a / semi, b / semi
     deep = ew._deepest(ops, big_a, big_b)
     d = ew._norm(ops, deep)
@@ -235,7 +235,7 @@ def chain_kernels():
       zero): the straight line's energy terms alone;
     - bounds (a row kernel: the crossing pairs): an upper bound of the path's length, the tangent polygon of
       :func:`polygon_bound`: a crossing path below its slack length there is slack (at a lenhart2015 batch's
-      crossing cells it shows 99.3 % of those slack that the path in the guess's plane shows, with 1/5 of its
+      crossing cells it shows 99.3 % of those slack that the path in the guess's plane shows, with half its
       operations; those it misses take the wrapped kernels, whose terms for them are zero);
     - wrapped (a row kernel: the crossing (strand, state) pairs only): at the plane settled by the unrolled steps
       (:func:`planner.model.ellipsoid_wrap._derivative_function`'s expressions there), and the excess of the

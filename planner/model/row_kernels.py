@@ -196,21 +196,21 @@ class RowKernel:
         cols = [np.asarray(x, float).reshape(n, k).T for x, k in zip(inputs, self.sizes_in)]
         if self.cells is not None:  # every row its own group
             by_cell = [c for i, c in enumerate(cols) if i in self.cells]
-            return tuple(o[:, 0].T for o in self.at_cells(by_cell, [c for i, c in enumerate(cols) if i not in self.cells],
-                                                          np.arange(n + 1)))
+            own = Constants([x for i, x in enumerate(inputs) if i not in self.cells])
+            return tuple(o[:, 0].T for o in self.at_cells(by_cell, own, np.arange(n + 1)))
         return tuple(o[:, 0].T for o in self.columns(cols, []))
 
     def at_cells(self, by_cell, constants, bounds):
         """Outputs (k_j, 1, n) of a cells kernel at n cells grouped by strand: ``by_cell`` the inputs that vary by cell
-        ((k, n) each, column-major, in f's order), ``constants`` the others (the strands': a :class:`Constants` or
-        (k, nw) arrays); ``bounds`` (nw + 1,) the first cell of each strand and the end (every cell of strand w in
+        ((k, n) each, column-major, in f's order), ``constants`` the others (the strands': a :class:`Constants`);
+        ``bounds`` (nw + 1,) the first cell of each strand and the end (every cell of strand w in
         bounds[w]:bounds[w + 1]).  The strands are shared among threads in runs of about equal cells."""
         if self.cells is None:
             raise TypeError("a grid kernel is called on a grid (RowKernel.grid, RowKernel.columns), not at cells")
         bounds = np.ascontiguousarray(bounds, dtype=np.int64)
         n, nw = int(bounds[-1]), len(bounds) - 1
         by_cell = [np.ascontiguousarray(x, dtype=float) for x in by_cell]
-        arrays = constants.arrays if isinstance(constants, Constants) else [np.ascontiguousarray(x, float) for x in constants]
+        arrays = constants.arrays
         if (bounds[0] != 0 or np.any(bounds[1:] < bounds[:-1]) or any(x.shape != (k, n) for x, k in zip(
                 by_cell, [self.sizes_in[i] for i in self.cells])) or any(x.shape[1] != nw for x in arrays)):
             raise ValueError("at_cells: the cells' bounds do not match their inputs or their strands' constants")
@@ -224,7 +224,7 @@ class RowKernel:
             self._fn(hi - lo, n, address(bounds) + 8 * lo, *[next(cell) if i in self.cells else next(const)
                                                              for i in range(self.n_in)], *map(address, outs))
         if chunks == 1:
-            call(0, nw, constants.addresses if isinstance(constants, Constants) else list(map(address, arrays)))
+            call(0, nw, constants.addresses)
             return outs
         cuts = np.unique(np.searchsorted(bounds, np.arange(chunks + 1) * n // chunks))  # strands at about equal cells
         cuts[-1] = nw
@@ -240,9 +240,8 @@ class RowKernel:
         """Outputs (k_j, nw, n): f at every group (the inputs after the per-row ones, (nw, nnz) each, or a
         :class:`Constants` of them) and row (the per-row inputs, (n, nnz) each)."""
         n = len(rows[0])
-        if not isinstance(groups, Constants):
-            groups = [np.asarray(x, float).reshape(len(groups[0]), -1).T for x in groups]
-        return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows], groups)
+        return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows],
+                            groups if isinstance(groups, Constants) else Constants(groups))
 
     def columns(self, rows, groups):
         """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) and per-group

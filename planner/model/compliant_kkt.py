@@ -30,6 +30,7 @@ import numpy as np
 from . import fibres as law
 from . import kkt_kernel
 from . import wrap_terms as _wraps
+from .row_kernels import Constants
 from .batch_newton import (GAP_STIFFNESS, LINE_SEARCH_STEPS, NEWTON_MAX_ITER, NEWTON_TOL,  # noqa: F401 (the batch's names)
                            newton, reduced_min_eigenvalues, residual_scale)
 from .wrap_terms import Ellipsoids, Wrapped, angle_block as _angle_block
@@ -120,10 +121,8 @@ class Fixed:
     def kernel_columns(self) -> tuple:
         """(the joint kernel's, the straight fibres' kernel's) constants as the compiled kernels take them, made once
         (:mod:`planner.model.kkt_kernel`)."""
-        from .kkt_kernel import constants
-        from .row_kernels import Constants
-
-        return Constants([constants(self)]), Constants([self.femur, self.tibia, self.slack[:, None], self.k[:, None]])
+        return (Constants([kkt_kernel.constants(self)]),
+                Constants([self.femur, self.tibia, self.slack[:, None], self.k[:, None]]))
 
     @classmethod
     def of(cls, knee, fibres):

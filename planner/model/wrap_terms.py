@@ -18,7 +18,7 @@ from . import planes as _planes
 from .backend import NUMPY
 from .elements import cylinder_path
 from .helpers import scatter_add
-from .row_kernels import entries
+from .row_kernels import Constants, entries
 
 
 def rotation_terms(hess, bb, bg, gg):
@@ -51,8 +51,6 @@ class _OverObjects:
     def kernel_columns(self):
         """The subclass's ``kernel_constants`` as the kernels take them, made once
         (:class:`planner.model.row_kernels.Constants`)."""
-        from .row_kernels import Constants
-
         return Constants(self.kernel_constants)
 
 

@@ -68,9 +68,13 @@ def bench(figures: dict, say=print, quick: bool = False) -> None:
             f"({cal.status}, residuals {np.round((cal.model_att - [p.att for p in points]) * 1e3, 2).tolist()} mm)")
 
 
-def time_batch(knee, grid, n):
-    """(set-up [s], pairs/s, result, (t, f)) of the compliant batch (fixation 30 deg, 171 N/mm, 90 N) on n pairs
-    spread +-3 mm around the native insertions (seeded)."""
+def time_batch(knee, grid, n, repeats=1):
+    """(set-up [s], pairs/s, result, (t, f), every solve's pairs/s) of the compliant batch (fixation 30 deg,
+    171 N/mm, 90 N) on n pairs spread +-3 mm around the native insertions (seeded); with ``repeats`` the same pairs
+    solved that many times by the same batch, the pairs/s their median (a busy host's other processes only ever slow
+    a solve down: the median of a few is the machine's figure, the range printed beside it).  What the batch keeps
+    of its first solve for the next is small: the intact rest at the fixation angle and its neighbours (3 states by
+    its Newton, against a solve's thousands) and its strands' constants as the kernels take them."""
     from planner.graft.compliant_batch import CompliantBatch
     from planner.graft.exact import native_insertions
 
@@ -80,9 +84,12 @@ def time_batch(knee, grid, n):
     t, f = native_insertions(knee)
     rng = np.random.default_rng(0)
     tt, ff = t + rng.uniform(-3e-3, 3e-3, (n, 3)), f + rng.uniform(-3e-3, 3e-3, (n, 3))
-    t0 = time.perf_counter()
-    res = batch.solve(tt, ff, 171e3, 90.0)
-    return setup, n / (time.perf_counter() - t0), res, (tt, ff)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = batch.solve(tt, ff, 171e3, 90.0)
+        rates.append(n / (time.perf_counter() - t0))
+    return setup, float(np.median(rates)), res, (tt, ff), rates
 
 
 def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
@@ -98,7 +105,7 @@ def bench_graft(figures: dict, say=print, quick: bool = False) -> None:
         knee = load_knee("sancisi2017")
     grid = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
     n = 500 if quick else 4000
-    figures["compliant_graft_setup_s"], figures["compliant_graft_pairs_per_s"], res, (tt, ff) = time_batch(knee, grid, n)
+    figures["compliant_graft_setup_s"], figures["compliant_graft_pairs_per_s"], res, (tt, ff), _ = time_batch(knee, grid, n)
     n_base = 1 if quick else 3
     t0 = time.perf_counter()
     for i in range(n_base):

@@ -6,6 +6,10 @@ import time
 
 import numpy as np
 
+#: the solves of the same pairs each batch figure is the median of (a busy host's other processes take 25-40 % off a
+#: single 400-pair solve of ~0.4 s)
+BATCH_REPEATS = 5
+
 
 def bench_lenhart(figures: dict, say=print, quick: bool = False) -> None:
     """The measured knee: its 55 strands' lengths at random poses, next to OpenSim 4.6 on the same model and poses
@@ -229,13 +233,14 @@ def _graft_function(knee, figures, say, quick):
         "rootfinder unknowns)" + base)
 
 
-def _baseline(knee, grid, n, figures, key, name, res, setting):
-    """Time the batch under ``setting`` (a context manager) as ``baseline_<key>_<name>_pairs_per_s`` and record its
-    largest graft-force difference from ``res`` (``<key>_vs_<name>_max_diff_N``: inf where other pairs are held)."""
+def _baseline(knee, grid, n, figures, key, name, res, setting, repeats):
+    """Time the batch under ``setting`` (a context manager) as ``baseline_<key>_<name>_pairs_per_s`` (the median of
+    ``repeats`` solves, as the figure it is set against) and record its largest graft-force difference from ``res``
+    (``<key>_vs_<name>_max_diff_N``: inf where other pairs are held)."""
     from .benchmark_compliant import time_batch
 
     with setting():
-        _, figures[f"baseline_{key}_{name}_pairs_per_s"], other, _ = time_batch(knee, grid, n)
+        _, figures[f"baseline_{key}_{name}_pairs_per_s"], other, _, _ = time_batch(knee, grid, n, repeats)
     both = res.ok & other.ok
     figures[f"{key}_vs_{name}_max_diff_N"] = float(np.max(np.abs(res.graft_force[both] - other.graft_force[both]),
                                                           initial=0.0)) if np.array_equal(res.ok, other.ok) else np.inf
@@ -278,20 +283,22 @@ def _settings():
 def _batch(knee, figures, say, quick):
     """The 55-strand compliant batch over 19 angles 0-90 deg by 5 (the compliant demo's grid), and over 19 angles
     0-50 deg (the grid of record from before the knee was held at rest at 55-65 deg), pairs spread around the native
-    insertions; at 0-90, next to its baselines (:func:`_settings`)."""
+    insertions; at 0-90, next to its baselines (:func:`_settings`).  Each figure the median of BATCH_REPEATS solves
+    of the same pairs (one in a quick run), its range beside it (``<key>_pairs_per_s_min``, ``..._max``)."""
     from .benchmark_compliant import time_batch
 
-    n = 64 if quick else 400  # quick: two chunks of 32, so that the workers are forked there too
+    n, repeats = (64, 1) if quick else (400, BATCH_REPEATS)  # quick: two chunks of 32, so that the workers fork too
     for key, top in (("compliant_graft_lenhart_0_90", 90.0), ("compliant_graft_lenhart", 50.0)):
         grid = np.radians(np.linspace(0.0, top, 19))
         time_batch(knee, grid, 64)  # a warm-up: the process's kernels loaded (or built) and first used before timing
-        figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _ = time_batch(knee, grid, n)
+        figures[f"{key}_setup_s"], figures[f"{key}_pairs_per_s"], res, _, rates = time_batch(knee, grid, n, repeats)
+        figures[f"{key}_pairs_per_s_min"], figures[f"{key}_pairs_per_s_max"] = min(rates), max(rates)
         base = ""
         if top == 90.0:
             for name, setting in _settings().items():
-                _baseline(knee, grid, n, figures, key, name, res, setting)
+                _baseline(knee, grid, n, figures, key, name, res, setting, repeats)
             if not quick:  # a bigger batch: the Newton calls' fixed costs (~0.5 ms each, per chunk) spread thinner
-                _, figures[f"{key}_2000_pairs_per_s"], _, _ = time_batch(knee, grid, 2000)
+                _, figures[f"{key}_2000_pairs_per_s"], _, _, _ = time_batch(knee, grid, 2000, 3)
 
             def fig(name, what):
                 return (f"{what}: {figures[f'baseline_{key}_{name}_pairs_per_s']:,.1f} pairs/s (graft forces within "
@@ -301,9 +308,11 @@ def _batch(knee, figures, say, quick):
                 fig("threads", "the chunks in threads (ACLPLAN_FORK=0)"),
                 fig("numpy_terms", "the terms but the wrapped paths' by numpy"),
                 fig("one_thread_no_bounds", "the pairs in one thread, every crossing path by the wrapped kernel")])
-                + (f"; a batch of 2,000: {figures[f'{key}_2000_pairs_per_s']:,.1f} pairs/s" if not quick else ""))
+                + (f"; a batch of 2,000: {figures[f'{key}_2000_pairs_per_s']:,.1f} pairs/s (median of 3)" if not quick else ""))
         say(f"compliant graft, lenhart2015 (55 strands), 19 angles 0-{top:g} deg: "
-            f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s (batch of {n}, {100 * res.ok.mean():.0f} % held; "
+            f"{figures[f'{key}_pairs_per_s']:,.1f} pairs/s ("
+            + (f"the median of {repeats} solves: {min(rates):,.0f}-{max(rates):,.0f}; " if repeats > 1 else "")
+            + f"batch of {n}, {100 * res.ok.mean():.0f} % held; "
             f"set-up {figures[f'{key}_setup_s']:.2f} s)   goal >= 1,000 pairs/s" + base)
 
 

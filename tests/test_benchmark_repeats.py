@@ -2,19 +2,8 @@
 again gives the same numbers (what it keeps of one solve for the next changes no result)."""
 
 import math
-import warnings
 
 import numpy as np
-import pytest
-
-
-@pytest.fixture(scope="module")
-def sancisi():
-    from anatomy import load_knee
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_knee("sancisi2017")
 
 
 def test_time_batch_reports_the_median_of_its_solves_and_each_solve_gives_the_same_forces(sancisi, monkeypatch):

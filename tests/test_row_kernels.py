@@ -106,7 +106,7 @@ def test_a_cells_kernel_reads_each_cells_group_in_place(cache, monkeypatch, thre
         with pytest.raises(ValueError, match="bounds"):
             kernel.at_cells([x.T], rk.Constants([groups]), bad)
     with pytest.raises(TypeError, match="cells kernel"):  # its C loop's arguments are not a grid's
-        kernel.columns([x.T], [groups.T])
+        kernel.columns([x.T], rk.Constants([groups]))
     with pytest.raises(TypeError, match="grid kernel"):
         rk.row_kernel(f, per_row=1).at_cells([x.T], rk.Constants([groups]), bounds)
 

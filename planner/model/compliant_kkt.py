@@ -124,6 +124,14 @@ class Fixed:
         return (Constants([kkt_kernel.constants(self)]),
                 Constants([self.femur, self.tibia, self.slack[:, None], self.k[:, None]]))
 
+    @functools.cached_property
+    def length_columns(self) -> dict:
+        """The strands' constants as the length kernels take them, made once
+        (:func:`planner.model.length_kernels.constants`)."""
+        from .length_kernels import constants
+
+        return constants(self)
+
     @classmethod
     def of(cls, knee, fibres):
         from .compliant import fibre_elements

@@ -269,7 +269,7 @@ def crossing_lengths(a, b, semi) -> np.ndarray:
     rows = np.arange(len(out))
     kernel = _lengths_kernel() if len(out) else None
     if kernel is not None:
-        length, _, excess = kernel.columns([a, b, semi], [])
+        length, _, excess = kernel.columns([a, b, semi])
         done = excess[0, 0] <= LENGTHS_SETTLED
         out[done] = length[0, 0, done]
         rows = rows[~done]

@@ -50,11 +50,20 @@ def _kernels():
     return kernels if all(k is not None for k in kernels.values()) else None
 
 
-def _cols(v):
-    """(n, 3, 3) matrices -> (9, n) columns in CasADi's order (column-major entries)."""
-    from .row_kernels import entries
+def constants(fixed) -> dict:
+    """{kind: the strands' constants as its grid kernel takes them (a :class:`planner.model.row_kernels.Constants`)}
+    of ``fixed``'s straight fibres and those over cylinders and ellipsoids present, and "a" (the tibial ends in the
+    ellipsoids' frames): made once (``Fixed.length_columns``)."""
+    from .row_kernels import Constants, entries
 
-    return entries(v).T
+    out = {"straight": Constants([fixed.femur, fixed.tibia])} if len(fixed.femur) else {}
+    cyl, el = fixed.wrapped, fixed.ellipsoids
+    if cyl is not None:
+        out["cylinder"] = Constants([cyl.femur, cyl.tibia, entries(cyl.axes), cyl.centre, cyl.radius[:, None]])
+    if el is not None:
+        out["a"] = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
+        out["ellipsoid"] = Constants([el.femur, out["a"], entries(el.axes), el.centre, el.semi])
+    return out
 
 
 def lengths(fixed, r, p) -> np.ndarray:
@@ -76,17 +85,17 @@ def fibre_lengths(fixed, r, p) -> np.ndarray | None:
     if kernels is None:
         return None
     from .ellipsoid_wrap import crossing_lengths
+    from .row_kernels import entries
 
-    rows = [_cols(r), np.ascontiguousarray(p.T)]
-    parts = [kernels["straight"].columns(rows, [fixed.femur.T, fixed.tibia.T])[0][0]] if len(fixed.femur) else []
-    cyl = fixed.wrapped
-    if cyl is not None:
-        parts.append(kernels["cylinder"].columns(rows, [cyl.femur.T, cyl.tibia.T, _cols(cyl.axes), cyl.centre.T,
-                                                        cyl.radius[None]])[0][0])
+    made = fixed.length_columns
+    rows = [entries(r).T, np.ascontiguousarray(p.T)]
+    parts = [kernels["straight"].columns(rows, made["straight"])[0][0]] if "straight" in made else []
+    if "cylinder" in made:
+        parts.append(kernels["cylinder"].columns(rows, made["cylinder"])[0][0])
     el = fixed.ellipsoids
     if el is not None:
-        a = np.einsum("wij,wj->wi", el.axes, el.tibia - el.centre)
-        y, cut, length = kernels["ellipsoid"].columns(rows, [el.femur.T, a.T, _cols(el.axes), el.centre.T, el.semi.T])
+        a = made["a"]
+        y, cut, length = kernels["ellipsoid"].columns(rows, made["ellipsoid"])
         length = length[0]
         w, m = np.nonzero(cut[0])
         if len(w):

@@ -198,7 +198,7 @@ class RowKernel:
             by_cell = [c for i, c in enumerate(cols) if i in self.cells]
             own = Constants([x for i, x in enumerate(inputs) if i not in self.cells])
             return tuple(o[:, 0].T for o in self.at_cells(by_cell, own, np.arange(n + 1)))
-        return tuple(o[:, 0].T for o in self.columns(cols, []))
+        return tuple(o[:, 0].T for o in self.columns(cols))
 
     def at_cells(self, by_cell, constants, bounds):
         """Outputs (k_j, 1, n) of a cells kernel at n cells grouped by strand: ``by_cell`` the inputs that vary by cell
@@ -243,24 +243,22 @@ class RowKernel:
         return self.columns([np.asarray(x, float).reshape(n, -1).T for x in rows],
                             groups if isinstance(groups, Constants) else Constants(groups))
 
-    def columns(self, rows, groups):
-        """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) and per-group
-        (k, nw) arrays (or a :class:`Constants`).  The groups, or the rows where there is one group or the kernel sums
-        over its groups, are shared among threads."""
+    def columns(self, rows, groups=None):
+        """Outputs (k_j, nw, n) ((k_j, 1, n) where summed) from column-major inputs: per-row (k, n) arrays and the
+        groups' :class:`Constants` (None for a kernel whose inputs all vary by row).  The groups, or the rows where
+        there is one group or the kernel sums over its groups, are shared among threads."""
         if self.cells is not None:  # (its C loop takes the cells' bounds, not a stride)
             raise TypeError("a cells kernel is called at its cells (RowKernel.at_cells), not on a grid")
         n = rows[0].shape[1]
-        made = groups if isinstance(groups, Constants) else None
-        nw = made.nw if made else groups[0].shape[1] if groups else 1
+        nw = groups.nw if groups is not None else 1
         outs = [np.zeros((k, 1, n)) if j in self.summed else np.empty((k, nw, n)) for j, k in enumerate(self.sizes_out)]
         if n == 0 or nw == 0:
             return outs
         rows = [np.ascontiguousarray(x) for x in rows]
-        groups = made.arrays if made else [np.ascontiguousarray(x) for x in groups]
+        fixed, groups = (groups.addresses, groups.arrays) if groups is not None else ([], [])
         chunks = 1 if getattr(_SERIAL, "on", False) else max(1, min(THREADS, (n * nw) // self.rows_per_thread,
                                                                     nw if nw > 1 and not self.summed else n))
         if chunks == 1:  # one call into every output (the small calls' path: no slicing, no copies)
-            fixed = made.addresses if made else map(address, groups)
             self._fn(nw, n, nw * n, *map(address, rows), *fixed, *map(address, outs))
             return outs
         by_groups = nw > 1 and not self.summed  # threads summing into the same rows would race: rows then
